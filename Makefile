@@ -1,0 +1,18 @@
+# The two commands: `make demo` and `make test`. Both set the machine up first (scripts/setup.sh).
+PY := .venv/bin/python
+OUT ?= out/demo
+FRAMES ?= 3
+
+.PHONY: setup demo test bench clean
+
+setup:
+	@bash scripts/setup.sh
+
+demo: setup
+	@OUT=$(OUT) FRAMES=$(FRAMES) bash scripts/demo.sh
+
+test: setup
+	@$(PY) -m pytest -q
+
+clean:
+	rm -rf out .pytest_cache

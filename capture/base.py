@@ -1,0 +1,112 @@
+"""The one camera interface that every backend implements (simulated, Aravis, V4L2, libcamera).
+
+Life cycle: ``open() -> configure(settings) -> start() -> grab()... -> stop() -> close()``.
+``grab`` returns one :class:`Frame` or raises :class:`CaptureTimeout`; it never hides a frame the
+device delivered: incomplete buffers come back with ``status != "ok"``.
+"""
+from __future__ import annotations
+
+import abc
+import dataclasses
+import time
+
+import numpy as np
+
+
+class CaptureError(RuntimeError):
+    """A camera could not be opened, configured or read; the message is one line for the user."""
+
+
+class CaptureTimeout(CaptureError):
+    """No frame arrived within the timeout."""
+
+
+# Frame status values stored in the recording's per-frame ``status`` column (uint8).
+STATUS_CODES = {"ok": 0, "incomplete": 1, "timeout": 2, "error": 3, "missing": 4}
+
+
+@dataclasses.dataclass
+class Frame:
+    """One image as delivered by a camera.
+
+    image: (H, W) or (H, W, 3) uint8/uint16 array.
+    device_timestamp_ns: the camera's own clock (or the simulator's), ns.
+    host_timestamp_ns: time.time_ns() when the host received the frame.
+    frame_id: the device's frame counter (16-bit and wrapping for GigE Vision, the V4L2 sequence number...).
+    status: one of STATUS_CODES.
+    exposure_us, gain_db: the settings in force for this frame.
+    """
+
+    image: np.ndarray
+    device_timestamp_ns: int
+    host_timestamp_ns: int
+    frame_id: int
+    status: str = "ok"
+    exposure_us: float = float("nan")
+    gain_db: float = float("nan")
+
+
+@dataclasses.dataclass
+class CameraSettings:
+    """What a rig file may set on a camera; None leaves the device's value alone.
+
+    roi: (x, y, width, height) in pixels. trigger: "free-run", "software" or "hardware".
+    """
+
+    roi: tuple[int, int, int, int] | None = None
+    pixel_format: str | None = None  # "Mono8", "Mono16", "RGB8", ...
+    exposure_us: float | None = None
+    gain_db: float | None = None
+    frame_rate_hz: float | None = None
+    trigger: str = "free-run"
+    trigger_line: str | None = None  # hardware trigger: "Line0", ...
+    trigger_activation: str | None = None  # "RisingEdge", ...
+
+
+class Camera(abc.ABC):
+    """A camera backend. Subclasses implement the abstract methods; names are the rig file's."""
+
+    backend: str = "abstract"
+
+    def __init__(self, name: str):
+        self.name = name
+
+    @abc.abstractmethod
+    def open(self) -> None: ...
+
+    @abc.abstractmethod
+    def configure(self, settings: CameraSettings) -> None: ...
+
+    @abc.abstractmethod
+    def start(self) -> None: ...
+
+    @abc.abstractmethod
+    def grab(self, timeout_s: float = 1.0) -> Frame: ...
+
+    def trigger(self) -> None:
+        """Fire a software trigger (only in trigger='software')."""
+        raise CaptureError(f"camera {self.name}: the {self.backend} backend has no software trigger")
+
+    @abc.abstractmethod
+    def stop(self) -> None: ...
+
+    def close(self) -> None:
+        """Release the device; safe to call twice."""
+
+    def counters(self) -> dict[str, int]:
+        """Transport counters (missing packets, resends, failures...), backend-specific names."""
+        return {}
+
+    def __enter__(self):
+        self.open()
+        return self
+
+    def __exit__(self, *exc):
+        try:
+            self.stop()
+        finally:
+            self.close()
+
+
+def host_now_ns() -> int:
+    return time.time_ns()

@@ -1,0 +1,64 @@
+#!/usr/bin/env bash
+# One-shot, idempotent set-up for a Debian 12 machine: apt packages, Python 3.12, .venv, pinned packages.
+# A second run checks a stamp and returns in well under a second.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+APT_PACKAGES=(gir1.2-aravis-0.8 libaravis-0.8-0 aravis-tools libgirepository1.0-dev libcairo2-dev pkg-config iproute2)
+VENV=.venv
+STAMP="$VENV/.setup-stamp"
+want=$(cat requirements.txt scripts/setup.sh pyproject.toml | sha256sum | cut -d' ' -f1)
+
+if [[ -f "$STAMP" && "$(cat "$STAMP")" == "$want" ]]; then
+  exit 0
+fi
+
+# 1. Debian packages (Aravis typelib and tools, PyGObject's build dependencies).
+missing=()
+for p in "${APT_PACKAGES[@]}"; do
+  dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
+done
+if ((${#missing[@]})); then
+  cmd="apt-get update && apt-get install -y --no-install-recommends ${missing[*]}"
+  if [[ $(id -u) -ne 0 ]]; then
+    echo "firerig setup: these Debian packages are missing: ${missing[*]}" >&2
+    echo "Run as root, then run make again:" >&2
+    echo "  sudo sh -c '$cmd'" >&2
+    exit 1
+  fi
+  echo "firerig setup: installing ${missing[*]}"
+  export DEBIAN_FRONTEND=noninteractive
+  apt-get update -qq && apt-get install -y -qq --no-install-recommends "${missing[@]}" >/dev/null
+fi
+
+# 2. Python 3.12 or newer (mrcal's wheels are cp312/cp313): PATH first, then pyenv's versions.
+find_python() {
+  local c
+  for c in python3.12 python3.13; do
+    if command -v "$c" >/dev/null && "$c" -c 'import sys; sys.exit(sys.version_info < (3, 12))' 2>/dev/null; then
+      command -v "$c"; return
+    fi
+  done
+  if command -v pyenv >/dev/null; then
+    for c in "$(pyenv root)"/versions/3.12*/bin/python3.12 "$(pyenv root)"/versions/3.13*/bin/python3.13; do
+      [[ -x "$c" ]] && { echo "$c"; return; }
+    done
+  fi
+  for c in "$HOME"/.pyenv/versions/3.12*/bin/python3.12; do [[ -x "$c" ]] && { echo "$c"; return; }; done
+  return 1
+}
+if [[ ! -x "$VENV/bin/python" ]]; then
+  PY=$(find_python) || { echo "firerig setup: Python 3.12 or 3.13 not found (PATH or pyenv). Install it, then run make again." >&2; exit 1; }
+  echo "firerig setup: creating $VENV with $PY"
+  "$PY" -m venv "$VENV"
+fi
+
+# 3. Pinned packages. mrcal without its dependencies (pyfltk cannot build here; see shared/DESIGN.md).
+"$VENV/bin/python" -m pip install -q --upgrade "pip==26.3"
+"$VENV/bin/python" -m pip install -q -r requirements.txt
+"$VENV/bin/python" -m pip install -q --no-deps "mrcal==2.5.2.post1"
+"$VENV/bin/python" -m pip install -q --no-deps --no-build-isolation -e . 2>/dev/null \
+  || "$VENV/bin/python" -m pip install -q --no-deps -e .
+"$VENV/bin/python" -c "import mrcal, h5py, cv2, scipy; import gi; gi.require_version('Aravis', '0.8'); from gi.repository import Aravis"
+echo "$want" > "$STAMP"
+echo "firerig setup: done"
