@@ -1,0 +1,107 @@
+"""Chessboard corners: OpenCV findChessboardCornersSB per camera and view, with a cache.
+
+Corners come back in mrcal's board order (ny, nx): row i along the board's y, column j along its x, the
+square between corners (0,0) and (1,1) black. OpenCV's own ordering may be mirrored or turned by 180°;
+:func:`canonical_order` fixes it from the image (handedness, then the colour of the first square).
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import pathlib
+
+import cv2
+import numpy as np
+
+from .config import BoardSpec, CalibError
+
+SB_FLAGS = cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_ACCURACY | cv2.CALIB_CB_EXHAUSTIVE
+CACHE_VERSION = 1
+
+
+def canonical_order(image: np.ndarray, c: np.ndarray) -> np.ndarray:
+    """Reorder corners c (ny, nx, 2) px so the board's x, y axes are right-handed in the image (the printed
+    side faces the camera) and the first square is dark."""
+    a, b = c[0, 1] - c[0, 0], c[1, 0] - c[0, 0]
+    if a[0] * b[1] - a[1] * b[0] < 0:  # mirrored labelling
+        c = c[::-1]
+    centre = c[:2, :2].reshape(-1, 2).mean(axis=0)
+    other = c[-2:, -2:].reshape(-1, 2).mean(axis=0)  # after a 180° turn this square would be first
+    x, y = np.rint(np.stack([centre, other])).astype(int).T
+    h, w = image.shape[:2]
+    if np.all((x >= 0) & (x < w) & (y >= 0) & (y < h)) and image[y[0], x[0]] > image[y[1], x[1]]:
+        c = c[::-1, ::-1]
+    return np.ascontiguousarray(c)
+
+
+def detect(image: np.ndarray, board: BoardSpec) -> np.ndarray | None:
+    """Corners (ny, nx, 2) float64 px of one uint8 image (H, W), or None when the board is not found."""
+    ok, c = cv2.findChessboardCornersSB(image, (board.nx, board.ny), flags=SB_FLAGS)
+    if not ok:
+        return None
+    return canonical_order(image, c.reshape(board.ny, board.nx, 2).astype(np.float64))
+
+
+@dataclasses.dataclass
+class Corners:
+    """Detections of one take. corners: {camera: (N, ny, nx, 2) px, NaN where the board was not found}."""
+
+    board: BoardSpec
+    corners: dict[str, np.ndarray]
+    imagersizes: dict[str, tuple[int, int]]  # (W, H)
+    take_sha256: str
+
+    def found(self, name: str) -> np.ndarray:
+        """(N,) bool: views of camera `name` where the board was found."""
+        return ~np.isnan(self.corners[name][:, 0, 0, 0])
+
+    def missing(self) -> dict[str, list[int]]:
+        """Views where the board was not found, per camera."""
+        return {n: np.flatnonzero(~self.found(n)).tolist() for n in self.corners}
+
+
+def file_sha256(path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
+def detect_take(h5file, board: BoardSpec, take_sha256: str = "", cache: pathlib.Path | None = None,
+                names=None) -> Corners:
+    """Detect the board in /calibration/<camera>/frames of an open h5py.File, for cameras `names` (default all).
+
+    cache: an .npz path; reused when it was made from the same take (sha256) and board, else rewritten.
+    """
+    if "calibration" not in h5file:
+        raise CalibError(f"{h5file.filename}: no /calibration group (no chessboard captures in this take)")
+    g = h5file["calibration"]
+    names = list(names or [n for n in g if isinstance(g[n], type(g)) and "frames" in g[n]])
+    if not names:
+        raise CalibError(f"{h5file.filename}: /calibration holds no <camera>/frames")
+    key = f"v{CACHE_VERSION} {take_sha256} {board.nx}x{board.ny}@{board.spacing}"
+    if cache is not None and cache.exists():
+        z = np.load(cache, allow_pickle=False)
+        if str(z["key"]) == key and set(names) <= set(z["names"]):
+            return Corners(board, {n: z[f"corners_{n}"] for n in names},
+                           {n: tuple(z[f"size_{n}"]) for n in names}, take_sha256)
+    out, sizes = {}, {}
+    for n in names:
+        frames = g[n]["frames"]
+        if frames.ndim != 3:
+            raise CalibError(f"/calibration/{n}/frames: expected (N, H, W) grey frames, got shape {frames.shape}")
+        c = np.full((len(frames), board.ny, board.nx, 2), np.nan)
+        for i in range(len(frames)):
+            img = frames[i]
+            if img.dtype != np.uint8:  # 16-bit sensors: scale to 8 bits for the detector
+                img = cv2.normalize(img, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+            d = detect(img, board)
+            if d is not None:
+                c[i] = d
+        out[n], sizes[n] = c, (frames.shape[2], frames.shape[1])
+    if cache is not None:
+        cache.parent.mkdir(parents=True, exist_ok=True)
+        np.savez_compressed(cache, key=key, names=names, **{f"corners_{n}": out[n] for n in names},
+                            **{f"size_{n}": sizes[n] for n in names})
+    return Corners(board, out, sizes, take_sha256)

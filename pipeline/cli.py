@@ -1,0 +1,117 @@
+"""The `firerig` command line. Bad input: one line on stderr and exit status 2, never a traceback."""
+from __future__ import annotations
+
+import argparse
+import importlib
+import pathlib
+import sys
+import warnings
+
+EXIT_BAD_INPUT = 2
+
+
+def _timesteps(text: str) -> slice:
+    try:
+        a, _, b = text.partition(":")
+        return slice(int(a) if a else None, int(b) if b else None) if _ else slice(int(a), int(a) + 1)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"timesteps must be A:B or N, not {text!r}") from None
+
+
+def cmd_record(args) -> int:
+    from .record import record
+    counts = record(args.rig, args.frames, args.output)
+    print(f"record: wrote {counts['framesets']} framesets to {args.output}")
+    return 0
+
+
+def cmd_sim_models(args) -> int:
+    from capture.rig import load_rig
+    from capture.simrig import sim_camera_models
+    out = pathlib.Path(args.output)
+    out.mkdir(parents=True, exist_ok=True)
+    models = sim_camera_models(load_rig(args.rig))
+    if not models:
+        raise ValueError(f"{args.rig}: has no simulated cameras")
+    for name, m in models.items():
+        m.write(str(out / f"{name}.cameramodel"))
+    print(f"sim-models: wrote {len(models)} true camera models to {out}/")
+    return 0
+
+
+def cmd_reconstruct(args) -> int:
+    from .reconstruct import run
+    options = {k: v for k, v in (("k", args.k), ("blobs_per_ray", args.blobs_per_ray)) if v is not None}
+    figures = run(args.take, args.cameras, args.output, args.timesteps, **options)
+    from .report import summary_lines
+    for line in summary_lines(figures):
+        print(line)
+    print(f"reconstruct: wrote {len(figures)} timesteps to {args.output}")
+    return 0
+
+
+def cmd_evaluate(args) -> int:
+    from .report import compare_heldout
+    for line in compare_heldout(args.density, args.take, args.cameras, args.png, args.timestep):
+        print(line)
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="firerig", description="Capture, calibrate and reconstruct fire.")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    r = sub.add_parser("record", help="record a take from a rig file")
+    r.add_argument("rig", help="rig file (rigs/*.toml)")
+    r.add_argument("--frames", type=int, required=True, help="number of framesets")
+    r.add_argument("-o", "--output", required=True, help="take file (.h5)")
+    r.set_defaults(func=cmd_record)
+
+    s = sub.add_parser("sim-models", help="write a simulated rig's true camera models")
+    s.add_argument("rig")
+    s.add_argument("-o", "--output", required=True, help="folder for <name>.cameramodel")
+    s.set_defaults(func=cmd_sim_models)
+
+    c = sub.add_parser("reconstruct", help="reconstruct every frameset of a take")
+    c.add_argument("take")
+    c.add_argument("--cameras", required=True, help="folder of <name>.cameramodel")
+    c.add_argument("-o", "--output", required=True, help="density file (.h5)")
+    c.add_argument("--timesteps", type=_timesteps, default=None, help="A:B (framesets A..B-1) or N")
+    c.add_argument("--k", type=float, default=None, help="blob spacing / sigma (thesis: 2)")
+    c.add_argument("--blobs-per-ray", type=float, default=None, help="blobs per slice / rays per slice")
+    c.set_defaults(func=cmd_reconstruct)
+
+    e = sub.add_parser("evaluate", help="render held-out views of a density file beside the recorded ones")
+    e.add_argument("density")
+    e.add_argument("--take", required=True)
+    e.add_argument("--cameras", required=True)
+    e.add_argument("--png", required=True, help="side-by-side comparison image to write")
+    e.add_argument("--timestep", type=int, default=0)
+    e.set_defaults(func=cmd_evaluate)
+
+    for module in ("capture.cli", "calib.cli"):
+        try:
+            importlib.import_module(module).register(sub)
+        except ModuleNotFoundError as err:
+            if err.name != module:
+                raise
+    return p
+
+
+def main(argv=None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    warnings.simplefilter("ignore", DeprecationWarning)
+    warnings.formatwarning = lambda msg, cat, *a, **k: f"firerig: warning: {msg}\n"
+    try:
+        return int(args.func(args) or 0)
+    except KeyboardInterrupt:
+        print("firerig: interrupted", file=sys.stderr)
+        return 130
+    except (ValueError, OSError, RuntimeError) as e:
+        print(f"firerig: error: {str(e).splitlines()[0] if str(e) else e.__class__.__name__}", file=sys.stderr)
+        return EXIT_BAD_INPUT
+
+
+if __name__ == "__main__":
+    sys.exit(main())

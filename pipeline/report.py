@@ -1,0 +1,79 @@
+"""Figures and pictures people look at: summaries of quality, held-out comparisons as PNG."""
+from __future__ import annotations
+
+import json
+
+import h5py
+import hdf5plugin  # noqa: F401  (registers the Blosc filter the density file uses)
+import numpy as np
+
+import recon
+from recon.metrics import relative_rmse
+
+from .take import InputError, Take, load_camera_models
+
+
+def summary_lines(figures: list[dict]) -> list[str]:
+    lines = []
+    for key, label in (("heldout_rel_rmse", "held-out relative RMSE"), ("density_nrmse", "3D density NRMSE"),
+                       ("input_rmse", "input residual RMS (optical depth)"), ("seconds", "seconds per timestep")):
+        vals = np.array([f[key] for f in figures if key in f], float)
+        if len(vals):
+            lines.append(f"  {label:36s} mean {vals.mean():.4f}  min {vals.min():.4f}  max {vals.max():.4f}")
+    return lines
+
+
+def open_density(path):
+    try:
+        f = h5py.File(path, "r")
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such file") from None
+    except OSError:
+        raise InputError(f"{path}: not a readable HDF5 file") from None
+    if "density" not in f or not f.attrs.get("complete", False):
+        f.close()
+        raise InputError(f"{path}: not a complete firerig density file")
+    return f
+
+
+def compare_heldout(density_path, take_path, cameras_dir, png, t: int = 0) -> list[str]:
+    """Render timestep t of the density into each held-out camera beside the recorded image; write PNG."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    models = load_camera_models(cameras_dir)
+    with open_density(density_path) as f, Take(take_path) as take:
+        prov = json.loads(f.attrs["provenance"])
+        held = [h for h in take.holdout_cameras() if h in models]
+        if not held:
+            raise InputError(f"{take_path}: no held-out camera with a model in {cameras_dir}")
+        if not 0 <= t < f["density"].shape[0]:
+            raise InputError(f"{density_path}: timestep {t} out of range")
+        volume = take.volume(f["density"].shape[1:])
+        params = prov["parameters"]
+        frameset = prov["timesteps"][0] + t
+        rho = f["density"][t]
+        imgs = take.images(frameset, held)
+        fig, axes = plt.subplots(len(held), 3, figsize=(11, 3.4 * len(held)), squeeze=False)
+        lines = []
+        for row, h in zip(axes, held):
+            sigma_t = params.get("sigma_t", 1.0)
+            I_inf = params.get("I_inf", recon.api.default_I_inf(imgs[h]))
+            rendered = recon.render.render_image(rho, volume, models[h], sigma_t, I_inf)
+            err = relative_rmse(rendered, imgs[h])
+            lines.append(f"  held-out camera {h}, frameset {frameset}: relative RMSE {err:.4f}")
+            vmax = max(float(imgs[h].max()), 1.0)
+            for ax, im, title in ((row[0], imgs[h], f"{h}: recorded"), (row[1], rendered, f"{h}: reconstruction"),
+                                  (row[2], rendered - imgs[h], f"difference (rel. RMSE {err:.3f})")):
+                kw = dict(cmap="inferno", vmin=0, vmax=vmax) if "difference" not in title else dict(
+                    cmap="coolwarm", vmin=-vmax / 4, vmax=vmax / 4)
+                art = ax.imshow(im, **kw)
+                ax.set_title(title)
+                ax.axis("off")
+                fig.colorbar(art, ax=ax, fraction=0.035)
+        fig.tight_layout()
+        fig.savefig(png, dpi=90)
+        plt.close(fig)
+    lines.append(f"  comparison image: {png}")
+    return lines

@@ -1,0 +1,80 @@
+"""Slice geometry: which image samples see which lines of a slice plane z = const (thesis §5.3, 'hybrid').
+
+For a perspective camera with optical centre C, the rays that meet slice z0 inside the box form a fan
+about C's foot point c = (Cx, Cy). We sample that fan at fixed angles (the same for every slice of one
+camera, so that adjacent slices' samples correspond, as the coherence smoothing of Eq. 5.10 needs),
+place the sample point P on the slice plane, and read the image at mrcal.project(P). The ray C->P is
+modelled by its 2D line c->P in the slice; its tilt out of the plane lengthens the path through density
+by |P - C| / |P_xy - c|, which scales its row of the system matrix. Exact for rays in the plane (camera
+at the slice's height); an approximation for tilted rays (density varying in z along the ray).
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import mrcal
+import numpy as np
+import scipy.ndimage
+
+from .geometry import Volume, camera_center, project
+
+
+@dataclasses.dataclass
+class SliceRays:
+    """The rays of one camera in one slice: q lines, each with its image sample.
+
+    origin: (2,) the fan's apex in the slice plane (camera centre's x, y), m.
+    directions: (q, 2) unit directions in the plane; pixels: (q, 2) image coordinates (u, v);
+    path_scale: (q,) 3D path length per unit length in the plane (>= 1); valid: (q,) inside the image.
+    """
+
+    origin: np.ndarray
+    directions: np.ndarray
+    pixels: np.ndarray
+    path_scale: np.ndarray
+    valid: np.ndarray
+
+
+def fan_angles(model: mrcal.cameramodel, volume: Volume, pixel_step: float = 1.0) -> np.ndarray:
+    """Ray angles (q,) about the camera's foot point covering the box's cross-section, spaced so
+    neighbouring samples land about `pixel_step` pixels apart in the image at mid-height."""
+    C = camera_center(model)
+    lo, hi = np.asarray(volume.lo), np.asarray(volume.hi)
+    if lo[0] <= C[0] <= hi[0] and lo[1] <= C[1] <= hi[1]:
+        raise ValueError("slice mode needs every camera outside the volume's footprint in x, y "
+                         "(this one looks down or up through the slices)")
+    centre = 0.5 * (lo + hi)
+    corners = np.array([[x, y] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])])
+    ref = np.arctan2(*(centre[1::-1] - C[1::-1]))
+    rel = np.angle(np.exp(1j * (np.arctan2(corners[:, 1] - C[1], corners[:, 0] - C[0]) - ref)))
+    a0, a1 = ref + rel.min(), ref + rel.max()
+    # Pixel length of the fan's arc through the box centre at mid-height.
+    dist = np.hypot(*(centre[:2] - C[:2]))
+    probe = np.linspace(a0, a1, 65)
+    pts = np.stack([C[0] + dist * np.cos(probe), C[1] + dist * np.sin(probe), np.full(65, centre[2])], 1)
+    px = project(model, pts)
+    length = np.sum(np.linalg.norm(np.diff(px, axis=0), axis=1))
+    n = max(int(np.ceil(length / pixel_step)) + 1, 2)
+    return np.linspace(a0, a1, n)
+
+
+def slice_rays(model: mrcal.cameramodel, volume: Volume, z: float, angles: np.ndarray) -> SliceRays:
+    """The camera's rays in slice z (m) at the given fan angles (rad), sampled where they cross the box."""
+    C = camera_center(model)
+    lo, hi = np.asarray(volume.lo), np.asarray(volume.hi)
+    centre = 0.5 * (lo + hi)
+    dist = np.hypot(*(centre[:2] - C[:2]))
+    dirs = np.stack([np.cos(angles), np.sin(angles)], axis=1)
+    P = np.column_stack([C[:2] + dist * dirs, np.full(len(angles), z)])
+    pixels = project(model, P)
+    W, H = (int(v) for v in model.imagersize())
+    valid = (pixels[:, 0] >= 0) & (pixels[:, 0] <= W - 1) & (pixels[:, 1] >= 0) & (pixels[:, 1] <= H - 1)
+    valid &= np.all(np.isfinite(pixels), axis=1)
+    path_scale = np.linalg.norm(P - C, axis=1) / np.linalg.norm(P[:, :2] - C[:2], axis=1)
+    return SliceRays(C[:2].copy(), dirs, pixels, path_scale, valid)
+
+
+def sample_image(image, pixels) -> np.ndarray:
+    """Bilinear samples (q,) of a 2D image at pixel coordinates (q, 2) = (u, v)."""
+    coords = np.asarray(pixels, float)[:, ::-1].T
+    return scipy.ndimage.map_coordinates(np.asarray(image, float), coords, order=1, mode="nearest")

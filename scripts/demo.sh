@@ -1,0 +1,21 @@
+#!/usr/bin/env bash
+# make demo: record a simulated take, reconstruct it, compare a held-out view, print the figures.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+OUT=${OUT:-out/demo}
+FRAMES=${FRAMES:-3}
+RIG=${RIG:-rigs/sim-5cam.toml}
+F=.venv/bin/firerig
+mkdir -p "$OUT"
+rm -f "$OUT/take.h5" "$OUT/density.h5"
+start=$(date +%s)
+echo "== 1. record $FRAMES framesets from the simulated rig $RIG"
+$F record "$RIG" --frames "$FRAMES" -o "$OUT/take.h5"
+echo "== 2. camera models: the simulator's true models"
+$F sim-models "$RIG" -o "$OUT/cameras"
+echo "== 3. reconstruct (thesis Algorithm 2, coarse pass, k = 2, NNLS per slice)"
+$F reconstruct "$OUT/take.h5" --cameras "$OUT/cameras" -o "$OUT/density.h5"
+echo "== 4. held-out view: rendered reconstruction beside the simulator's image"
+$F evaluate "$OUT/density.h5" --take "$OUT/take.h5" --cameras "$OUT/cameras" --png "$OUT/heldout.png"
+echo "== outputs in $OUT/: take.h5 (recording), cameras/ (models), density.h5 (density sequence), heldout.png"
+echo "== demo took $(( $(date +%s) - start )) s"
