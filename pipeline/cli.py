@@ -89,7 +89,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--timestep", type=int, default=0)
     e.set_defaults(func=cmd_evaluate)
 
-    for module in ("capture.cli", "calib.cli"):
+    for module in ("capture.cli", "calib.cli", "pipeline.process", "pipeline.bench"):
         try:
             importlib.import_module(module).register(sub)
         except ModuleNotFoundError as err:

@@ -57,8 +57,8 @@ def evaluate(rec, take: Take, t: int, models: dict) -> tuple[dict, dict]:
 
 def run(take_path, cameras_dir, out, timesteps=None, shape=None, progress=sys.stderr, **options) -> list[dict]:
     """Reconstruct frameset range `timesteps` (a slice, default all); returns per-timestep figures."""
-    models = load_camera_models(cameras_dir)
     with Take(take_path) as take:
+        models = load_camera_models(cameras_dir)
         inputs = check_models(take, models, cameras_dir)
         ts = range(take.n_framesets)[timesteps or slice(None)]
         if len(ts) == 0:
