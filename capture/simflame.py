@@ -22,22 +22,30 @@ from scipy.ndimage import gaussian_filter, map_coordinates
 PRESETS = ("plume", "torch")
 BOX_HEIGHT = 0.48  # m, nominal; sets the voxel size h = BOX_HEIGHT / Z
 
-# Per-preset physics. Lengths are fractions of the box width unless marked _vox (voxels).
+# Per-preset physics: source geometry (radius and slot_y as fractions of the box width, slot_x in voxels),
+# inflow speed (m/s), buoyancy (m/s^2 per unit temperature), vorticity confinement eps, inflow noise (m/s)
+# on the velocity axes noise_axes (1 = y, 2 = x), drag across the sheet x_drag (1/s), relative source
+# flicker, and e-folding times (s) of fuel burn-out (at the bottom; faster with height) and of cooling.
 _PARAMS = {
-    # thick turbulent plume: wide round source, strong confinement, strong seeded inflow perturbations
-    "plume": dict(radius=1 / 8, slot_x_vox=None, slot_y=None, inflow=0.25, buoyancy=4.0, confine=1.5,
-                  noise=0.35, noise_axes=(1, 2), noise_varies_in_x=True, x_drag=0.0, flicker=0.25, burn_time=0.6, cool_time=0.5),
-    # thin sheet-like torch: a slot narrow in x and wide in y, a faster jet, little turbulence, and no
-    # perturbation across the sheet (x) so that it stays thin
-    "torch": dict(radius=None, slot_x_vox=2.5, slot_y=1 / 3, inflow=0.6, buoyancy=3.0, confine=0.1,
-                  noise=0.25, noise_axes=(1,), noise_varies_in_x=False, x_drag=30.0, flicker=0.3, burn_time=0.4, cool_time=0.4),
+    # thick turbulent plume: a wide round source, strong confinement and inflow perturbations
+    "plume": dict(radius=1 / 8, inflow=0.25, buoyancy=4.0, confine=1.5, noise=0.35, noise_axes=(1, 2),
+                  x_drag=0.0, flicker=0.25, burn_time=1.0, cool_time=0.8),
+    # thin sheet-like torch: a slot narrow in x and wide in y, a faster jet, little confinement, and
+    # perturbations that do not vary across the sheet (x), which a drag on u_x keeps from flapping
+    "torch": dict(slot_x=2.5, slot_y=1 / 3, inflow=0.6, buoyancy=3.0, confine=0.1, noise=0.25,
+                  noise_axes=(1,), x_drag=30.0, flicker=0.3, burn_time=0.4, cool_time=0.4),
 }
+_FINE_WARMUP = 8  # the last warm-up steps are dt long, the others 3 dt (semi-Lagrangian is stable)
 
 
 def _ramp(n: int, lo: float, hi: float) -> np.ndarray:
-    """(n,) 0 inside the fractional index range [lo, hi] of an axis, rising quadratically to 1 at its ends."""
-    s = (np.arange(n) + 0.5) / n
-    return np.clip(np.maximum((lo - s) / lo if lo > 0 else 0 * s, (s - hi) / (1 - hi)), 0, 1) ** 2
+    """(n,) 0 in the interior of an axis, rising quadratically to 1 over its lowest ``lo`` and highest ``hi``
+    fractions (voxel centres at (i + 0.5) / n)."""
+    s, r = (np.arange(n) + 0.5) / n, np.zeros(n)
+    for margin, dist in ((lo, s), (hi, 1 - s)):
+        if margin > 0:
+            r = np.maximum(r, (margin - dist) / margin)
+    return np.clip(r, 0, 1) ** 2
 
 
 class FlameSimulation:
@@ -46,12 +54,12 @@ class FlameSimulation:
     Parameters: ``preset`` in :data:`PRESETS`; ``shape`` (Z, Y, X) voxels, each >= 16; ``seed`` for
     :func:`numpy.random.default_rng` (the only source of randomness, so runs are bit-identical);
     ``dt`` the frame interval in s; ``warmup_steps`` steps run here, before ``time_index`` 0, so that the
-    flame is developed. Fields: ``_vel`` (3, Z, Y, X) m/s, components along (z, y, x); ``_rho`` and
-    ``_temp`` (Z, Y, X) dimensionless.
+    flame is developed (all but the last ``_FINE_WARMUP`` are 3 dt long: 1.64 s of flame by default).
+    Fields: ``_vel`` (3, Z, Y, X) m/s, components along (z, y, x); ``_rho``, ``_temp`` (Z, Y, X), no unit.
     """
 
     def __init__(self, preset: str = "plume", shape=(96, 64, 64), seed: int = 0, dt: float = 0.01,
-                 warmup_steps: int = 40):
+                 warmup_steps: int = 60):
         if preset not in PRESETS:
             raise ValueError(f"unknown flame preset {preset!r}; choose one of {PRESETS}")
         shape = tuple(int(n) for n in np.atleast_1d(shape))
@@ -74,10 +82,10 @@ class FlameSimulation:
         y = np.arange(Y)[:, None] - (Y - 1) / 2
         x = np.arange(X)[None, :] - (X - 1) / 2
         width = min(X, Y)
-        if self.p["radius"] is not None:
+        if "radius" in self.p:
             footprint = np.clip(self.p["radius"] * width - np.hypot(x, y) + 0.5, 0, 1)
         else:
-            footprint = (np.clip(self.p["slot_x_vox"] / 2 - np.abs(x) + 0.5, 0, 1)
+            footprint = (np.clip(self.p["slot_x"] / 2 - np.abs(x) + 0.5, 0, 1)
                          * np.clip(self.p["slot_y"] * width / 2 - np.abs(y) + 0.5, 0, 1))
         self._src = np.zeros(shape, np.float32)
         self._src[1:4] = footprint
@@ -88,8 +96,8 @@ class FlameSimulation:
         # decay rates (1/s): a sponge outside the central 70 % laterally and in the top 15 %; the fuel burns
         # out faster with height so the top is not saturated; the gas cools
         self._sponge_rate = 60.0 * np.maximum.reduce(np.broadcast_arrays(
-            _ramp(Z, 0, 0.85)[:, None, None], _ramp(Y, 0.15, 0.85)[None, :, None],
-            _ramp(X, 0.15, 0.85)[None, None, :]))
+            _ramp(Z, 0, 0.15)[:, None, None], _ramp(Y, 0.15, 0.15)[None, :, None],
+            _ramp(X, 0.15, 0.15)[None, None, :]))
         z = (np.arange(Z) + 0.5) / Z
         self._burn_rate = (1 + 2 * z)[:, None, None] / self.p["burn_time"]
         self._decay_cache = {}
@@ -101,8 +109,8 @@ class FlameSimulation:
         self._inv_k2 = (1.0 / k2).astype(np.float32)
 
         self._t, self.time_index = 0.0, 0  # simulated time since start (s); frames after the warm-up
-        for _ in range(int(warmup_steps)):  # warm-up steps are 3 dt long (semi-Lagrangian is stable)
-            self._advance(3 * self.dt)
+        for i in range(int(warmup_steps)):
+            self._advance((3 if i < warmup_steps - _FINE_WARMUP else 1) * self.dt)
 
     # -- one frame -------------------------------------------------------------------------------------
     def step(self, n: int = 1) -> None:
@@ -147,7 +155,7 @@ class FlameSimulation:
         freq, phase = self._flicker
         strength = 1 - self.p["flicker"] * (0.5 + 0.5 * np.sin(2 * np.pi * freq * self._t + phase).mean())
         fresh = gaussian_filter(self._rng.standard_normal(self._noise.shape), (0, 2, 2), mode="wrap")
-        if not self.p["noise_varies_in_x"]:
+        if 2 not in self.p["noise_axes"]:  # the torch: the same perturbation all across the sheet
             fresh[:] = fresh.mean(axis=2, keepdims=True)
         fresh *= self.p["noise"] / (fresh.std() + 1e-12)
         self._noise = (0.7 * self._noise + np.sqrt(1 - 0.7 ** 2) * fresh).astype(np.float32)
@@ -174,7 +182,7 @@ class FlameSimulation:
 
     def _project(self) -> None:
         """Pressure projection (Stam 1999) in Fourier space: remove the gradient part k (k . u^) / |k|^2,
-        and the mean flow (a closed box carries no net flux)."""
+        and the mean flow (no net drift through the periodic box)."""
         U = fft.rfftn(self._vel, axes=(1, 2, 3))
         U -= self._k * ((self._k * U).sum(0) * self._inv_k2)
         U[:, 0, 0, 0] = 0
@@ -183,7 +191,7 @@ class FlameSimulation:
     @property
     def density(self) -> np.ndarray:
         """(Z, Y, X) float32 copy of the fuel density, >= 0, finite; about 1 at the source."""
-        return np.clip(self._rho, 0, None).astype(np.float32, copy=True)
+        return np.maximum(self._rho, np.float32(0))
 
 
 def flame_density(preset: str, shape=(96, 64, 64), seed: int = 0, t: int = 0) -> np.ndarray:

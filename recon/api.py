@@ -1,8 +1,14 @@
-"""recon's Python API: images and camera models in, a blob density out (thesis Algorithm 2, coarse step).
+"""recon's Python API: images and camera models in, a blob density out (thesis Algorithm 2).
 
     result = recon.reconstruct(images, cameras, volume, I_inf=240.0)
-    result.density()            # (Z, Y, X) on the volume's grid
-    result.render(model)        # (H, W) image in the input's intensity units
+    result.density()            # (Z, Y, X) on the volume's grid ((Z, Y, X, C) for colour)
+    result.render(model)        # (H, W) image in the input's intensity units ((H, W, C) for colour)
+
+Steps (Algorithm 2): 1. transform intensities (Eqs. 5.4 / 5.6), optionally smooth them over 2d+1 slices
+(Eqs. 5.10-5.11); 2. tile blobs uniformly (spacing k sigma); 3. build the sparse system (Eq. 5.9);
+4. solve it with x >= 0; 5.-6. resample blob positions from the result (by density or local variance,
+optionally from adjacent slices too), set sigmas (nearest / nearest with a half-pixel floor / furthest
+Delaunay neighbour) and solve again, `resample_steps` times.
 """
 from __future__ import annotations
 
@@ -14,13 +20,15 @@ import mrcal
 import numpy as np
 import scipy.sparse
 
-from . import blobs, imaging, render, slices, solve
-from .geometry import Volume
+from . import blobs, imaging, render, resample, slices, solve
+from .geometry import Volume, camera_center
+
+COLOUR_MODES = ("shared", "per-channel")
 
 
 @dataclasses.dataclass
 class SliceSolution:
-    """One slice z (m): blob centres (r, 2) m, sigmas (r,) m, weights (r,) (of sigma_t * rho)."""
+    """One slice z (m): blob centres (r, 2) m, sigmas (r,) m, weights (r,) or (r, C) of sigma_t * rho."""
 
     z: float
     centres: np.ndarray
@@ -34,34 +42,51 @@ class Reconstruction:
     volume: Volume
     slices: list[SliceSolution]
     sigma_t: float
-    I_inf: float
+    I_inf: np.ndarray | float  # scalar, or (C,) per channel
     background: float
     seconds: float
     options: dict
 
+    @property
+    def channels(self) -> int:
+        w = self.slices[0].weights
+        return 1 if w.ndim == 1 else w.shape[1]
+
     def density(self, shape=None) -> np.ndarray:
-        """rho on the box's voxel-centre grid (Z, Y, X), float32; linear between slice planes."""
+        """rho on the box's voxel-centre grid (Z, Y, X) [, C] float32; linear between slice planes."""
         vol = self.volume if shape is None else self.volume.with_shape(shape)
         xs, ys, zs = vol.axis("x"), vol.axis("y"), vol.axis("z")
-        planes = np.stack([blobs.evaluate_2d(s.centres, s.sigmas, s.weights, xs, ys) for s in self.slices])
+        planes = np.stack([_slice_grid(s, xs, ys) for s in self.slices])  # (S, Y, X[, C])
         zk = np.array([s.z for s in self.slices])
         if len(zk) == 1:
             out = np.repeat(planes, len(zs), axis=0)
         else:
             i = np.clip(np.searchsorted(zk, zs) - 1, 0, len(zk) - 2)
-            f = np.clip((zs - zk[i]) / (zk[i + 1] - zk[i]), 0.0, 1.0)[:, None, None]
+            f = np.clip((zs - zk[i]) / (zk[i + 1] - zk[i]), 0.0, 1.0).reshape(-1, *[1] * (planes.ndim - 1))
             out = (1 - f) * planes[i] + f * planes[i + 1]
-        return (out / self.sigma_t).astype(np.float32)
+        return np.clip(out / self.sigma_t, 0, None).astype(np.float32)
 
     def render(self, model: mrcal.cameramodel, shape=None, background=None) -> np.ndarray:
-        """Ray-traced image (H, W) of the reconstruction in `model`, in the input's intensity units."""
+        """Ray-traced image (H, W) [, C] of the reconstruction in `model`, in the input's intensity units."""
         bg = self.background if background is None else background
         vol = self.volume if shape is None else self.volume.with_shape(shape)
-        return render.render_image(self.density(vol.shape), vol, model, self.sigma_t, self.I_inf, bg)
+        rho = self.density(vol.shape)
+        if rho.ndim == 3:
+            return render.render_image(rho, vol, model, self.sigma_t, float(self.I_inf), bg)
+        I_inf = np.broadcast_to(self.I_inf, (rho.shape[-1],))
+        return np.stack([render.render_image(rho[..., c], vol, model, self.sigma_t, I_inf[c], bg)
+                         for c in range(rho.shape[-1])], axis=-1)
 
     @property
     def n_blobs(self) -> int:
-        return sum(len(s.weights) for s in self.slices)
+        return sum(len(s.sigmas) for s in self.slices)
+
+
+def _slice_grid(s: SliceSolution, xs, ys) -> np.ndarray:
+    if s.weights.ndim == 1:
+        return blobs.evaluate_2d(s.centres, s.sigmas, s.weights, xs, ys)
+    return np.stack([blobs.evaluate_2d(s.centres, s.sigmas, s.weights[:, c], xs, ys)
+                     for c in range(s.weights.shape[1])], axis=-1)
 
 
 def default_I_inf(image) -> float:
@@ -72,20 +97,109 @@ def default_I_inf(image) -> float:
     raise ValueError("float images need an explicit I_inf (intensity of an infinitely thick flame)")
 
 
-def reconstruct(images: dict, cameras: dict, volume: Volume, *, I_inf: float | None = None,
-                background=0.0, sigma_t: float = 1.0, eps: float = 1.0, k: float = 2.0,
-                blob_spacing: float | None = None, blobs_per_ray: float = 0.5,
-                n_slices: int | None = None, solver: str = "nnls") -> Reconstruction:
-    """Reconstruct a density from synchronized images (one timestep) by Algorithm 2's coarse pass.
+def pixel_footprint(cameras: dict, volume: Volume) -> float:
+    """The largest size (m) of one pixel at the volume's centre over the cameras (for the half-pixel floor)."""
+    centre = 0.5 * (np.asarray(volume.lo) + np.asarray(volume.hi))
+    return max(np.linalg.norm(centre - camera_center(m)) / m.intrinsics()[1][0] for m in cameras.values())
 
-    images: name -> (H, W) array as captured (uint8, uint16 or float, intensity units).
+
+def _check_views(cameras: dict, volume: Volume) -> None:
+    """Warn about degenerate view sets: one camera, or viewing directions within 2 degrees."""
+    if len(cameras) == 1:
+        warnings.warn("one camera: the reconstruction is a smeared back-projection along its rays")
+        return
+    centre = 0.5 * (np.asarray(volume.lo) + np.asarray(volume.hi))
+    d = np.array([(centre - camera_center(m))[:2] for m in cameras.values()])
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    cos = np.abs(d @ d.T)[np.triu_indices(len(d), 1)]
+    if np.all(cos > np.cos(np.radians(2.0))):
+        warnings.warn("the cameras' views are nearly collinear: depth along them is unconstrained")
+
+
+@dataclasses.dataclass
+class _SliceSystem:
+    """The rays of one slice from every camera: lines, right-hand side (q, C), and each row's camera."""
+
+    origins: np.ndarray
+    directions: np.ndarray
+    scale: np.ndarray
+    b: np.ndarray
+    camera: np.ndarray
+
+    def matrix(self, centres, sigmas):
+        return blobs.line_matrix(self.origins, self.directions, centres, sigmas, self.scale)
+
+
+def _gather(depth: dict, saturated: dict, cameras: dict, volume: Volume, zs, smooth: int,
+            saturated_rule: str) -> list[_SliceSystem]:
+    """Per-slice systems; b smoothed over 2*smooth+1 slices with weights [0.5, 1, 0.5] (Eqs. 5.10-5.11)."""
+    names = sorted(depth)
+    per_cam = {}
+    for ci, n in enumerate(names):
+        angles = slices.fan_angles(cameras[n], volume)
+        rays = [slices.slice_rays(cameras[n], volume, z, angles) for z in zs]
+        C = depth[n].shape[2]
+        b = np.full((len(zs), len(angles), C), np.nan)
+        for s, r in enumerate(rays):
+            v = r.valid
+            b[s, v] = np.stack([slices.sample_image(depth[n][..., c], r.pixels[v]) for c in range(C)], axis=1)
+            if saturated_rule == "drop":
+                sat = slices.sample_image(saturated[n].astype(float), r.pixels[v]) > 0
+                rows = np.nonzero(v)[0][sat]
+                b[s, rows] = np.nan
+        if smooth:
+            kernel = np.array([0.5 if abs(i) else 1.0 for i in range(-smooth, smooth + 1)])
+            kernel[np.abs(np.arange(-smooth, smooth + 1)) > 1] = 0.5
+            num = np.zeros_like(b)
+            den = np.zeros(b.shape[:2] + (1,))
+            for off, kw in zip(range(-smooth, smooth + 1), kernel):
+                src = np.roll(b, -off, axis=0)
+                ok = np.isfinite(src) & (np.arange(len(zs))[:, None, None] + off >= 0) \
+                    & (np.arange(len(zs))[:, None, None] + off < len(zs))
+                num += np.where(ok, kw * src, 0.0)
+                den += (kw * ok[..., :1])
+            b = np.where(np.isfinite(b), num / np.maximum(den, 1e-300), np.nan)
+        per_cam[n] = (rays, b)
+    systems = []
+    for s in range(len(zs)):
+        parts = []
+        for ci, n in enumerate(names):
+            rays, b = per_cam[n]
+            r = rays[s]
+            keep = np.isfinite(b[s, :, 0])
+            parts.append((np.broadcast_to(r.origin, (keep.sum(), 2)), r.directions[keep], r.path_scale[keep],
+                          b[s, keep], np.full(keep.sum(), ci)))
+        systems.append(_SliceSystem(*(np.concatenate(p) for p in zip(*parts))))
+    return systems
+
+
+def _solve(solver, A, B) -> np.ndarray:
+    """x >= 0 minimizing ||A x - b|| for each column of B (q, C): (r, C)."""
+    return np.stack([solver(A, B[:, c]) for c in range(B.shape[1])], axis=1)
+
+
+def reconstruct(images: dict, cameras: dict, volume: Volume, *, I_inf=None, background=0.0,
+                sigma_t: float = 1.0, eps: float = 1.0, k: float = 2.0, blob_spacing: float | None = None,
+                blobs_per_ray: float = 0.5, n_slices: int | None = None, solver: str = "nnls",
+                resample_steps: int = 0, resample_by: str = "variance", variance: str = "delaunay",
+                smooth_slices: int = 0, resample_neighbours: bool = False, colour: str = "shared",
+                saturated: str = "clamp", seed: int = 0) -> Reconstruction:
+    """Reconstruct a density from synchronized images (one timestep) by Algorithm 2.
+
+    images: name -> (H, W) or (H, W, 3) array as captured (uint8, uint16 or float, intensity units).
     cameras: name -> mrcal.cameramodel in the world frame (metres, z up), same names.
     volume: the box; slices are its z voxel centres unless n_slices is given.
-    I_inf: intensity of infinitely thick fire (default: full scale + 1 for integer images).
-    background: scalar or name -> (H, W) background image (Eq. 5.6); 0 for black.
-    sigma_t: extinction per unit density (1/m); the density is returned as rho = (sigma_t rho) / sigma_t.
-    k: blob spacing is k * sigma (thesis: k = 2). blob_spacing: m; default from blobs_per_ray, the
-    number of blobs per slice as a fraction of the slice's rays (the thesis keeps r <= q).
+    I_inf: intensity of infinitely thick fire, scalar or per channel (default: full scale + 1).
+    background: scalar or name -> background image (Eq. 5.6); 0 (black) adds no background term.
+    sigma_t: extinction per unit density (1/m); the density is returned as rho, not sigma_t * rho.
+    k: neighbouring blobs k sigma apart (thesis: 2). blob_spacing (m) or blobs_per_ray: blobs per slice
+      as a fraction of the slice's rays (the thesis keeps r <= q).
+    resample_steps: resample-then-solve repetitions (thesis: 1), by 'variance' or 'density', sigmas by
+      'delaunay' (furthest neighbour), 'nn' or 'nn-min' (nearest, floored at half a pixel).
+    smooth_slices: d of the image smoothing over 2d+1 slices (thesis: 1, weights [0.5, 1, 0.5]).
+    resample_neighbours: draw new blobs from this slice and its two neighbours with equal probability.
+    colour: 'shared' (one blob set, weights per channel, §5.3.7) or 'per-channel' (independent).
+    saturated: 'clamp' (recon.imaging's rule) or 'drop' (leave saturated samples out of the system).
     """
     t_start = time.perf_counter()
     names = sorted(images)
@@ -94,51 +208,130 @@ def reconstruct(images: dict, cameras: dict, volume: Volume, *, I_inf: float | N
     missing = [n for n in names if n not in cameras]
     if missing:
         raise ValueError(f"no camera model for {', '.join(missing)}")
-    if solver not in solve.SOLVERS:
-        raise ValueError(f"unknown solver {solver!r}; choose from {', '.join(solve.SOLVERS)}")
-    if len(names) == 1:
-        warnings.warn("one camera: the reconstruction is a smeared back-projection along its rays")
-    I_inf = default_I_inf(images[names[0]]) if I_inf is None else float(I_inf)
+    for key, value, allowed in (("solver", solver, tuple(solve.SOLVERS)), ("colour", colour, COLOUR_MODES),
+                                ("resample_by", resample_by, resample.RESAMPLE_METHODS),
+                                ("variance", variance, resample.VARIANCE_METHODS),
+                                ("saturated", saturated, ("clamp", "drop"))):
+        if value not in allowed:
+            raise ValueError(f"unknown {key} {value!r}; choose from {', '.join(allowed)}")
+    if not (k > 0 and blobs_per_ray > 0 and sigma_t > 0 and resample_steps >= 0 and smooth_slices >= 0):
+        raise ValueError("k, blobs_per_ray and sigma_t must be > 0; resample_steps and smooth_slices >= 0")
+    cams = {n: cameras[n] for n in names}
+    _check_views(cams, volume)
+
+    first = np.asarray(images[names[0]])
+    n_channels = 1 if first.ndim == 2 else first.shape[2]
+    if colour == "per-channel" and n_channels > 1:
+        I_c = np.broadcast_to(default_I_inf(first) if I_inf is None else np.asarray(I_inf, float), (n_channels,))
+        parts = [reconstruct({n: np.asarray(images[n])[..., c] for n in names}, cams, volume, I_inf=float(I_c[c]),
+                             background=_channel(background, c), sigma_t=sigma_t, eps=eps, k=k,
+                             blob_spacing=blob_spacing, blobs_per_ray=blobs_per_ray, n_slices=n_slices,
+                             solver=solver, resample_steps=resample_steps, resample_by=resample_by,
+                             variance=variance, smooth_slices=smooth_slices,
+                             resample_neighbours=resample_neighbours, saturated=saturated, seed=seed)
+                 for c in range(n_channels)]
+        return _merge_channels(parts, time.perf_counter() - t_start)
+    I_inf = default_I_inf(first) if I_inf is None else I_inf
+    I_c = np.broadcast_to(np.asarray(I_inf, float), (n_channels,))
     zs = volume.axis("z") if n_slices is None else np.linspace(volume.lo[2], volume.hi[2], n_slices + 2)[1:-1]
 
-    # Step 1 (Eqs. 5.4 / 5.6): optical depth per pixel; saturated pixels are clamped (recon.imaging).
-    depth, angles = {}, {}
+    # Step 1 (Eqs. 5.4 / 5.6): optical depth per pixel; saturated pixels per `saturated`.
+    depth, sat = {}, {}
     for n in names:
         img = np.asarray(images[n])
-        W, H = (int(v) for v in cameras[n].imagersize())
-        if img.shape[:2] != (H, W):
-            raise ValueError(f"camera {n}: image is {img.shape[1]}x{img.shape[0]}, its model {W}x{H}")
+        W, H = (int(v) for v in cams[n].imagersize())
+        if img.shape[:2] != (H, W) or img.ndim != first.ndim or img.shape[2:] != first.shape[2:]:
+            raise ValueError(f"camera {n}: image shape {img.shape} does not match its model ({W}x{H}) "
+                             f"or the other images {first.shape}")
+        img = img.reshape(H, W, n_channels)
         bg = background[n] if isinstance(background, dict) else background
-        depth[n], _ = imaging.to_line_integral(img, I_inf, bg, eps)
-        angles[n] = slices.fan_angles(cameras[n], volume)
-    q_mean = sum(len(a) for a in angles.values())
+        bg = np.asarray(bg, float)
+        chans = [imaging.to_line_integral(img[..., c], I_c[c], bg[..., c] if bg.ndim == 3 else bg, eps)
+                 for c in range(n_channels)]
+        depth[n] = np.stack([d for d, _ in chans], axis=-1)
+        sat[n] = np.any([s for _, s in chans], axis=0)
+    n_sat = sum(int(s.sum()) for s in sat.values())
+    n_px = sum(s.size for s in sat.values())
+    if n_sat == n_px:
+        warnings.warn("every pixel is saturated: the optical depth is only a lower bound everywhere")
+    elif all(not np.any(d > 0) for d in depth.values()):
+        warnings.warn("no image shows any fire above the background: the density is zero")
+    systems = _gather(depth, sat, cams, volume, zs, smooth_slices, saturated)
+
+    # Step 2: the uniform triangular tiling, sigma = spacing / k.
     lo, hi = np.asarray(volume.lo[:2]), np.asarray(volume.hi[:2])
     if blob_spacing is None:
+        q_mean = np.mean([len(s.b) for s in systems]) if systems else 1.0
         r_target = max(blobs_per_ray * q_mean, 1.0)
         blob_spacing = float(np.sqrt(np.prod(hi - lo) / (r_target * np.sqrt(3) / 2)))
-    centres = blobs.triangular_tiling(lo, hi, blob_spacing)  # step 2
+    centres = blobs.triangular_tiling(lo, hi, blob_spacing)
     sigmas = np.full(len(centres), blob_spacing / k)
-    solve_fn = solve.SOLVERS[solver]
+    min_sigma = 0.5 * pixel_footprint(cams, volume)
+    if variance != "nn" and blob_spacing / k < min_sigma:
+        warnings.warn(f"blobs of sigma {blob_spacing / k:.2e} m project below half a pixel "
+                      f"({min_sigma:.2e} m): they will overfit single rays")
+    solver_fn = solve.SOLVERS[solver]
 
-    solutions = []
-    for z in zs:
-        rows, rhs = [], []
-        for n in names:
-            rays = slices.slice_rays(cameras[n], volume, z, angles[n])
-            v = rays.valid
-            if not v.any():
+    def solve_all(config):
+        out = []
+        for z, sys_, (c, s) in zip(zs, systems, config):
+            if len(sys_.b) == 0 or len(c) == 0:
+                out.append(SliceSolution(float(z), c, s, np.zeros((len(c), n_channels)), 0.0))
                 continue
-            rows.append(blobs.line_matrix(np.broadcast_to(rays.origin, (v.sum(), 2)), rays.directions[v],
-                                          centres, sigmas, rays.path_scale[v]))  # step 3
-            rhs.append(slices.sample_image(depth[n], rays.pixels[v]))
-        if not rows:
-            solutions.append(SliceSolution(float(z), centres, sigmas, np.zeros(len(centres)), 0.0))
-            continue
-        A, b = scipy.sparse.vstack(rows).tocsr(), np.concatenate(rhs)
-        w = solve_fn(A, b)  # step 4
-        solutions.append(SliceSolution(float(z), centres, sigmas, w, float(np.sqrt(np.mean((A @ w - b) ** 2)))))
-    options = dict(k=k, blob_spacing=blob_spacing, blobs_per_slice=len(centres), n_slices=len(zs),
-                   solver=solver, eps=eps, cameras=names)
-    bg_scalar = 0.0 if isinstance(background, dict) else float(background)
-    return Reconstruction(volume, solutions, float(sigma_t), I_inf, bg_scalar, time.perf_counter() - t_start,
-                          options)
+            A = sys_.matrix(c, s)  # step 3
+            x = _solve(solver_fn, A, sys_.b)  # step 4
+            out.append(SliceSolution(float(z), c, s, x, float(np.sqrt(np.mean((A @ x - sys_.b) ** 2)))))
+        return out
+
+    solution = solve_all([(centres, sigmas)] * len(zs))
+    rng = np.random.default_rng(seed)
+    xs, ys = np.linspace(lo[0], hi[0], 96), np.linspace(lo[1], hi[1], 96)
+    for _ in range(resample_steps):  # steps 5-6
+        maps = [resample.probability_map(_slice_grid(s, xs, ys).sum(axis=-1) if s.weights.ndim > 1
+                                         else _slice_grid(s, xs, ys), resample_by) for s in solution]
+        config = []
+        for i, s in enumerate(solution):
+            pm = maps[i]
+            if resample_neighbours:
+                pm = np.mean([maps[j] for j in (i - 1, i, i + 1) if 0 <= j < len(maps) and maps[j].sum() > 0]
+                             or [pm], axis=0)
+            c = resample.draw_positions(rng, pm, xs, ys, len(centres))
+            if len(c) == 0:  # an empty slice keeps its uniform tiling
+                config.append((s.centres, s.sigmas))
+                continue
+            config.append((c, resample.blob_sigmas(c, k, variance, min_sigma, max_sigma=float(hi[0] - lo[0]))))
+        solution = solve_all(config)
+    if n_channels == 1:
+        for s in solution:
+            s.weights = s.weights[:, 0]
+    options = dict(k=k, blob_spacing=blob_spacing, blobs_per_slice=len(centres), n_slices=len(zs), solver=solver,
+                   eps=eps, resample_steps=resample_steps, resample_by=resample_by, variance=variance,
+                   smooth_slices=smooth_slices, resample_neighbours=resample_neighbours, colour=colour,
+                   saturated=saturated, cameras=names, saturated_pixels=n_sat)
+    bg_scalar = 0.0 if isinstance(background, dict) or np.ndim(background) else float(background)
+    I_out = float(I_c[0]) if n_channels == 1 else I_c.copy()
+    return Reconstruction(volume, solution, float(sigma_t), I_out, bg_scalar, time.perf_counter() - t_start, options)
+
+
+def _channel(background, c):
+    if isinstance(background, dict):
+        return {n: (np.asarray(b)[..., c] if np.ndim(b) == 3 else b) for n, b in background.items()}
+    return np.asarray(background)[..., c] if np.ndim(background) == 3 else background
+
+
+def _merge_channels(parts: list[Reconstruction], seconds: float) -> Reconstruction:
+    """Per-channel reconstructions as one: each slice's blob sets concatenated, weights zero-padded."""
+    merged = []
+    C = len(parts)
+    for layer in zip(*(p.slices for p in parts)):
+        sizes = [len(s.sigmas) for s in layer]
+        w = np.zeros((sum(sizes), C))
+        offs = np.concatenate([[0], np.cumsum(sizes)])
+        for c, s in enumerate(layer):
+            w[offs[c]:offs[c + 1], c] = s.weights
+        merged.append(SliceSolution(layer[0].z, np.concatenate([s.centres for s in layer]),
+                                    np.concatenate([s.sigmas for s in layer]), w,
+                                    float(np.sqrt(np.mean([s.residual_rms ** 2 for s in layer])))))
+    p0 = parts[0]
+    return Reconstruction(p0.volume, merged, p0.sigma_t, np.array([float(p.I_inf) for p in parts]), p0.background,
+                          seconds, {**p0.options, "colour": "per-channel"})

@@ -70,7 +70,7 @@ def test_recording_layout(sim_take):
         assert g["frames"].dtype == np.uint8 and g["frames"].shape == (2, 240, 320)
         assert g["frames"].chunks == (1, 240, 320)
         np.testing.assert_array_equal(g["frame_id"][()], [0, 1])
-        assert g["timestamp_ns"][1] - g["timestamp_ns"][0] == pytest.approx(1e9 / 30, abs=1)
+        assert g["timestamp_ns"][1] - g["timestamp_ns"][0] == pytest.approx(1e9 / 100, abs=1)
         assert f["truth/density"].shape == (2, 96, 64, 64)
         # the frames differ between timesteps (the flame moves) and hold signal
         a, b = g["frames"][0].astype(float), g["frames"][1].astype(float)
