@@ -149,3 +149,23 @@ def write_board_views(h5file, images: dict[str, np.ndarray], board: BoardSpec, p
         g.create_dataset(f"{name}/frames", data=frames, chunks=(1, *frames.shape[1:]))
     if poses is not None:
         g.create_dataset("true_Rt_world_board", data=np.asarray(poses))
+
+
+def write_take(path, rig, models: dict[str, mrcal.cameramodel], n_views: int | None = None, seed: int = 0) -> None:
+    """A simulated chessboard take at `path`: root attr 'rig' (TOML text) and /calibration as above.
+
+    rig: capture.rig.Rig whose [calibration] gives the board, the number of views and the reference pose;
+    models: the true models of its cameras (capture.simrig.sim_camera_models).
+    """
+    import h5py
+
+    from .config import CalibError, calib_config
+
+    cfg = calib_config(rig)
+    if cfg.board is None:
+        raise CalibError(f"{rig.path}: [calibration] has no board")
+    images, poses = render_board_views(models, cfg.board, n_views or cfg.views, seed,
+                                       volume=(rig.volume_min, rig.volume_max), reference=cfg.Rt_world_board)
+    with h5py.File(path, "w") as f:
+        f.attrs["rig"] = rig.text
+        write_board_views(f, images, cfg.board, poses)

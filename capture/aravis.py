@@ -14,7 +14,9 @@ Rig-file options of an ``backend = "aravis"`` camera:
   trigger master: ``{LineSelector = "Line1", LineMode = "Output", LineSource = "ExposureActive"}``).
 
 Frame ids are the GVSP block ids: 16 bits, running 1..65535 and wrapping to 1 (0 is reserved);
-:func:`gige_frame_gap` counts frames between two of them.
+:func:`gige_frame_gap` counts frames between two of them. A frame that did not arrive whole comes back with
+status "incomplete" and a zero image; its frame_id is -1 (and device timestamp 0) where Aravis could not
+tell which frame it was.
 """
 from __future__ import annotations
 
@@ -109,6 +111,7 @@ class AravisCamera(Camera):
         self._trigger = "free-run"
         self._counters: dict[str, int] = {}
         self._exposure_us = self._gain_db = float("nan")
+        self._last_id = None
 
     _OPTIONS = ("n_buffers", "packet_size", "packet_delay_ns", "socket_buffer", "packet_resend", "ptp", "features")
 
@@ -170,7 +173,7 @@ class AravisCamera(Camera):
         """Vendor, model, serial, device id and address of the open camera."""
         self._need_open()
         c = self._cam
-        addr = self._dev.get_device_address().to_string() if c.is_gv_device() else None
+        addr = self._dev.get_device_address().to_string().rsplit(":", 1)[0] if c.is_gv_device() else None
         return {"vendor": c.get_vendor_name(), "model": c.get_model_name(), "serial": c.get_device_serial_number(),
                 "id": c.get_device_id(), "address": addr}
 
@@ -236,10 +239,9 @@ class AravisCamera(Camera):
         if settings.trigger not in ("free-run", "software", "hardware"):
             raise CaptureError(f"camera {self.name}: trigger must be free-run, software or hardware, "
                                f"not {settings.trigger!r}")
-        if self.has_feature("TriggerMode"):
-            if self.has_feature("TriggerSelector"):
-                self.set_feature("TriggerSelector", "FrameStart")
-            self.set_feature("TriggerMode", "Off")  # free-running while the rest is changed
+        if self.has_feature("TriggerMode"):  # free-running while the rest is changed
+            if self._select_frame_start(strict=False):
+                self.set_feature("TriggerMode", "Off")
         if settings.pixel_format is not None:
             available = c.dup_available_pixel_formats_as_strings()
             if settings.pixel_format not in available:
@@ -290,10 +292,21 @@ class AravisCamera(Camera):
         if not self.has_feature("TriggerMode"):
             raise CaptureError(f"camera {self.name}: has no TriggerMode feature, so no {s.trigger} trigger")
         source = "Software" if s.trigger == "software" else (s.trigger_line or "Line0")
+        self._select_frame_start(strict=True)  # set_frame_rate may have moved the selector
         self.set_feature("TriggerSource", source)
         if s.trigger == "hardware" and self.has_feature("TriggerActivation"):
             self.set_feature("TriggerActivation", s.trigger_activation or "RisingEdge")
         self.set_feature("TriggerMode", "On")
+
+    def _select_frame_start(self, strict: bool) -> bool:
+        """Point TriggerSelector at FrameStart where there is one; False if the camera cannot."""
+        if not self.has_feature("TriggerSelector"):
+            return True
+        if not strict and "FrameStart" not in self._dev.dup_available_enumeration_feature_values_as_strings(
+                "TriggerSelector"):
+            return False
+        self.set_feature("TriggerSelector", "FrameStart")
+        return True
 
     # -- PTP -------------------------------------------------------------------------------------------
     def _enable_ptp(self):
@@ -327,6 +340,7 @@ class AravisCamera(Camera):
                 raise CaptureError(f"camera {self.name}: pixel format {pf} is not supported by firerig")
             region = c.get_region()
             self._geom = (region.height, region.width, *layout)
+            self._last_id = None
             payload = c.get_payload()
             stream = c.create_stream(None, None)
             if isinstance(stream, Aravis.GvStream):
@@ -365,17 +379,25 @@ class AravisCamera(Camera):
         image = None
         if status == "ok":
             data = buf.get_image_data()
-            if (buf.get_image_width(), buf.get_image_height()) == (w, h) and len(data) == h * w * channels * dtype.itemsize:
+            size_ok = len(data) == h * w * channels * dtype.itemsize
+            if (buf.get_image_width(), buf.get_image_height()) == (w, h) and size_ok:
                 image = np.frombuffer(data, dtype).reshape(shape)
                 if bgr:
-                    image = image[..., ::-1]
+                    image = np.ascontiguousarray(image[..., ::-1])
             else:
                 status = "error"  # a size the configuration did not ask for
         if image is None:
             image = np.zeros(shape, dtype)  # no usable pixels: keep the frame, flag it
-        host = buf.get_system_timestamp() or host_now_ns()
-        return Frame(image, int(buf.get_timestamp()), int(host), int(buf.get_frame_id()), status,
-                     self._exposure_us, self._gain_db)
+        fid, device_ns = int(buf.get_frame_id()), int(buf.get_timestamp())
+        host = int(buf.get_system_timestamp()) or host_now_ns()
+        if status != "ok" and (fid == 0 or (self._last_id is not None
+                                            and not 0 < gige_frame_gap(self._last_id, fid) < 32768)):
+            # A buffer that Aravis failed without filling keeps the id and timestamps of its previous use
+            # (or 0 when new): the frame is unknown.
+            fid, device_ns, host = -1, 0, host_now_ns()
+        if fid >= 0:
+            self._last_id = fid
+        return Frame(image, device_ns, host, fid, status, self._exposure_us, self._gain_db)
 
     def trigger(self) -> None:
         if self._trigger != "software":

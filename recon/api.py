@@ -179,7 +179,7 @@ def _solve(solver, A, B) -> np.ndarray:
 
 
 def reconstruct(images: dict, cameras: dict, volume: Volume, *, I_inf=None, background=0.0,
-                sigma_t: float = 1.0, eps: float = 1.0, k: float = 2.0, blob_spacing: float | None = None,
+                sigma_t: float = 1.0, eps: float | None = None, k: float = 2.0, blob_spacing: float | None = None,
                 blobs_per_ray: float = 0.5, n_slices: int | None = None, solver: str = "nnls",
                 resample_steps: int = 0, resample_by: str = "variance", variance: str = "delaunay",
                 smooth_slices: int = 0, resample_neighbours: bool = False, colour: str = "shared",
@@ -192,6 +192,8 @@ def reconstruct(images: dict, cameras: dict, volume: Volume, *, I_inf=None, back
     I_inf: intensity of infinitely thick fire, scalar or per channel (default: full scale + 1).
     background: scalar or name -> background image (Eq. 5.6); 0 (black) adds no background term.
     sigma_t: extinction per unit density (1/m); the density is returned as rho, not sigma_t * rho.
+    eps: saturation margin, I_max = I_inf - eps (thesis: 1 DN); default 1 DN for integer images and
+      I_inf / 256 for float images (the thesis's 8-bit ratio).
     k: neighbouring blobs k sigma apart (thesis: 2). blob_spacing (m) or blobs_per_ray: blobs per slice
       as a fraction of the slice's rays (the thesis keeps r <= q).
     resample_steps: resample-then-solve repetitions (thesis: 1), by 'variance' or 'density', sigmas by
@@ -233,6 +235,8 @@ def reconstruct(images: dict, cameras: dict, volume: Volume, *, I_inf=None, back
         return _merge_channels(parts, time.perf_counter() - t_start)
     I_inf = default_I_inf(first) if I_inf is None else I_inf
     I_c = np.broadcast_to(np.asarray(I_inf, float), (n_channels,))
+    if eps is None:
+        eps = 1.0 if np.issubdtype(first.dtype, np.integer) else float(I_c.min()) / 256.0
     zs = volume.axis("z") if n_slices is None else np.linspace(volume.lo[2], volume.hi[2], n_slices + 2)[1:-1]
 
     # Step 1 (Eqs. 5.4 / 5.6): optical depth per pixel; saturated pixels per `saturated`.

@@ -1,0 +1,327 @@
+"""AravisCamera against real arv-fake-gv-camera-0.8 simulators speaking GVCP/GVSP on loopback.
+
+Each simulator gets its own 127.0.0.x address (added to lo for the test and removed afterwards) and serial.
+The simulator honours software trigger (it polls for triggers at 25 Hz), TriggerSource Line0 (never fires),
+PixelFormat Mono8/Mono16/RGB8/Bayer*8, and loses packets on request (-r, per thousand).
+"""
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import io
+import os
+import random
+import shutil
+import socket
+import subprocess
+import time
+
+import numpy as np
+import pytest
+
+from capture.base import CameraSettings, CaptureError, CaptureTimeout
+
+FAKE = shutil.which("arv-fake-gv-camera-0.8")
+try:
+    from capture.aravis import AravisCamera, _aravis, gige_frame_gap
+
+    _aravis()
+except CaptureError as e:  # pragma: no cover - machines without Aravis
+    pytest.skip(str(e), allow_module_level=True)
+if FAKE is None or shutil.which("ip") is None or os.geteuid() != 0:  # pragma: no cover
+    pytest.skip("needs arv-fake-gv-camera-0.8, iproute2 and root (loopback addresses)", allow_module_level=True)
+
+
+@dataclasses.dataclass
+class Sim:
+    address: str
+    serial: str
+    proc: subprocess.Popen
+
+
+def _port_free(address: str) -> bool:
+    """True while nothing listens on address:3956 (GVCP)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        try:
+            s.bind((address, 3956))
+            return True
+        except OSError:
+            return False
+
+
+def _lo_addresses() -> set[str]:
+    out = subprocess.run(["ip", "-o", "-4", "addr", "show", "dev", "lo"], capture_output=True, text=True).stdout
+    return {line.split()[3].split("/")[0] for line in out.splitlines()}
+
+
+@contextlib.contextmanager
+def simulators(n: int, *args: str):
+    """Start n simulators on free 127.0.0.x addresses; wait until they listen; kill them afterwards."""
+    sims, added = [], []
+    candidates = [f"127.0.0.{i}" for i in range(100, 200)]
+    random.shuffle(candidates)  # several test runs on one machine rarely pick the same
+    try:
+        for address in candidates:
+            if len(sims) == n:
+                break
+            if not _port_free(address):
+                continue
+            if address not in _lo_addresses():
+                subprocess.run(["ip", "addr", "add", f"{address}/32", "dev", "lo"], check=True)
+                added.append(address)
+            serial = f"FR{os.getpid() % 10000:04d}{address.rsplit('.', 1)[1]}"
+            proc = subprocess.Popen([FAKE, "-i", address, "-s", serial, *args],
+                                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            sims.append(Sim(address, serial, proc))
+        deadline = time.monotonic() + 10
+        for sim in sims:
+            while _port_free(sim.address):
+                assert sim.proc.poll() is None, f"simulator on {sim.address} exited ({sim.proc.returncode})"
+                assert time.monotonic() < deadline, f"simulator on {sim.address} does not listen"
+                time.sleep(0.02)
+        yield sims
+    finally:
+        for sim in sims:
+            sim.proc.kill()
+            sim.proc.wait()
+        for address in added:
+            subprocess.run(["ip", "addr", "del", f"{address}/32", "dev", "lo"], check=False)
+
+
+@pytest.fixture(scope="module")
+def sims():
+    with simulators(3) as s:
+        yield s
+
+
+@contextlib.contextmanager
+def streaming(sim_or_address, settings: CameraSettings, **options):
+    cam = AravisCamera("cam", getattr(sim_or_address, "address", sim_or_address), **options)
+    cam.open()
+    try:
+        cam.configure(settings)
+        cam.start()
+        yield cam
+    finally:
+        cam.close()
+
+
+def _gaps(frames):
+    return [gige_frame_gap(a.frame_id, b.frame_id) for a, b in zip(frames, frames[1:])]
+
+
+def test_gige_frame_gap_wraps_at_65535():
+    assert gige_frame_gap(65534, 65535) == 1 and gige_frame_gap(65535, 1) == 1 and gige_frame_gap(65534, 2) == 3
+    assert gige_frame_gap(7, 9) == 2 and gige_frame_gap(70000, 70002) == 2  # extended ids do not wrap
+
+
+def test_open_by_address_serial_and_device_id(sims):
+    a, b, c = sims
+    Aravis = _aravis()
+    for key, sim in ((a.address, a), (b.serial, b), (f"Aravis-Fake-{c.serial}", c)):
+        cam = AravisCamera("x", key)
+        cam.open()
+        info = cam.device_info()
+        cam.close()
+        cam.close()  # twice is fine
+        assert (info["serial"], info["address"], info["model"]) == (sim.serial, sim.address, "Fake")
+    assert Aravis.get_n_devices() >= 3  # discovery ran for the serial lookup
+
+
+def test_software_trigger_n_frames_consecutive(sims):
+    settings = CameraSettings(roi=(8, 4, 64, 48), pixel_format="Mono8", exposure_us=2000, gain_db=1,
+                              frame_rate_hz=100, trigger="software")
+    with streaming(sims[0], settings, n_buffers=4, packet_size=1000, socket_buffer=1 << 20) as cam:
+        assert cam.get_feature("TriggerMode") == "On" and cam.get_feature("TriggerSource") == "Software"
+        assert cam.get_feature("TriggerSelector") == "FrameStart" and cam._cam.gv_get_packet_size() == 1000
+        with pytest.raises(CaptureTimeout, match="no frame within 0.15 s"):
+            cam.grab(0.15)  # nothing without a trigger
+        frames = []
+        for _ in range(8):
+            cam.trigger()
+            frames.append(cam.grab(1.0))
+        with pytest.raises(CaptureTimeout):
+            cam.grab(0.1)  # and exactly one frame per trigger
+        counters = cam.counters()
+    assert _gaps(frames) == [1] * 7
+    assert all(f.status == "ok" and f.image.shape == (48, 64) and f.image.dtype == np.uint8 for f in frames)
+    assert all((f.exposure_us, f.gain_db) == (2000.0, 1.0) for f in frames)
+    ts = np.array([f.device_timestamp_ns for f in frames])
+    assert np.all(np.diff(ts) > 0) and abs(frames[-1].host_timestamp_ns - time.time_ns()) < 5e9
+    assert counters["n_completed_buffers"] == 8 and counters["n_failures"] == 0
+    assert counters["n_missing_packets"] == 0 and counters["n_underruns"] == 0
+    assert cam.counters() == counters  # kept after stop
+
+
+def test_free_run_mono16_across_the_frame_id_wrap():
+    with simulators(1) as (sim,):  # a fresh simulator starts its block ids at 65400
+        settings = CameraSettings(roi=(0, 0, 32, 16), pixel_format="Mono16", frame_rate_hz=400)
+        with streaming(sim, settings, n_buffers=64, packet_resend=False) as cam:
+            assert cam.get_feature("TriggerMode") == "Off"
+            t0 = time.monotonic()
+            frames = [cam.grab(1.0) for _ in range(200)]
+            rate = len(frames) / (time.monotonic() - t0)
+            counters = cam.counters()
+    ids = [f.frame_id for f in frames]
+    assert _gaps(frames) == [1] * 199, ids
+    assert 65535 in ids and ids[ids.index(65535) + 1] == 1  # the wrap, with 0 skipped
+    assert all(f.status == "ok" and f.image.dtype == np.uint16 and f.image.shape == (16, 32) for f in frames)
+    assert len({f.image.tobytes() for f in frames}) > 100  # the ramp moves with the frame id
+    assert rate > 100 and counters["n_completed_buffers"] >= 200
+
+
+def test_three_cameras_software_triggered_together(sims):
+    settings = CameraSettings(roi=(0, 0, 128, 96), pixel_format="Mono8", trigger="software")
+    with contextlib.ExitStack() as stack:
+        cams = [stack.enter_context(streaming(s, settings, n_buffers=4)) for s in sims]
+        rounds = []
+        for _ in range(4):
+            for cam in cams:
+                cam.trigger()
+            rounds.append([cam.grab(1.0) for cam in cams])
+        serials = [cam.device_info()["serial"] for cam in cams]
+    assert serials == [s.serial for s in sims]
+    for i in range(len(cams)):
+        assert _gaps([r[i] for r in rounds]) == [1, 1, 1]
+    spread = [max(f.host_timestamp_ns for f in r) - min(f.host_timestamp_ns for f in r) for r in rounds]
+    assert max(spread) < 0.5e9
+
+
+def test_hardware_trigger_waits_for_the_line(sims):
+    settings = CameraSettings(pixel_format="Mono8", roi=(0, 0, 32, 32), trigger="hardware", trigger_line="Line0",
+                              trigger_activation="RisingEdge")
+    with streaming(sims[1], settings) as cam:
+        assert (cam.get_feature("TriggerSource"), cam.get_feature("TriggerMode")) == ("Line0", "On")
+        assert cam.get_feature("TriggerActivation") == "RisingEdge"
+        with pytest.raises(CaptureTimeout):
+            cam.grab(0.2)
+        with pytest.raises(CaptureError, match="needs trigger = 'software'"):
+            cam.trigger()
+
+
+def test_bad_trigger_line_and_unsupported_pixel_format_are_one_line_errors(sims):
+    cam = AravisCamera("cam9", sims[2].address, ptp=True)
+    cam.open()
+    try:
+        assert cam.ptp_status() is None  # the simulator has neither PtpEnable nor GevIEEE1588
+        with pytest.raises(CaptureError) as e:
+            cam.configure(CameraSettings(pixel_format="Mono12"))
+        msg = str(e.value)
+        assert "\n" not in msg and msg.startswith("camera cam9: pixel format 'Mono12' is not offered")
+        assert "Mono16" in msg
+        with pytest.raises(CaptureError, match=r"TriggerSource cannot be 'Line3' \(available: Line0, Software\)"):
+            cam.configure(CameraSettings(trigger="hardware", trigger_line="Line3"))
+        with pytest.raises(CaptureError, match="no feature NoSuchFeature"):
+            cam.set_feature("NoSuchFeature", 1)
+    finally:
+        cam.close()
+
+
+def test_wrong_address_is_a_one_line_error():
+    address = next(f"127.0.0.{i}" for i in range(250, 200, -1) if _port_free(f"127.0.0.{i}"))
+    cam = AravisCamera("cam7", address)
+    t0 = time.monotonic()
+    with pytest.raises(CaptureError) as e:
+        cam.open()
+    assert time.monotonic() - t0 < 10
+    msg = str(e.value)
+    assert "\n" not in msg and msg.startswith(f"camera cam7: no camera answers at '{address}'")
+
+
+def test_lost_packets_give_incomplete_frames_not_silence():
+    with simulators(1, "-r", "150") as (sim,):  # 15 % of GVSP packets lost
+        settings = CameraSettings(roi=(0, 0, 256, 64), pixel_format="Mono8", frame_rate_hz=100)
+        with streaming(sim, settings, n_buffers=8, packet_resend=False) as cam:
+            frames = [cam.grab(1.0) for _ in range(12)]
+            counters = cam.counters()
+    bad = [f for f in frames if f.status != "ok"]
+    assert len(frames) == 12 and bad and all(f.status == "incomplete" for f in bad)
+    assert all(f.image.shape == (64, 256) and not f.image.any() for f in bad)  # flagged, not dropped
+    assert counters["n_missing_packets"] > 0 and counters["n_failures"] >= len(bad)
+    known = [f for f in frames if f.frame_id >= 0]
+    assert all(1 <= g < 100 for g in _gaps(known))  # ids that are reported move forward
+    assert all(f.device_timestamp_ns == 0 for f in frames if f.frame_id < 0)
+    host = [f.host_timestamp_ns for f in known]
+    assert host == sorted(host) and all(abs(f.host_timestamp_ns - time.time_ns()) < 10e9 for f in frames)
+
+
+def test_killed_simulator_times_out_instead_of_hanging():
+    with simulators(1) as (sim,):
+        settings = CameraSettings(roi=(0, 0, 64, 64), pixel_format="Mono8", frame_rate_hz=50)
+        with streaming(sim, settings, n_buffers=4) as cam:
+            assert cam.grab(1.0).status == "ok"
+            sim.proc.kill()
+            sim.proc.wait()
+            t0 = time.monotonic()
+            with pytest.raises(CaptureTimeout):
+                for _ in range(10):  # frames already in flight may still come out
+                    cam.grab(0.3)
+            assert time.monotonic() - t0 < 4
+            t0 = time.monotonic()
+        # stop/close give up on the dead camera: each GVCP write (AcquisitionStop, stream channel, control
+        # release) times out after ~4 s
+        assert time.monotonic() - t0 < 20
+
+
+def test_open_camera_list_cameras_and_cli(sims):
+    from capture import cli
+    from capture.backends import list_cameras, open_camera, settings_from_spec
+    from capture.rig import load_rig
+
+    rig = load_rig(os.path.join(os.path.dirname(__file__), "..", "rigs", "aravis-fake-3cam.toml"))
+    assert [c.backend for c in rig.cameras] == ["aravis"] * 3 and rig.sync["mode"] == "software"
+    spec = rig.cameras[0]
+    spec.options["address"] = sims[0].address  # the rig names 127.0.0.1-3; the test's simulators live elsewhere
+    settings = settings_from_spec(spec, rig)
+    assert settings.trigger == "software" and settings.pixel_format == "Mono8"
+    with open_camera(spec, rig) as cam:
+        assert isinstance(cam, AravisCamera) and cam.device_info()["serial"] == sims[0].serial
+        cam.configure(settings)
+        cam.start()
+        cam.trigger()
+        assert cam.grab(1.0).status == "ok"
+    rows = list_cameras()
+    seen = {r.get("serial") for r in rows if r["backend"] == "aravis"}
+    assert {s.serial for s in sims} <= seen
+    import argparse
+
+    parser = argparse.ArgumentParser()
+    cli.register(parser.add_subparsers(dest="command"))
+    args = parser.parse_args(["cameras"])
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        assert args.func(args) == 0
+    text = out.getvalue()
+    assert all(s.serial in text and s.address in text for s in sims)
+
+
+PTP_NODES = """
+    <Boolean Name="GevIEEE1588" NameSpace="Standard">
+        <pValue>FirerigPtpReg</pValue><OnValue>1</OnValue><OffValue>0</OffValue>
+    </Boolean>
+    <IntReg Name="FirerigPtpReg">
+        <Address>0x300</Address><Length>4</Length><AccessMode>RW</AccessMode><pPort>Device</pPort>
+        <Sign>Unsigned</Sign><Endianess>BigEndian</Endianess>
+    </IntReg>
+"""
+
+
+def test_ptp_switched_on_where_the_camera_has_it(sims, tmp_path):
+    """A simulator whose GenICam file declares GevIEEE1588 (on a spare register): ptp=true sets it."""
+    xml = tmp_path / "fake-ptp.xml"
+    with contextlib.closing(AravisCamera("probe", sims[0].address)) as probe:
+        probe.open()
+        text = probe._dev.get_genicam_xml()[0]
+    text = text.decode() if isinstance(text, bytes) else text
+    xml.write_text(text.replace("</RegisterDescription>", PTP_NODES + "</RegisterDescription>"))
+    with simulators(1, "-g", str(xml)) as (sim,):
+        plain = AravisCamera("plain", sim.address)
+        plain.open()
+        assert plain.ptp_status() == "disabled"
+        plain.close()
+        cam = AravisCamera("ptp", sim.address, ptp=True)
+        cam.open()
+        try:
+            assert cam.ptp_status() == "enabled" and cam.get_feature("GevIEEE1588") is True
+        finally:
+            cam.close()

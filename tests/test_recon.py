@@ -1,0 +1,222 @@
+"""recon.reconstruct: Algorithm 2's options, colour, and numerical stability at the extremes.
+
+Scenes are rendered with recon.render through the simulated rig's true models; a coarse volume grid
+and few slices keep each reconstruction well under a second.
+"""
+import warnings
+
+import numpy as np
+import pytest
+
+import recon
+from capture.rig import CameraSpec, load_rig
+from capture.simrig import sim_camera_model, sim_camera_models
+from recon.metrics import relative_rmse
+from recon.render import render_image
+
+from .conftest import SIM_RIG
+
+RIG = load_rig(SIM_RIG)
+MODELS = sim_camera_models(RIG)
+INPUTS = ["cam0", "cam1", "cam2", "cam3", "cam4"]
+VOLUME = recon.Volume(tuple(RIG.volume_min), tuple(RIG.volume_max), (24, 32, 32))
+FAST = dict(n_slices=6, I_inf=240.0)
+
+
+def blob_scene(volume=VOLUME):
+    z, y, x = np.meshgrid(volume.axis("z"), volume.axis("y"), volume.axis("x"), indexing="ij")
+    return (np.exp(-((x - 0.03) ** 2 + y**2) / (2 * 0.03**2)) * (z < 0.35)
+            + 0.6 * np.exp(-((x + 0.05) ** 2 + (y - 0.03) ** 2) / (2 * 0.02**2))).astype(np.float32)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    rho = blob_scene()
+    images = {n: render_image(rho, VOLUME, MODELS[n], 10.0, 240.0) for n in INPUTS + ["val0"]}
+    return rho, images
+
+
+def run(images, models=None, **kw):
+    models = models or MODELS
+    return recon.reconstruct({n: images[n] for n in images if n != "val0"},
+                             {n: models[n] for n in images if n != "val0"}, VOLUME, **{**FAST, **kw})
+
+
+def finite_nonneg(result, shape=VOLUME.shape):
+    rho = result.density(shape)
+    assert np.all(np.isfinite(rho)) and rho.min() >= 0
+    return rho
+
+
+def test_coarse_pass_reproduces_inputs_and_heldout(scene):
+    rho, images = scene
+    res = run(images, sigma_t=10.0)
+    assert res.options["blobs_per_slice"] < np.mean([len(s.weights) for s in res.slices]) + 1
+    held = relative_rmse(res.render(MODELS["val0"]), images["val0"])
+    assert held < 0.2
+    assert relative_rmse(res.render(MODELS["cam2"]), images["cam2"]) < held + 0.05
+
+
+@pytest.mark.parametrize("opts", [dict(resample_steps=1), dict(resample_steps=2, resample_by="density"),
+                                  dict(resample_steps=1, variance="nn-min", smooth_slices=1,
+                                       resample_neighbours=True)])
+def test_resampling_options_stay_accurate(scene, opts):
+    rho, images = scene
+    res = run(images, sigma_t=10.0, **opts)
+    finite_nonneg(res)
+    assert relative_rmse(res.render(MODELS["val0"]), images["val0"]) < 0.25
+    # resampled blobs moved off the uniform lattice and got individual sigmas
+    assert np.ptp(res.slices[3].sigmas) > 0
+
+
+def test_delaunay_covers_better_than_nearest_neighbour(scene):
+    """Thesis Table 5.1: nearest-neighbour variances leave gaps and overfit; Delaunay covers the field."""
+    rho, images = scene
+    errs = {v: relative_rmse(run(images, sigma_t=10.0, resample_steps=1, variance=v).density(), rho)
+            for v in ("nn", "delaunay")}
+    assert errs["delaunay"] < errs["nn"]
+
+
+def test_resampling_is_deterministic_for_a_seed(scene):
+    _, images = scene
+    a = run(images, resample_steps=1, seed=3).density()
+    b = run(images, resample_steps=1, seed=3).density()
+    c = run(images, resample_steps=1, seed=4).density()
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, c)
+
+
+def test_smoothing_over_slices_matches_the_stacked_system():
+    """Eq. 5.10 with normalized weights equals the stacked system of Eq. 5.11 (same A for every slice)."""
+    rng = np.random.default_rng(1)
+    A = rng.uniform(0, 1, (40, 10))
+    bs = rng.uniform(0, 1, (3, 40))
+    k = np.array([0.5, 1.0, 0.5]) / 2.0
+    stacked = np.vstack([np.sqrt(ki) * A for ki in k])
+    rhs = np.concatenate([np.sqrt(ki) * b for ki, b in zip(k, bs)])
+    x_stacked = recon.solve.nnls(stacked, rhs)
+    x_smoothed = recon.solve.nnls(A, k @ bs)
+    np.testing.assert_allclose(x_stacked, x_smoothed, atol=1e-10)
+
+
+@pytest.mark.parametrize("mode", ["shared", "per-channel"])
+def test_colour(scene, mode):
+    rho, _ = scene
+    tint = np.array([1.0, 0.6, 0.25])  # a flame redder than it is blue: per-channel sigma_t
+    images = {n: np.stack([render_image(rho * t, VOLUME, MODELS[n], 10.0, 240.0) for t in tint], -1)
+              for n in INPUTS + ["val0"]}
+    res = run(images, sigma_t=10.0, colour=mode)
+    dens = finite_nonneg(res)
+    assert dens.shape == VOLUME.shape + (3,)
+    ratio = dens[..., 1].sum() / dens[..., 0].sum()
+    assert ratio == pytest.approx(0.6, rel=0.1)
+    img = res.render(MODELS["val0"])
+    assert img.shape == (240, 320, 3) and relative_rmse(img, images["val0"]) < 0.2
+
+
+# --- numerical stability at the extremes: finite, non-negative, warned where degenerate ---
+
+def test_all_saturated_and_all_black():
+    sat = {n: np.full((240, 320), 255, np.uint8) for n in INPUTS}
+    with pytest.warns(UserWarning, match="saturated"):
+        res = run(sat, I_inf=None)
+    finite_nonneg(res)
+    black = {n: np.zeros((240, 320), np.uint8) for n in INPUTS}
+    with pytest.warns(UserWarning, match="no image shows any fire"):
+        res = run(black, I_inf=None)
+    assert finite_nonneg(res).max() == 0
+
+
+def test_single_hot_pixel():
+    """One saturated pixel: a finite, bounded answer (at most what explains that one ray), no blow-up."""
+    imgs = {n: np.zeros((240, 320), np.uint16) for n in INPUTS}
+    for v in range(100, 140):  # a hot pixel in each row of a column, so some slices sample one
+        imgs["cam2"][v, 160 + (v % 2)] = 65535
+    res = run(imgs, I_inf=None, n_slices=None)
+    rho = finite_nonneg(res)
+    L_max = np.log(65536.0)
+    sigma = res.options["blob_spacing"] / res.options["k"]
+    assert 0 < rho.max() <= L_max / sigma  # sigma_t = 1: one blob carrying the whole saturated ray
+
+
+@pytest.mark.parametrize("thickness", [1e-4, 1e-2, 1.0, 10.0])
+def test_optical_thickness_range(thickness):
+    rho = blob_scene()
+    peak = max(render_image(rho, VOLUME, MODELS["cam2"], 1.0, 1.0).max(), 1e-12)  # ∫rho along the worst ray
+    sigma_t = thickness / (-np.log1p(-peak)) if peak < 1 else thickness
+    images = {n: render_image(rho, VOLUME, MODELS[n], sigma_t, 240.0) for n in INPUTS}
+    with warnings.catch_warnings(record=True):
+        res = run(images, sigma_t=sigma_t, I_inf=241.0)
+    est = finite_nonneg(res)
+    if thickness <= 1.0:  # below saturation the density is recovered in absolute units
+        assert relative_rmse(est, rho) < 0.6
+
+
+@pytest.mark.parametrize("n_cams", [1, 2, 20])
+def test_number_of_cameras(n_cams):
+    rho = blob_scene()
+    base = RIG.camera("cam0")
+    specs = [CameraSpec(f"c{i}", "sim", "input", {**base.options, "azimuth_deg": a})
+             for i, a in enumerate(np.linspace(0, 90, n_cams) if n_cams > 1 else [45.0])]
+    models = {s.name: sim_camera_model(s) for s in specs}
+    images = {n: render_image(rho, VOLUME, m, 10.0, 240.0) for n, m in models.items()}
+    if n_cams == 1:
+        with pytest.warns(UserWarning, match="one camera"):
+            res = recon.reconstruct(images, models, VOLUME, sigma_t=10.0, **FAST)
+    else:
+        res = recon.reconstruct(images, models, VOLUME, sigma_t=10.0, **FAST)
+    est = finite_nonneg(res)
+    if n_cams == 20:
+        assert relative_rmse(est, rho) < 0.45
+
+
+def test_collinear_views_warn():
+    a = RIG.camera("cam1")
+    near = CameraSpec("near", "sim", "input", {**a.options, "distance_m": 0.9})
+    models = {"far": sim_camera_model(a), "near": sim_camera_model(near)}
+    images = {n: np.zeros((240, 320), np.uint8) for n in models}
+    images["far"][100:140, 150:170] = 120
+    images["near"][100:140, 150:170] = 120
+    with pytest.warns(UserWarning, match="collinear"):
+        res = recon.reconstruct(images, models, VOLUME, **FAST)
+    finite_nonneg(res)
+
+
+def test_blobs_below_half_a_pixel_warn(scene):
+    _, images = scene
+    with pytest.warns(UserWarning, match="below half a pixel"):
+        res = run({n: images[n] for n in ("cam0", "cam4")}, blob_spacing=0.002, n_slices=1)
+    finite_nonneg(res)
+
+
+@pytest.mark.parametrize("dtype", [np.uint8, np.uint16, np.float32])
+def test_input_dtypes_agree(scene, dtype):
+    rho, images = scene
+    scale = {np.uint8: 1.0, np.uint16: 257.0, np.float32: 1.0 / 240.0}[dtype]
+    conv = {n: (images[n] * scale).round().astype(dtype) if dtype != np.float32 else (images[n] * scale).astype(dtype)
+            for n in INPUTS}
+    res = run(conv, sigma_t=10.0, I_inf=240.0 * scale)
+    assert relative_rmse(res.density(), rho) < 0.6
+
+
+def test_flame_leaving_the_volume():
+    big = recon.Volume((-0.16, -0.16, 0.0), (0.16, 0.16, 0.72), (36, 32, 32))
+    z, y, x = np.meshgrid(big.axis("z"), big.axis("y"), big.axis("x"), indexing="ij")
+    rho = np.exp(-(x**2 + y**2) / (2 * 0.03**2)).astype(np.float32)  # a column through the box's top
+    images = {n: render_image(rho, big, MODELS[n], 10.0, 240.0) for n in INPUTS}
+    res = run(images, sigma_t=10.0)
+    assert finite_nonneg(res).max() > 0
+
+
+@pytest.mark.parametrize("kw,msg", [(dict(solver="magic"), "unknown solver"), (dict(k=0), "must be > 0"),
+                                    (dict(colour="rgb"), "unknown colour"), (dict(variance="far"), "unknown variance")])
+def test_invalid_options_are_clear_errors(scene, kw, msg):
+    _, images = scene
+    with pytest.raises(ValueError, match=msg):
+        run(images, **kw)
+
+
+def test_float_images_need_I_inf(scene):
+    _, images = scene
+    with pytest.raises(ValueError, match="explicit I_inf"):
+        run({n: images[n].astype(np.float32) for n in INPUTS}, I_inf=None)
