@@ -39,15 +39,24 @@ def cmd_sim_models(args) -> int:
     return 0
 
 
-def cmd_reconstruct(args) -> int:
-    from .reconstruct import run
-    options = {k: v for k, v in (("k", args.k), ("blobs_per_ray", args.blobs_per_ray)) if v is not None}
-    figures = run(args.take, args.cameras, args.output, args.timesteps, **options)
-    from .report import summary_lines
-    for line in summary_lines(figures):
-        print(line)
-    print(f"reconstruct: wrote {len(figures)} timesteps to {args.output}")
+def cmd_sim_chessboard(args) -> int:
+    from calib.simboard import write_take
+    from capture.rig import load_rig
+    from capture.simrig import sim_camera_models
+    rig = load_rig(args.rig)
+    models = sim_camera_models(rig)
+    if not models:
+        raise ValueError(f"{args.rig}: has no simulated cameras")
+    write_take(args.output, rig, models, args.views, args.seed)
+    print(f"sim-chessboard: wrote a chessboard take ({args.views or 'the rig file' + chr(39) + 's'} views) to {args.output}")
     return 0
+
+
+def cmd_reconstruct(args) -> int:
+    """Issue 2's command: `firerig process` with one worker and the balanced preset."""
+    from .process import cmd_process
+    options = [f"{k}={v}" for k, v in (("k", args.k), ("blobs_per_ray", args.blobs_per_ray)) if v is not None]
+    return cmd_process(args, workers=1, options=options)
 
 
 def cmd_evaluate(args) -> int:
@@ -72,6 +81,13 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("-o", "--output", required=True, help="folder for <name>.cameramodel")
     s.set_defaults(func=cmd_sim_models)
 
+    b = sub.add_parser("sim-chessboard", help="render a simulated rig's chessboard calibration take")
+    b.add_argument("rig")
+    b.add_argument("--views", type=int, default=None, help="board poses (default: the rig's [calibration] views)")
+    b.add_argument("--seed", type=int, default=0)
+    b.add_argument("-o", "--output", required=True, help="chessboard take (.h5)")
+    b.set_defaults(func=cmd_sim_chessboard)
+
     c = sub.add_parser("reconstruct", help="reconstruct every frameset of a take")
     c.add_argument("take")
     c.add_argument("--cameras", required=True, help="folder of <name>.cameramodel")
@@ -89,7 +105,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--timestep", type=int, default=0)
     e.set_defaults(func=cmd_evaluate)
 
-    for module in ("capture.cli", "calib.cli", "pipeline.process", "pipeline.bench"):
+    for module in ("capture.cli", "calib.cli", "pipeline.process", "pipeline.inspect_cmd", "pipeline.render_cmd", "pipeline.bench"):
         try:
             importlib.import_module(module).register(sub)
         except ModuleNotFoundError as err:
