@@ -20,7 +20,7 @@ import mrcal
 import numpy as np
 import scipy.sparse
 
-from . import blobs, imaging, render, resample, slices, solve
+from . import blobs, imaging, render, resample, select, slices, solve
 from .geometry import Volume, camera_center
 
 COLOUR_MODES = ("shared", "per-channel")
@@ -183,7 +183,7 @@ def reconstruct(images: dict, cameras: dict, volume: Volume, *, I_inf=None, back
                 blobs_per_ray: float = 0.5, n_slices: int | None = None, solver: str = "nnls",
                 resample_steps: int = 0, resample_by: str = "variance", variance: str = "delaunay",
                 smooth_slices: int = 0, resample_neighbours: bool = False, colour: str = "shared",
-                saturated: str = "clamp", seed: int = 0) -> Reconstruction:
+                saturated: str = "clamp", seed: int = 0, validation: dict | None = None) -> Reconstruction:
     """Reconstruct a density from synchronized images (one timestep) by Algorithm 2.
 
     images: name -> (H, W) or (H, W, 3) array as captured (uint8, uint16 or float, intensity units).
@@ -202,8 +202,26 @@ def reconstruct(images: dict, cameras: dict, volume: Volume, *, I_inf=None, back
     resample_neighbours: draw new blobs from this slice and its two neighbours with equal probability.
     colour: 'shared' (one blob set, weights per channel, §5.3.7) or 'per-channel' (independent).
     saturated: 'clamp' (recon.imaging's rule) or 'drop' (leave saturated samples out of the system).
+    blobs_per_ray and resample_steps may be 'auto': chosen by held-out-camera cross-validation
+      (recon.select) on the `validation` cameras (name -> (image, model)) or leave-one-camera-out.
     """
     t_start = time.perf_counter()
+    args = dict(I_inf=I_inf, background=background, sigma_t=sigma_t, eps=eps, k=k, blob_spacing=blob_spacing,
+                blobs_per_ray=blobs_per_ray, n_slices=n_slices, solver=solver, resample_steps=resample_steps,
+                resample_by=resample_by, variance=variance, smooth_slices=smooth_slices,
+                resample_neighbours=resample_neighbours, colour=colour, saturated=saturated, seed=seed)
+    candidates = select.candidate_grid(args)
+    if candidates:
+        quick = {**args, "n_slices": min(n_slices or volume.shape[0], 16)}
+
+        def fit(imgs, cams, **cand):
+            return reconstruct(imgs, cams, volume, **{**quick, **cand})
+        table = select.cross_validate(fit, images, cameras, volume, candidates, validation)
+        best = min(table, key=lambda row: row[1])[0]
+        result = reconstruct(images, cameras, volume, **{**args, **best})
+        result.options["auto"] = [{**cand, "heldout_rel_rmse": err} for cand, err in table]
+        result.seconds = time.perf_counter() - t_start
+        return result
     names = sorted(images)
     if not names:
         raise ValueError("no images to reconstruct from")
@@ -216,7 +234,7 @@ def reconstruct(images: dict, cameras: dict, volume: Volume, *, I_inf=None, back
                                 ("saturated", saturated, ("clamp", "drop"))):
         if value not in allowed:
             raise ValueError(f"unknown {key} {value!r}; choose from {', '.join(allowed)}")
-    if not (k > 0 and blobs_per_ray > 0 and sigma_t > 0 and resample_steps >= 0 and smooth_slices >= 0):
+    if not (k > 0 and float(blobs_per_ray) > 0 and sigma_t > 0 and resample_steps >= 0 and smooth_slices >= 0):
         raise ValueError("k, blobs_per_ray and sigma_t must be > 0; resample_steps and smooth_slices >= 0")
     cams = {n: cameras[n] for n in names}
     _check_views(cams, volume)

@@ -220,3 +220,17 @@ def test_float_images_need_I_inf(scene):
     _, images = scene
     with pytest.raises(ValueError, match="explicit I_inf"):
         run({n: images[n].astype(np.float32) for n in INPUTS}, I_inf=None)
+
+
+def test_auto_chooses_by_held_out_cameras(scene):
+    """'auto' scores every candidate on the validation camera and keeps the best one."""
+    _, images = scene
+    val = {"val0": (images["val0"], MODELS["val0"])}
+    res = run(images, sigma_t=10.0, blobs_per_ray="auto", resample_steps="auto", validation=val)
+    table = res.options["auto"]
+    assert len(table) == 6
+    best = min(table, key=lambda row: row["heldout_rel_rmse"])
+    assert res.options["resample_steps"] == best["resample_steps"]
+    finite_nonneg(res)
+    with pytest.raises(ValueError, match="at least three input cameras"):
+        run({n: images[n] for n in ("cam0", "cam4")}, blobs_per_ray="auto")
