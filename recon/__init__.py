@@ -1,5 +1,6 @@
 """recon: physics and mathematics of fire reconstruction (thesis ch. 5). Knows nothing of files or drivers."""
 from .api import Reconstruction, reconstruct
 from .geometry import Volume
+from .twoview import TwoViewReconstruction, reconstruct_two_view
 
-__all__ = ["reconstruct", "Reconstruction", "Volume"]
+__all__ = ["reconstruct", "Reconstruction", "Volume", "reconstruct_two_view", "TwoViewReconstruction"]

@@ -20,7 +20,7 @@ import mrcal
 import numpy as np
 import scipy.sparse
 
-from . import blobs, imaging, render, resample, select, slices, solve
+from . import blobs, imaging, render, resample, select, slices, solve, twoview
 from .geometry import Volume, camera_center
 
 COLOUR_MODES = ("shared", "per-channel")
@@ -57,13 +57,7 @@ class Reconstruction:
         vol = self.volume if shape is None else self.volume.with_shape(shape)
         xs, ys, zs = vol.axis("x"), vol.axis("y"), vol.axis("z")
         planes = np.stack([_slice_grid(s, xs, ys) for s in self.slices])  # (S, Y, X[, C])
-        zk = np.array([s.z for s in self.slices])
-        if len(zk) == 1:
-            out = np.repeat(planes, len(zs), axis=0)
-        else:
-            i = np.clip(np.searchsorted(zk, zs) - 1, 0, len(zk) - 2)
-            f = np.clip((zs - zk[i]) / (zk[i + 1] - zk[i]), 0.0, 1.0).reshape(-1, *[1] * (planes.ndim - 1))
-            out = (1 - f) * planes[i] + f * planes[i + 1]
+        out = slices.interpolate_planes(planes, [s.z for s in self.slices], zs)
         return np.clip(out / self.sigma_t, 0, None).astype(np.float32)
 
     def render(self, model: mrcal.cameramodel, shape=None, background=None) -> np.ndarray:
@@ -183,7 +177,8 @@ def reconstruct(images: dict, cameras: dict, volume: Volume, *, I_inf=None, back
                 blobs_per_ray: float = 0.5, n_slices: int | None = None, solver: str = "nnls",
                 resample_steps: int = 0, resample_by: str = "variance", variance: str = "delaunay",
                 smooth_slices: int = 0, resample_neighbours: bool = False, colour: str = "shared",
-                saturated: str = "clamp", seed: int = 0, validation: dict | None = None) -> Reconstruction:
+                saturated: str = "clamp", seed: int = 0, validation: dict | None = None,
+                method: str = "blobs") -> Reconstruction:
     """Reconstruct a density from synchronized images (one timestep) by Algorithm 2.
 
     images: name -> (H, W) or (H, W, 3) array as captured (uint8, uint16 or float, intensity units).
@@ -202,6 +197,8 @@ def reconstruct(images: dict, cameras: dict, volume: Volume, *, I_inf=None, back
     resample_neighbours: draw new blobs from this slice and its two neighbours with equal probability.
     colour: 'shared' (one blob set, weights per channel, §5.3.7) or 'per-channel' (independent).
     saturated: 'clamp' (recon.imaging's rule) or 'drop' (leave saturated samples out of the system).
+    method: 'blobs' (Algorithm 2) or, for exactly two cameras, a §5.2.2 solution of recon.twoview
+      ('multiplication', 'sheet-a', 'sheet-b'); 'auto' picks among those that apply by validation.
     blobs_per_ray and resample_steps may be 'auto': chosen by held-out-camera cross-validation
       (recon.select) on the `validation` cameras (name -> (image, model)) or leave-one-camera-out.
     """
@@ -209,8 +206,9 @@ def reconstruct(images: dict, cameras: dict, volume: Volume, *, I_inf=None, back
     args = dict(I_inf=I_inf, background=background, sigma_t=sigma_t, eps=eps, k=k, blob_spacing=blob_spacing,
                 blobs_per_ray=blobs_per_ray, n_slices=n_slices, solver=solver, resample_steps=resample_steps,
                 resample_by=resample_by, variance=variance, smooth_slices=smooth_slices,
-                resample_neighbours=resample_neighbours, colour=colour, saturated=saturated, seed=seed)
-    candidates = select.candidate_grid(args)
+                resample_neighbours=resample_neighbours, colour=colour, saturated=saturated, seed=seed,
+                method=method)
+    candidates = select.candidate_grid(args, n_cameras=len(images))
     if candidates:
         quick = {**args, "n_slices": min(n_slices or volume.shape[0], 16)}
 
@@ -222,6 +220,14 @@ def reconstruct(images: dict, cameras: dict, volume: Volume, *, I_inf=None, back
         result.options["auto"] = [{**cand, "heldout_rel_rmse": err} for cand, err in table]
         result.seconds = time.perf_counter() - t_start
         return result
+    if method in twoview.METHODS:
+        first_image = np.asarray(next(iter(images.values()))) if images else None
+        return twoview.reconstruct_two_view(
+            images, cameras, volume, method, I_inf=I_inf, background=background, sigma_t=sigma_t,
+            eps=eps if eps is not None else (1.0 if first_image is not None and np.issubdtype(first_image.dtype, np.integer)
+                                             else float(I_inf or 256.0) / 256.0))
+    if method != "blobs":
+        raise ValueError(f"unknown method {method!r}; choose from blobs, {', '.join(twoview.METHODS)}, auto")
     names = sorted(images)
     if not names:
         raise ValueError("no images to reconstruct from")
@@ -326,7 +332,7 @@ def reconstruct(images: dict, cameras: dict, volume: Volume, *, I_inf=None, back
     if n_channels == 1:
         for s in solution:
             s.weights = s.weights[:, 0]
-    options = dict(k=k, blob_spacing=blob_spacing, blobs_per_slice=len(centres), n_slices=len(zs), solver=solver,
+    options = dict(method="blobs", k=k, blob_spacing=blob_spacing, blobs_per_slice=len(centres), n_slices=len(zs), solver=solver,
                    eps=eps, resample_steps=resample_steps, resample_by=resample_by, variance=variance,
                    smooth_slices=smooth_slices, resample_neighbours=resample_neighbours, colour=colour,
                    saturated=saturated, cameras=names, saturated_pixels=n_sat)

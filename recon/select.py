@@ -13,16 +13,23 @@ import numpy as np
 
 from .geometry import Volume
 from .metrics import relative_rmse
+from .twoview import METHODS as TWO_VIEW_METHODS
 
 AUTO_GRID = {"blobs_per_ray": (0.25, 0.5, 0.8), "resample_steps": (0, 1)}
 
 
-def candidate_grid(options: dict) -> list[dict]:
-    """Every combination of AUTO_GRID values for the options set to 'auto'."""
-    keys = [k for k in AUTO_GRID if isinstance(options.get(k), str) and options[k] == "auto"]
-    if not keys:
-        return []
-    return [dict(zip(keys, values)) for values in itertools.product(*(AUTO_GRID[k] for k in keys))]
+def candidate_grid(options: dict, n_cameras: int) -> list[dict]:
+    """Every combination of AUTO_GRID values for the blob options set to 'auto'; with method='auto' and
+    exactly two cameras, also each two-view solution of recon.twoview (which has no blob options)."""
+    def is_auto(key):
+        return isinstance(options.get(key), str) and options[key] == "auto"
+    keys = [k for k in AUTO_GRID if is_auto(k)]
+    blob = [dict(zip(keys, values)) for values in itertools.product(*(AUTO_GRID[k] for k in keys))]
+    if not is_auto("method"):
+        return blob if keys else []
+    fixed = {k: AUTO_GRID[k][0] for k in keys}  # placeholders the two-view path ignores
+    two_view = [{"method": m, **fixed} for m in TWO_VIEW_METHODS] if n_cameras == 2 else []
+    return [{"method": "blobs", **c} for c in blob] + two_view
 
 
 def cross_validate(fit, images: dict, cameras: dict, volume: Volume, candidates: list[dict],

@@ -78,3 +78,14 @@ def sample_image(image, pixels) -> np.ndarray:
     """Bilinear samples (q,) of a 2D image at pixel coordinates (q, 2) = (u, v)."""
     coords = np.asarray(pixels, float)[:, ::-1].T
     return scipy.ndimage.map_coordinates(np.asarray(image, float), coords, order=1, mode="nearest")
+
+
+def interpolate_planes(planes, plane_z, z) -> np.ndarray:
+    """Stack of slice planes (S, ...) at heights plane_z (S,) resampled linearly to heights z (Z,),
+    held constant beyond the first and last plane: (Z, ...)."""
+    planes, zk = np.asarray(planes), np.asarray(plane_z, float)
+    if len(zk) == 1:
+        return np.repeat(planes, len(z), axis=0)
+    i = np.clip(np.searchsorted(zk, z) - 1, 0, len(zk) - 2)
+    f = np.clip((z - zk[i]) / (zk[i + 1] - zk[i]), 0.0, 1.0).reshape(-1, *[1] * (planes.ndim - 1))
+    return (1 - f) * planes[i] + f * planes[i + 1]

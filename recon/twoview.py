@@ -224,6 +224,10 @@ class TwoViewReconstruction:
     seconds: float
     cameras: tuple[str, str]
     sub: int | None = None  # splatting sub-samples per cell side (None: FanWarp.subsamples)
+    options: dict = dataclasses.field(default_factory=dict)
+
+    def __post_init__(self):
+        self.options = {"method": self.method, "cameras": list(self.cameras), **self.options}
 
     def solution(self, k: int) -> np.ndarray:
         """Cell f-masses F (qa, qb) of slice k on the (alpha, beta) grid."""
@@ -236,13 +240,7 @@ class TwoViewReconstruction:
         M = self.warp.splat_matrix(vol, self.sub)[0]
         nz, ny, nx = vol.shape
         planes = np.stack([(M @ self.solution(k).ravel()).reshape(ny, nx) for k in range(len(self.slices))])
-        zk, zs = np.array([s.z for s in self.slices]), vol.axis("z")
-        if len(zk) == 1:
-            out = np.repeat(planes, nz, axis=0)
-        else:
-            i = np.clip(np.searchsorted(zk, zs) - 1, 0, len(zk) - 2)
-            f = np.clip((zs - zk[i]) / (zk[i + 1] - zk[i]), 0.0, 1.0)[:, None, None]
-            out = (1 - f) * planes[i] + f * planes[i + 1]
+        out = slices.interpolate_planes(planes, [s.z for s in self.slices], vol.axis("z"))
         return (out / self.sigma_t).astype(np.float32)
 
     def render(self, model: mrcal.cameramodel, shape=None, background=None) -> np.ndarray:

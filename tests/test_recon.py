@@ -234,3 +234,16 @@ def test_auto_chooses_by_held_out_cameras(scene):
     finite_nonneg(res)
     with pytest.raises(ValueError, match="at least three input cameras"):
         run({n: images[n] for n in ("cam0", "cam4")}, blobs_per_ray="auto")
+
+
+def test_two_cameras_offer_the_sheet_solutions(scene):
+    """With two cameras, method='auto' scores the blob method against the §5.2.2 solutions."""
+    _, images = scene
+    pair = {n: images[n] for n in ("cam0", "cam2")}
+    val = {"val0": (images["val0"], MODELS["val0"])}
+    res = recon.reconstruct(pair, MODELS, VOLUME, sigma_t=10.0, I_inf=240.0, method="auto", validation=val)
+    table = res.options["auto"]
+    assert {row["method"] for row in table} == {"blobs", "multiplication", "sheet-a", "sheet-b"}
+    best = min(table, key=lambda row: row["heldout_rel_rmse"])
+    assert res.options["method"] == best["method"]
+    finite_nonneg(res)
