@@ -167,14 +167,14 @@ def _gather(depth: dict, saturated: dict, cameras: dict, volume: Volume, zs, smo
     return systems
 
 
-def _solve(solver, A, B) -> np.ndarray:
-    """x >= 0 minimizing ||A x - b|| for each column of B (q, C): (r, C)."""
-    return np.stack([solver(A, B[:, c]) for c in range(B.shape[1])], axis=1)
+def _solve(solver, A, B, X0=None) -> np.ndarray:
+    """x >= 0 minimizing ||A x - b|| for each column of B (q, C): (r, C); X0 (r, C) a warm start."""
+    return np.stack([solver(A, B[:, c], None if X0 is None else X0[:, c]) for c in range(B.shape[1])], axis=1)
 
 
 def reconstruct(images: dict, cameras: dict, volume: Volume, *, I_inf=None, background=0.0,
                 sigma_t: float = 1.0, eps: float | None = None, k: float = 2.0, blob_spacing: float | None = None,
-                blobs_per_ray: float = 0.5, n_slices: int | None = None, solver: str = "nnls",
+                blobs_per_ray: float = 0.5, n_slices: int | None = None, solver: str = "nnls_ws",
                 resample_steps: int = 0, resample_by: str = "variance", variance: str = "delaunay",
                 smooth_slices: int = 0, resample_neighbours: bool = False, colour: str = "shared",
                 saturated: str = "clamp", seed: int = 0, validation: dict | None = None,
@@ -301,14 +301,17 @@ def reconstruct(images: dict, cameras: dict, volume: Volume, *, I_inf=None, back
     solver_fn = solve.SOLVERS[solver]
 
     def solve_all(config):
-        out = []
+        out, prev = [], None
         for z, sys_, (c, s) in zip(zs, systems, config):
             if len(sys_.b) == 0 or len(c) == 0:
                 out.append(SliceSolution(float(z), c, s, np.zeros((len(c), n_channels)), 0.0))
                 continue
             A = sys_.matrix(c, s)  # step 3
-            x = _solve(solver_fn, A, sys_.b)  # step 4
+            # step 4; the coarse pass shares one blob set, so the slice below is a warm start
+            warm = prev.weights if prev is not None and prev.centres is c else None
+            x = _solve(solver_fn, A, sys_.b, warm)
             out.append(SliceSolution(float(z), c, s, x, float(np.sqrt(np.mean((A @ x - sys_.b) ** 2)))))
+            prev = out[-1]
         return out
 
     solution = solve_all([(centres, sigmas)] * len(zs))

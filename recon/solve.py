@@ -10,10 +10,14 @@ where x0 is an optional warm start (e.g. the adjacent slice's weights); exact so
 
 Solvers (SOLVERS registry):
   "nnls"  exact Lawson-Hanson active set (scipy.optimize.nnls) on the dense A. The reference.
-  "bpp"   exact block principal pivoting (Kim & Park 2011) on the passive columns' normal equations;
-          warm-started from x0's support it needs a handful of small Cholesky solves. The fast default.
-  "fista" accelerated projected gradient on the normal equations (Gram G = A^T A, r x r) with gradient
-          restart and a support-polishing Newton step; approximate, stops on the KKT conditions.
+  "nnls_ws" exact Lawson-Hanson on a warm-started working set of columns via the Cholesky factor of the
+          Gram matrix G = A^T A (r x r), grown until the full problem's KKT conditions hold.
+  "fista" accelerated projected gradient on the normal equations with gradient restart; approximate,
+          stops on a certified relative duality gap (`duality_gap`) or the KKT conditions.
+
+Measured on the sim rig's 96 slice systems (q = 785 rays, r = 396 blobs, cond(G) ~ 3.5e10): see the
+report in tests/test_solvers.py's docstring. Block principal pivoting (Kim & Park 2011) was tried and
+cycles on systems this ill-conditioned; first-order methods need thousands of iterations for 0.1 %.
 
 The thesis solved this with Matlab's lsqlin (§5.3.5), which "does not converge on the global minimum";
 all three solvers here stop on the KKT conditions of the convex problem:
@@ -74,128 +78,111 @@ def nnls(A, b, x0=None) -> np.ndarray:
     return x
 
 
-def _passive_solve(A, b, F):
-    """Unconstrained least squares on the columns F (bool (r,)): x (r,) with x[~F] = 0."""
-    x = np.zeros(A.shape[1])
-    if F.any():
-        Af = A[:, F]
-        try:
-            x[F] = scipy.linalg.cho_solve(scipy.linalg.cho_factor(Af.T @ Af, check_finite=False),
-                                          Af.T @ b, check_finite=False)
-        except np.linalg.LinAlgError:  # rank-deficient passive set (duplicated or tiny columns)
-            x[F] = np.linalg.lstsq(Af, b, rcond=None)[0]
+def nnls_ws(A, b, x0=None, *, grow: float = 1.2, tol: float = 1e-10) -> np.ndarray:
+    """Exact NNLS on a warm-started working set of columns, through the Gram matrix's Cholesky factor.
+
+    A: (q, r) dense or sparse; b: (q,); x0: (r,) optional warm start (the adjacent slice's weights).
+    ||A x - b||^2 = ||R x - d||^2 + const with G = A^T A = R^T R and d = R^-T A^T b, so Lawson-Hanson
+    (scipy.optimize.nnls) runs on the |W| x |W| factor of the working set W instead of the q x r A:
+    W starts as supp(x0) plus the most negative gradients g = A^T (A x0 - b) (grow * |supp(x0)| columns
+    in all), and grows by the columns whose gradient is < -tol * max|A^T b| until none is left: then x
+    satisfies the KKT conditions of the full problem (exact up to rounding). Returns x (r,) >= 0.
+    """
+    A, b = _dense(A, b)
+    r = A.shape[1]
+    if r == 0 or not b.any():
+        return np.zeros(r)
+    G = scipy.linalg.blas.dsyrk(1.0, A, trans=1)  # upper triangle of A^T A
+    G = np.triu(G) + np.triu(G, 1).T
+    c = A.T @ b
+    tol_g = tol * max(np.abs(c).max(), np.finfo(float).tiny)
+    live = np.diag(G) > 0  # empty columns have zero gradient: they stay at 0
+    W = live.copy()
+    if x0 is not None and np.any(np.asarray(x0) > 0):
+        x0 = np.maximum(np.asarray(x0, float).ravel(), 0.0)
+        g0 = G @ x0 - c
+        W = live & (x0 > 0)
+        cand = np.flatnonzero(live & ~W & (g0 < -tol_g))
+        W[cand[np.argsort(g0[cand])[:max(int(grow * W.sum()) - int(W.sum()), 0)]]] = True
+    while True:
+        idx = np.flatnonzero(W)
+        x = np.zeros(r)
+        if len(idx):
+            Gw = G[np.ix_(idx, idx)]
+            try:
+                R = scipy.linalg.cholesky(Gw, check_finite=False)
+                d = scipy.linalg.solve_triangular(R, c[idx], trans="T", check_finite=False)
+                x[idx] = scipy.optimize.nnls(R, d, maxiter=50 * len(idx))[0]
+            except np.linalg.LinAlgError:  # singular working set (duplicated columns): use A itself
+                x[idx] = scipy.optimize.nnls(A[:, idx], b, maxiter=50 * len(idx))[0]
+        grow_by = live & ~W & (G @ x - c < -tol_g)
+        if not grow_by.any():
+            return x
+        W |= grow_by
+
+
+def duality_gap(A, b, x) -> float:
+    """Certified relative objective gap (P(x) - P*) / P(x) <= (P(x) - D(theta)) / P(x) for x >= 0.
+
+    P(x) = 1/2 ||A x - b||^2; D(theta) = b^T theta - 1/2 ||theta||^2 is the Lagrange dual over
+    {A^T theta <= 0} (weak duality: P(x) >= D(theta) for every x >= 0). theta is the residual b - A x made
+    dual-feasible by subtracting t * 1 (A >= 0 here: blobs' line integrals) and rescaled optimally.
+    A: (q, r) dense, b: (q,), x: (r,). Returns 0 when P(x) = 0.
+    """
+    res = b - A @ x
+    P = 0.5 * res @ res
+    if P <= 0:
+        return 0.0
+    colsum = A.sum(axis=0)
+    Ar = A.T @ res
+    live = colsum > 0
+    t = max(0.0, float(np.max(Ar[live] / colsum[live], initial=0.0)))
+    if np.any(Ar[~live] > 0) or np.any(A < 0):
+        return np.inf  # no certificate with this construction
+    theta = res - t
+    s = max(0.0, float(b @ theta) / max(float(theta @ theta), np.finfo(float).tiny))
+    D = s * float(b @ theta) - 0.5 * s * s * float(theta @ theta)
+    return float((P - D) / P)
+
+
+def fista(A, b, x0=None, *, gap: float = 2e-4, max_iter: int = 20000, check_every: int = 25) -> np.ndarray:
+    """Approximate NNLS by FISTA on the normal equations: min 1/2 x^T G x - c^T x, x >= 0.
+
+    A: (q, r) dense or sparse; b: (q,); x0: (r,) optional warm start. G = A^T A (r x r), c = A^T b.
+    Projected gradient with Nesterov momentum, step 1/L (L = largest eigenvalue of G), gradient-based
+    adaptive restart (O'Donoghue & Candes 2015). Stops when the certified relative gap `duality_gap`
+    <= gap (so ||Ax - b||^2 is within a factor 1/(1 - gap) of the optimum) or the projected gradient
+    vanishes (KKT), checked every `check_every` iterations. Returns x (r,) >= 0.
+    """
+    A, b = _dense(A, b)
+    r = A.shape[1]
+    if r == 0 or not b.any():
+        return np.zeros(r)
+    G, c = A.T @ A, A.T @ b
+    L = float(scipy.linalg.eigh(G, eigvals_only=True, subset_by_index=[r - 1, r - 1])[0])
+    if L <= 0 or not (c > 0).any():
+        return np.zeros(r)
+    x = np.zeros(r) if x0 is None else np.maximum(np.asarray(x0, float).ravel(), 0.0)
+    x[np.diag(G) == 0] = 0.0  # empty columns: zero gradient, so they keep their start; pin them at 0
+    y, t, tol = x.copy(), 1.0, 1e-12 * np.abs(c).max()
+    for it in range(1, max_iter + 1):
+        x_new = np.maximum(y - (G @ y - c) / L, 0.0)
+        if (x_new - y) @ (x_new - x) > 0:  # restart: the momentum points uphill
+            t, x_new = 1.0, np.maximum(x - (G @ x - c) / L, 0.0)
+        t_new = 0.5 * (1 + np.sqrt(1 + 4 * t * t))
+        y = x_new + ((t - 1) / t_new) * (x_new - x)
+        x, t = x_new, t_new
+        if it % check_every == 0:
+            gx = G @ x - c
+            if np.abs(np.minimum(x, gx)).max() <= tol or duality_gap(A, b, x) <= gap:
+                break
     return x
 
 
-def bpp(A, b, x0=None, *, tol: float = 1e-10, max_iter: int | None = None) -> np.ndarray:
-    """Exact NNLS by block principal pivoting (Kim & Park, SIAM J. Sci. Comput. 33(6), 2011, Alg. 1).
-
-    A: (q, r) dense or sparse; b: (q,); x0: (r,) optional warm start: its support x0 > 0 is the initial
-    passive set (the adjacent slice's solution is a good one). Each pivot solves the normal equations
-    of the passive columns only (|F| x |F| Cholesky, |F| ~ the number of non-zero weights, far below r)
-    and updates the gradient g = A^T (A x - b) with two dense mat-vecs, so the r x r Gram matrix is
-    never formed. Stops when x_F >= 0 and g_G >= -tol * max|A^T b| (the KKT conditions, up to tol);
-    if that fails within max_iter (default 5 r) pivots it falls back to the exact Lawson-Hanson `nnls`.
-    Returns x (r,) >= 0.
-    """
-    A, b = _dense(A, b)
-    q, r = A.shape
-    if r == 0 or not b.any():
-        return np.zeros(r)
-    live = np.any(A != 0, axis=0)  # empty columns stay at 0: their gradient is identically 0
-    c = A.T @ b
-    tol_g = tol * max(np.abs(c).max(), np.finfo(float).tiny)
-    F = np.zeros(r, bool) if x0 is None else (np.asarray(x0, float).ravel() > 0) & live
-    if x0 is None and not (c > tol_g).any():
-        return np.zeros(r)  # b has no component any non-negative blob can explain: x = 0 is optimal
-    alpha, beta = 3, r + 1  # Kim & Park's full-exchange budget and best infeasibility count so far
-    for _ in range(max_iter or 5 * r):
-        x = _passive_solve(A, b, F)
-        g = A.T @ (A @ x) - c
-        bad = (F & (x < 0)) | (~F & (g < -tol_g) & live)
-        n_bad = int(bad.sum())
-        if n_bad == 0:
-            return np.maximum(x, 0.0)
-        if n_bad < beta:
-            alpha, beta = 3, n_bad
-        elif alpha > 0:
-            alpha -= 1
-        else:  # backup rule: flip only the largest infeasible index (guarantees termination)
-            last = np.flatnonzero(bad)[-1]
-            bad = np.zeros(r, bool)
-            bad[last] = True
-        F ^= bad
-    return nnls(A, b)
+SOLVERS = {"nnls": nnls, "nnls_ws": nnls_ws, "fista": fista}
 
 
-def _gram(A, b):
-    """G = A^T A (r, r) dense and c = A^T b (r,) from a dense or sparse A (q, r)."""
-    if scipy.sparse.issparse(A):
-        A = A.tocsr()
-        return (A.T @ A).toarray(), A.T @ np.asarray(b, float)
-    A = np.asarray(A, float)
-    return A.T @ A, A.T @ np.asarray(b, float)
-
-
-def fista_gram(G, c, x0=None, *, rtol: float = 1e-7, max_iter: int = 20000, polish_every: int = 50):
-    """FISTA on the normal equations: min 1/2 x^T G x - c^T x, x >= 0 (= 1/2 ||Ax - b||^2 + const).
-
-    G: (r, r) symmetric PSD Gram matrix, c: (r,) = A^T b; x0: (r,) warm start (clipped at 0).
-    Projected gradient with Nesterov momentum, step 1/L (L = largest eigenvalue of G), gradient-based
-    adaptive restart (O'Donoghue & Candes 2015). Every `polish_every` iterations the current support F
-    is polished by one Newton step, the unconstrained minimiser on F (G_FF x_F = c_F), accepted when it
-    is non-negative and lowers the cost. Stops when the projected gradient
-    |min(x, g)|_inf <= rtol * |c|_inf in the variables scaled by diag(G)^-1/2 (the KKT conditions).
-    Returns (x (r,) >= 0, iterations).
-    """
-    G, c = np.asarray(G, float), np.asarray(c, float)
-    r = len(c)
-    d = np.sqrt(np.clip(np.diag(G), 0, None))
-    live = d > 0
-    if r == 0 or not (c[live] > 0).any():
-        return np.zeros(r), 0
-    s = np.where(live, 1.0 / np.where(live, d, 1.0), 0.0)  # Jacobi scaling x = s * z, dead columns pinned to 0
-    Gs, cs = G * s[:, None] * s[None, :], c * s
-    L = float(scipy.linalg.eigh(Gs, eigvals_only=True, subset_by_index=[r - 1, r - 1])[0])
-    z = np.zeros(r) if x0 is None else np.maximum(np.asarray(x0, float).ravel(), 0) * np.where(live, d, 0)
-    tol = rtol * np.abs(cs).max()
-    f = lambda v: 0.5 * v @ (Gs @ v) - cs @ v  # noqa: E731
-    y, t, z_prev = z.copy(), 1.0, z.copy()
-    for it in range(1, max_iter + 1):
-        g = Gs @ y - cs
-        z_new = np.maximum(y - g / L, 0.0)
-        if (z_new - y) @ (z_new - z) > 0:  # restart: the momentum points uphill
-            t, y = 1.0, z.copy()
-            z_new = np.maximum(z - (Gs @ z - cs) / L, 0.0)
-        t_new = 0.5 * (1 + np.sqrt(1 + 4 * t * t))
-        y = z_new + ((t - 1) / t_new) * (z_new - z)
-        z, t = z_new, t_new
-        if it % polish_every == 0:
-            F = z > 0
-            if F.any():
-                zp = np.zeros(r)
-                try:
-                    zp[F] = scipy.linalg.solve(Gs[np.ix_(F, F)], cs[F], assume_a="pos", check_finite=False)
-                except (np.linalg.LinAlgError, ValueError):
-                    zp = z
-                if zp.min() >= 0 and f(zp) <= f(z):
-                    z, y, t = zp, zp.copy(), 1.0
-            gz = Gs @ z - cs
-            if np.abs(np.minimum(z, gz)).max() <= tol:
-                break
-    return s * z, it
-
-
-def fista(A, b, x0=None, *, rtol: float = 1e-7, max_iter: int = 20000) -> np.ndarray:
-    """Approximate NNLS by `fista_gram` on G = A^T A, c = A^T b. A: (q, r) dense or sparse, b: (q,)."""
-    G, c = _gram(A, b)
-    return fista_gram(G, c, x0, rtol=rtol, max_iter=max_iter)[0]
-
-
-SOLVERS = {"nnls": nnls, "bpp": bpp, "fista": fista}
-
-
-def solve_many(As, bs, solver: str = "bpp", x0=None, warm: bool = True) -> list[np.ndarray]:
+def solve_many(As, bs, solver: str = "nnls_ws", x0=None, warm: bool = True) -> list[np.ndarray]:
     """Solve a stack of slice systems (e.g. every slice z of one timestep, in z order).
 
     As: sequence of (q_k, r_k) matrices; bs: matching (q_k,) vectors; solver: a SOLVERS name;

@@ -1,0 +1,109 @@
+"""recon.solve on realistic slice systems: the sim rig's rays (recon.slices) through recon.api's blob tiling.
+
+Measured (2 shared cores, OPENBLAS_NUM_THREADS=1, the 96 slice systems of one rendered sim frame,
+q = 785 rays, r = 396 blobs, cond(A^T A) ~ 3.5e10; /tmp/fr/bench.py in the solver report):
+scipy nnls 1.78 s, nnls_ws 0.88 s warm-started (2.0x, objective gap < 2e-15), FISTA ~100 s (far slower:
+thousands of iterations at this conditioning).
+"""
+import numpy as np
+import pytest
+import scipy.sparse
+
+from capture.rig import load_rig
+from capture.simrig import sim_camera_models
+from recon import blobs, slices, solve
+from recon.geometry import Volume
+from tests.conftest import SIM_RIG
+
+VOL = Volume((-0.16, -0.16, 0.0), (0.16, 0.16, 0.48), (96, 64, 64))
+
+
+@pytest.fixture(scope="module")
+def rig_systems():
+    """Builder of (A, b) for slices zs, as recon.api builds them, b = blob phantom + 2 % noise."""
+    cams = {n: m for n, m in sim_camera_models(load_rig(SIM_RIG)).items() if n.startswith("cam")}
+    angles = {n: slices.fan_angles(cams[n], VOL) for n in sorted(cams)}
+
+    def build(zs, names=sorted(cams), blobs_per_ray=0.5, seed=0):
+        rng = np.random.default_rng(seed)
+        q = sum(len(angles[n]) for n in names)
+        lo, hi = np.array(VOL.lo[:2]), np.array(VOL.hi[:2])
+        sp = float(np.sqrt(np.prod(hi - lo) / (blobs_per_ray * q * np.sqrt(3) / 2)))
+        c = blobs.triangular_tiling(lo, hi, sp)
+        s = np.full(len(c), sp / 2)
+        pc, ps = rng.uniform(-0.08, 0.08, (5, 2)), rng.uniform(0.02, 0.04, 5)  # the phantom's blobs
+        out = []
+        for z in zs:
+            rows, rhs = [], []
+            for n in names:
+                r = slices.slice_rays(cams[n], VOL, z, angles[n])
+                o = np.broadcast_to(r.origin, (r.valid.sum(), 2))
+                rows.append(blobs.line_matrix(o, r.directions[r.valid], c, s, r.path_scale[r.valid]))
+                truth = blobs.line_matrix(o, r.directions[r.valid], pc, ps, r.path_scale[r.valid]) @ np.full(5, 0.02)
+                rhs.append(truth * (1 + 0.02 * rng.standard_normal(len(truth))))
+            out.append((scipy.sparse.vstack(rows).tocsr(), np.concatenate(rhs)))
+        return out
+    return build
+
+
+def _check(A, b, x, ref_obj, rel=1e-3):
+    assert x.shape == (A.shape[1],) and np.all(np.isfinite(x)) and x.min() >= 0
+    assert solve.objective(A, b, x) <= ref_obj * (1 + rel) + 1e-14
+
+
+def test_nnls_ws_matches_exact_nnls_on_rig_slices(rig_systems):
+    systems = rig_systems([0.20, 0.205, 0.21])
+    exact = [solve.nnls(A, b) for A, b in systems]
+    fast = solve.solve_many([A for A, _ in systems], [b for _, b in systems], "nnls_ws")
+    for (A, b), xe, xf in zip(systems, exact, fast):
+        assert A.shape[1] > 300 and solve.objective(A, b, xe) > 0  # realistic size, inconsistent data
+        _check(A, b, xf, solve.objective(A, b, xe), rel=1e-9)  # exact, not just within 0.1 %
+        assert solve.kkt_violation(A, b, xf) < 1e-8
+        assert solve.kkt_violation(A, b, np.zeros_like(xf)) > 1e-3  # the KKT figure has teeth
+    cold = solve.nnls_ws(*systems[1])
+    assert solve.objective(*systems[1], cold) == pytest.approx(solve.objective(*systems[1], fast[1]), rel=1e-9)
+
+
+def test_fista_within_a_tenth_of_a_percent_with_a_certified_gap(rig_systems):
+    (A, b), = rig_systems([0.24], blobs_per_ray=0.05)  # coarse tiling: FISTA converges in affordable time
+    xe = solve.nnls(A, b)
+    x = solve.fista(A, b, gap=2e-4)
+    Ad = A.toarray()
+    assert solve.duality_gap(Ad, b, x) <= 2e-4
+    _check(A, b, x, solve.objective(A, b, xe), rel=1e-3)
+    # the gap is an upper bound on the true relative gap, and near 0 at the optimum
+    x_bad = 0.5 * xe
+    true_gap = 1 - solve.objective(A, b, xe) / solve.objective(A, b, x_bad)
+    assert solve.duality_gap(Ad, b, x_bad) >= true_gap > 0.01
+    assert solve.duality_gap(Ad, b, xe) < 1e-6
+
+
+@pytest.mark.parametrize("name", sorted(solve.SOLVERS))
+def test_all_zero_b_gives_zeros(name, rig_systems):
+    (A, _), = rig_systems([0.24], blobs_per_ray=0.15)
+    x = solve.SOLVERS[name](A, np.zeros(A.shape[0]), x0=np.ones(A.shape[1]))
+    assert np.array_equal(x, np.zeros(A.shape[1]))
+
+
+@pytest.mark.parametrize("name", sorted(solve.SOLVERS))
+def test_degenerate_systems_give_finite_nonnegative_weights(name, rig_systems):
+    (A1, b1), = rig_systems([0.24], names=["cam2"], blobs_per_ray=0.05)  # one camera
+    (A, b), = rig_systems([0.24], blobs_per_ray=0.05)  # coarse, so that FISTA converges quickly
+    A = A.toarray()
+    A_empty = np.hstack([A, np.zeros((A.shape[0], 3))])  # blobs no ray sees
+    A_dup, b_dup = np.vstack([A, A[:50]]), np.concatenate([b, b[:50]])  # duplicated rows
+    for M, v in [(A1, b1), (A_empty, b), (A_dup, b_dup), (A[:, :1], b), (np.zeros((5, 4)), np.ones(5)),
+                 (A, -np.abs(b))]:
+        x = solve.SOLVERS[name](M, v)
+        ref = solve.objective(M, v, solve.nnls(M, v))
+        _check(M, v, x, ref, rel=1e-3)
+    x = solve.SOLVERS[name](A_empty, b, x0=np.ones(A_empty.shape[1]))
+    assert np.all(x[-3:] == 0)
+
+
+def test_solve_many_rejects_mismatched_stacks_and_unknown_solvers(rig_systems):
+    (A, b), = rig_systems([0.24], blobs_per_ray=0.15)
+    with pytest.raises(ValueError):
+        solve.solve_many([A, A], [b])
+    with pytest.raises(KeyError):
+        solve.solve_many([A], [b], "lsqlin")
