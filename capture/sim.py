@@ -23,6 +23,16 @@ from .simrig import sim_camera_model
 PIXEL_FORMATS = {"Mono8": (np.uint8, 1.0), "Mono16": (np.uint16, 257.0)}
 
 
+def add_noise(clean_dn, dtype, full_well: float, read_noise: float, rng: np.random.Generator) -> np.ndarray:
+    """The sensor model: clean signal (DN, float) -> shot noise at `full_well` electrons full scale, Gaussian
+    read noise (DN), rounded and clipped to the full scale of `dtype` (uint8 / uint16)."""
+    full_scale = float(np.iinfo(dtype).max)
+    gain = full_well / full_scale  # electrons per DN
+    electrons = rng.poisson(np.clip(clean_dn, 0, None) * gain)
+    dn = electrons / gain + rng.normal(0.0, read_noise, clean_dn.shape)
+    return np.clip(np.rint(dn), 0, full_scale).astype(dtype)
+
+
 class SimScene:
     """The rig's simulated flame, shared by its cameras: density(t) for frame index t (cached)."""
 
@@ -130,11 +140,7 @@ class SimCamera(Camera):
         return self.add_noise(clean, dtype)
 
     def add_noise(self, clean_dn, dtype) -> np.ndarray:
-        full_scale = float(np.iinfo(dtype).max)
-        gain = self.full_well / full_scale  # electrons per DN
-        electrons = self._rng.poisson(np.clip(clean_dn, 0, None) * gain)
-        dn = electrons / gain + self._rng.normal(0.0, self.read_noise, clean_dn.shape)
-        return np.clip(np.rint(dn), 0, full_scale).astype(dtype)
+        return add_noise(clean_dn, dtype, self.full_well, self.read_noise, self._rng)
 
     def stop(self) -> None:
         self._running = False

@@ -1,100 +1,113 @@
-"""`firerig record`: drive a rig's cameras and write a take (capture.recording)."""
+"""`firerig record`: open a rig's cameras, record a take (or another part of one) with capture.recorder.
+
+Simulated rigs also store /truth: the flame's density of every frameset and the true camera models.
+"""
 from __future__ import annotations
 
+import contextlib
+import io
 import sys
-import time
+import threading
 
 import numpy as np
 
-from capture.base import CameraSettings, CaptureTimeout
-from capture.recording import RecordingWriter
+from capture.backends import open_camera, settings_from_spec
+from capture.recorder import Recorder, RecordSummary, SyncConfig
+from capture.recording import MAIN_PART, RecordingWriter
 from capture.rig import load_rig
 
-
-def open_rig_cameras(rig):
-    """Open every camera of the rig through its backend (capture.backends, or the simulator)."""
-    try:
-        from capture.backends import open_camera
-    except ModuleNotFoundError:  # pragma: no cover - until the hardware backends land
-        from capture.sim import SimCamera
-
-        def open_camera(spec, rig):
-            return SimCamera.from_spec(spec, rig)
-    return [open_camera(spec, rig) for spec in rig.cameras]
+LOCKED_PTP = ("master", "slave")
 
 
-def record(rig_path, frames: int, out, progress=sys.stderr) -> dict:
-    """Record `frames` framesets; returns counts. Simulated rigs also store /truth."""
+def open_rig_cameras(rig, stack: contextlib.ExitStack, progress=None) -> tuple[list, bool]:
+    """Open and configure every camera of the rig (closed by `stack`); returns (cameras in start order:
+    hardware-triggered first, so that they see a master's first edge; whether device clocks agree)."""
+    cams, hardware = [], set()
+    for spec in rig.cameras:
+        if spec.backend == "aravis" and ("ptp" in rig.sync or rig.sync["mode"] == "free-run"):
+            spec.options.setdefault("ptp", bool(rig.sync.get("ptp", True)))
+        settings = settings_from_spec(spec, rig)
+        cam = open_camera(spec, rig)
+        stack.callback(cam.close)
+        cam.open()
+        cam.configure(settings)
+        cams.append(cam)
+        if settings.trigger == "hardware":
+            hardware.add(cam.name)
+    ptp = {c.name: c.ptp_status() for c in cams if hasattr(c, "ptp_status") and c.ptp}
+    if ptp and progress is not None:
+        print("record: PTP " + ", ".join(f"{n} {s or 'not offered'}" for n, s in ptp.items()), file=progress)
+    device_ok = all(c.backend == "sim" or str(ptp.get(c.name)).lower() in LOCKED_PTP for c in cams)
+    return sorted(cams, key=lambda c: c.name not in hardware), device_ok
+
+
+def record(rig_path, out, frames: int | None = None, seconds: float | None = None, *, part: str = MAIN_PART,
+           compress: str | None = None, preview=None, queue_mb: float = 128, quiet: bool = False) -> RecordSummary:
+    """Record a take (or `part` of one) into `out`; returns the summary (also printed on stderr unless quiet)."""
+    progress = None if quiet else sys.stderr
     rig = load_rig(rig_path)
-    if frames < 1:
+    if frames is not None and frames < 1:
         raise ValueError(f"--frames must be >= 1, got {frames}")
-    cams = open_rig_cameras(rig)
-    trigger = "software" if rig.sync["mode"] == "software" else "free-run"
-    for c in cams:
-        c.open()
-        c.configure(CameraSettings(trigger=trigger))
-    probe = {c.name: c for c in cams}
-    shapes = {}
-    for c in cams:  # first frame of each camera fixes the dataset shape
-        c.start()
-    first = {}
-    for c in cams:
-        if trigger == "software":
-            c.trigger()
-        first[c.name] = c.grab()
-        shapes[c.name] = (first[c.name].image.shape, first[c.name].image.dtype)
-    sim = [c for c in cams if c.backend == "sim"]
-    extra = _truth_writer(sim, frames) if sim else None
-    counts = {"framesets": 0, "missing": 0}
-    t0 = time.monotonic()
-    with RecordingWriter(out, rig.text, shapes, extra=extra) as w:
-        for t in range(frames):
-            got = {}
-            if t == 0:
-                frames_now = first
-            else:
-                if trigger == "software":
-                    for c in cams:
-                        c.trigger()
-                frames_now = {}
-                for c in cams:
-                    try:
-                        frames_now[c.name] = c.grab()
-                    except CaptureTimeout:
-                        counts["missing"] += 1
-            for name, fr in frames_now.items():
-                got[name] = w.append(name, fr)
-            ts = min(fr.device_timestamp_ns for fr in frames_now.values()) if frames_now else -1
-            w.add_frameset(got, ts)
-            if sim:
-                w.f["truth/density"][t] = sim[0]._scene.density(t)
-            counts["framesets"] += 1
-            rate = (t + 1) / max(time.monotonic() - t0, 1e-9)
-            print(f"\rrecord: {t + 1}/{frames} framesets, {rate:.2f}/s, missing frames {counts['missing']}",
-                  end="", file=progress, flush=True)
+    if seconds is not None and seconds <= 0:
+        raise ValueError(f"--seconds must be > 0, got {seconds}")
+    with contextlib.ExitStack() as stack:
+        cams, device_ok = open_rig_cameras(rig, stack, progress)
+        sync = SyncConfig.from_rig(rig.sync, device_ok)
+        sim = [c for c in cams if c.backend == "sim"]
+        truth = _SimTruth(sim) if sim and part == MAIN_PART else None
+        names = [spec.name for spec in rig.cameras]
+
+        def open_writer(shapes):
+            return RecordingWriter(out, rig.text, {n: shapes[n] for n in names}, part=part, compression=compress,
+                                   extra=truth.create if truth else None, clock=sync.clock)
+
+        rec = Recorder(cams, open_writer, sync, frames=frames, seconds=seconds, queue_mb=queue_mb,
+                       on_frameset=truth.write if truth else None, progress=progress, preview=preview)
+        stack.pop_all()  # from here on the recorder stops and closes the cameras
+        summary = rec.run()
+    if progress is not None:
         print(file=progress)
-    for c in probe.values():
-        c.stop()
-        c.close()
-    return counts
+        print(f"record: {rig.name} ({sync.mode}, framesets by {sync.match}, {sync.clock} clock) -> {out}",
+              file=progress)
+        print("\n".join(summary.lines()), file=progress)
+    return summary
 
 
-def _truth_writer(sim_cams, frames):
-    scene = sim_cams[0]._scene
+class _SimTruth:
+    """/truth for simulated rigs: the scene's density per frameset, and the true camera models.
 
-    def extra(f):
+    The grab threads render concurrently: the scene's density() is serialized, and each new timestep is
+    kept until the writer has stored it."""
+
+    def __init__(self, sim_cams):
+        self.cams, self.scene = sim_cams, sim_cams[0]._scene
+        self.kept: dict[int, np.ndarray] = {}
+        self.lock, density = threading.Lock(), self.scene.density
+
+        def locked_density(t):
+            with self.lock:
+                if t not in self.kept:
+                    self.kept[t] = density(t)
+                return self.kept[t]
+
+        self.scene.density = locked_density
+
+    def create(self, f):
+        sc = self.scene
         g = f.create_group("truth")
-        g.attrs.update(sigma_t=scene.sigma_t, I_inf=scene.I_inf, background=scene.background,
-                       preset=scene.preset, seed=scene.seed)
-        g.create_dataset("density", shape=(frames, *scene.volume.shape), dtype=np.float32,
-                         chunks=(1, *scene.volume.shape), compression="gzip", compression_opts=1)
-        for c in sim_cams:
-            g.create_dataset(f"cameras/{c.name}", data=_model_text(c.model))
-    return extra
+        g.attrs.update(sigma_t=sc.sigma_t, I_inf=sc.I_inf, background=sc.background, preset=sc.preset, seed=sc.seed)
+        g.create_dataset("density", shape=(0, *sc.volume.shape), maxshape=(None, *sc.volume.shape),
+                         dtype=np.float32, chunks=(1, *sc.volume.shape), compression="gzip", compression_opts=1)
+        for c in self.cams:
+            buf = io.StringIO()
+            c.model.write(buf)
+            g.create_dataset(f"cameras/{c.name}", data=buf.getvalue())
 
-
-def _model_text(model) -> str:
-    import io
-    buf = io.StringIO()
-    model.write(buf)
-    return buf.getvalue()
+    def write(self, writer, fs):
+        ds = writer.f["truth/density"]
+        t = writer.n_framesets - 1
+        ds.resize(t + 1, axis=0)
+        ds[t] = self.scene.density(int(fs.key))
+        with self.lock:
+            for old in [k for k in self.kept if k <= fs.key]:
+                del self.kept[old]

@@ -4,6 +4,7 @@ from __future__ import annotations
 import pathlib
 
 import h5py
+import hdf5plugin  # noqa: F401  (registers the filters of compressed takes)
 import mrcal
 import numpy as np
 
@@ -21,7 +22,12 @@ class Take:
     def __init__(self, path, swmr: bool = False):
         self.path = str(path)
         try:
-            self.f = h5py.File(self.path, "r", swmr=swmr, libver="latest" if swmr else "earliest")
+            try:
+                self.f = h5py.File(self.path, "r", swmr=swmr)
+            except OSError as e:
+                if swmr or "h5clear" not in str(e):
+                    raise
+                self.f = h5py.File(self.path, "r", swmr=True)  # a take whose recorder died mid-write
         except FileNotFoundError:
             raise InputError(f"{path}: no such file") from None
         except OSError as e:

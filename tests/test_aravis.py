@@ -7,103 +7,15 @@ PixelFormat Mono8/Mono16/RGB8/Bayer*8, and loses packets on request (-r, per tho
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import io
 import os
-import random
-import shutil
-import socket
-import subprocess
 import time
 
 import numpy as np
 import pytest
 
 from capture.base import CameraSettings, CaptureError, CaptureTimeout
-
-FAKE = shutil.which("arv-fake-gv-camera-0.8")
-try:
-    from capture.aravis import AravisCamera, _aravis, gige_frame_gap
-
-    _aravis()
-except CaptureError as e:  # pragma: no cover - machines without Aravis
-    pytest.skip(str(e), allow_module_level=True)
-if FAKE is None or shutil.which("ip") is None or os.geteuid() != 0:  # pragma: no cover
-    pytest.skip("needs arv-fake-gv-camera-0.8, iproute2 and root (loopback addresses)", allow_module_level=True)
-
-
-@dataclasses.dataclass
-class Sim:
-    address: str
-    serial: str
-    proc: subprocess.Popen
-
-
-def _port_free(address: str) -> bool:
-    """True while nothing listens on address:3956 (GVCP)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        try:
-            s.bind((address, 3956))
-            return True
-        except OSError:
-            return False
-
-
-def _lo_addresses() -> set[str]:
-    out = subprocess.run(["ip", "-o", "-4", "addr", "show", "dev", "lo"], capture_output=True, text=True).stdout
-    return {line.split()[3].split("/")[0] for line in out.splitlines()}
-
-
-@contextlib.contextmanager
-def simulators(n: int, *args: str):
-    """Start n simulators on free 127.0.0.x addresses; wait until they listen; kill them afterwards."""
-    sims, added = [], []
-    candidates = [f"127.0.0.{i}" for i in range(100, 200)]
-    random.shuffle(candidates)  # several test runs on one machine rarely pick the same
-    try:
-        for address in candidates:
-            if len(sims) == n:
-                break
-            if not _port_free(address):
-                continue
-            if address not in _lo_addresses():
-                subprocess.run(["ip", "addr", "add", f"{address}/32", "dev", "lo"], check=True)
-                added.append(address)
-            serial = f"FR{os.getpid() % 10000:04d}{address.rsplit('.', 1)[1]}"
-            proc = subprocess.Popen([FAKE, "-i", address, "-s", serial, *args],
-                                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-            sims.append(Sim(address, serial, proc))
-        deadline = time.monotonic() + 10
-        for sim in sims:
-            while _port_free(sim.address):
-                assert sim.proc.poll() is None, f"simulator on {sim.address} exited ({sim.proc.returncode})"
-                assert time.monotonic() < deadline, f"simulator on {sim.address} does not listen"
-                time.sleep(0.02)
-        yield sims
-    finally:
-        for sim in sims:
-            sim.proc.kill()
-            sim.proc.wait()
-        for address in added:
-            subprocess.run(["ip", "addr", "del", f"{address}/32", "dev", "lo"], check=False)
-
-
-@pytest.fixture(scope="module")
-def sims():
-    with simulators(3) as s:
-        yield s
-
-
-@contextlib.contextmanager
-def streaming(sim_or_address, settings: CameraSettings, **options):
-    cam = AravisCamera("cam", getattr(sim_or_address, "address", sim_or_address), **options)
-    cam.open()
-    try:
-        cam.configure(settings)
-        cam.start()
-        yield cam
-    finally:
-        cam.close()
+from tests.aravis_sim import AravisCamera, _aravis, gige_frame_gap, port_free, sims, simulators, streaming  # noqa: F401
 
 
 def _gaps(frames):
@@ -218,7 +130,7 @@ def test_bad_trigger_line_and_unsupported_pixel_format_are_one_line_errors(sims)
 
 
 def test_wrong_address_is_a_one_line_error():
-    address = next(f"127.0.0.{i}" for i in range(250, 200, -1) if _port_free(f"127.0.0.{i}"))
+    address = next(f"127.0.0.{i}" for i in range(250, 200, -1) if port_free(f"127.0.0.{i}"))
     cam = AravisCamera("cam7", address)
     t0 = time.monotonic()
     with pytest.raises(CaptureError) as e:

@@ -1,0 +1,44 @@
+"""Shared helpers for tests against arv-fake-gv-camera-0.8 simulators on loopback (skips without them).
+
+simulators(n, *args): a context manager yielding n running simulators (pipeline.bench_capture); the
+module-scoped `sims` fixture holds three; streaming(sim, settings) yields a started AravisCamera.
+"""
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+
+import pytest
+
+from capture.base import CameraSettings, CaptureError
+from pipeline.bench_capture import FAKE_GV_CAMERA, fake_gige_cameras, fake_rig_text, port_free  # noqa: F401
+
+try:
+    from capture.aravis import AravisCamera, _aravis, gige_frame_gap  # noqa: F401
+
+    _aravis()
+except CaptureError as e:  # pragma: no cover - machines without Aravis
+    pytest.skip(str(e), allow_module_level=True)
+if shutil.which(FAKE_GV_CAMERA) is None or shutil.which("ip") is None or os.geteuid() != 0:  # pragma: no cover
+    pytest.skip("needs arv-fake-gv-camera-0.8, iproute2 and root (loopback addresses)", allow_module_level=True)
+
+simulators = fake_gige_cameras
+
+
+@pytest.fixture(scope="module")
+def sims():
+    with simulators(3) as s:
+        yield s
+
+
+@contextlib.contextmanager
+def streaming(sim_or_address, settings: CameraSettings, **options):
+    cam = AravisCamera("cam", getattr(sim_or_address, "address", sim_or_address), **options)
+    cam.open()
+    try:
+        cam.configure(settings)
+        cam.start()
+        yield cam
+    finally:
+        cam.close()
