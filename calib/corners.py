@@ -11,6 +11,7 @@ import hashlib
 import pathlib
 
 import cv2
+import h5py
 import numpy as np
 
 from .config import BoardSpec, CalibError
@@ -86,7 +87,11 @@ def detect_take(h5file, board: BoardSpec, take_sha256: str = "", cache: pathlib.
     if "calibration" not in h5file:
         raise CalibError(f"{h5file.filename}: no /calibration group (no chessboard captures in this take)")
     g = h5file["calibration"]
-    names = list(names or [n for n in g if isinstance(g[n], type(g)) and "frames" in g[n]])
+
+    def frames_of(n):  # calib.simboard writes <camera>/frames; `firerig record --part calibration` <camera>
+        item = g[n]
+        return item["frames"] if isinstance(item, type(g)) and "frames" in item else item
+    names = list(names or [n for n in g if isinstance(frames_of(n), h5py.Dataset) and frames_of(n).ndim == 3])
     if not names:
         raise CalibError(f"{h5file.filename}: /calibration holds no <camera>/frames")
     key = f"v{CACHE_VERSION} {take_sha256} {board.nx}x{board.ny}@{board.spacing}"
@@ -97,7 +102,7 @@ def detect_take(h5file, board: BoardSpec, take_sha256: str = "", cache: pathlib.
                            {n: tuple(z[f"size_{n}"]) for n in names}, take_sha256)
     out, sizes = {}, {}
     for n in names:
-        frames = g[n]["frames"]
+        frames = frames_of(n)
         if frames.ndim != 3:
             raise CalibError(f"/calibration/{n}/frames: expected (N, H, W) grey frames, got shape {frames.shape}")
         c = np.full((len(frames), board.ny, board.nx, 2), np.nan)
