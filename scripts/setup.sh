@@ -57,7 +57,7 @@ fi
 "$VENV/bin/python" -m pip install -q --upgrade "pip==26.3"
 "$VENV/bin/python" -m pip install -q -r requirements.txt
 "$VENV/bin/python" -m pip install -q --no-deps "mrcal==2.5.2.post1"
-"$VENV/bin/python" -m pip install -q --no-deps --no-build-isolation -e .
+PYTHONWARNINGS=ignore "$VENV/bin/python" -m pip install -q --no-deps --no-build-isolation -e .
 "$VENV/bin/python" -c "import mrcal, h5py, cv2, scipy; import gi; gi.require_version('Aravis', '0.8'); from gi.repository import Aravis"
 echo "$want" > "$STAMP"
 echo "firerig setup: done"
