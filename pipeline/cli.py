@@ -19,9 +19,19 @@ def _timesteps(text: str) -> slice:
 
 
 def cmd_record(args) -> int:
+    """Exit 0, or 1 when a camera was lost, the disk filled up, or frames were dropped (unless --allow-drops)."""
     from .record import record
-    counts = record(args.rig, args.frames, args.output)
-    print(f"record: wrote {counts['framesets']} framesets to {args.output}")
+    summary = record(args.rig, args.output, args.frames, args.seconds, part=args.part, compress=args.compress,
+                     preview=args.preview, queue_mb=args.queue_mb)
+    if summary.stopped == "interrupted":
+        raise KeyboardInterrupt
+    if summary.failed(args.allow_drops):
+        hint = "" if summary.lost_cameras or summary.stopped != "done" else " (--allow-drops accepts them)"
+        print(f"firerig: record: {summary.message}{hint}; {summary.framesets} framesets kept in {args.output}",
+              file=sys.stderr)
+        return 1
+    print(f"record: wrote {summary.framesets} framesets to {args.output}" +
+          (f" ({summary.message}, allowed)" if summary.message else ""))
     return 0
 
 
@@ -70,10 +80,19 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="firerig", description="Capture, calibrate and reconstruct fire.")
     sub = p.add_subparsers(dest="command", required=True)
 
-    r = sub.add_parser("record", help="record a take from a rig file")
+    from capture.recording import COMPRESSORS
+    r = sub.add_parser("record", help="record a take (or a background/calibration part of one) from a rig file")
     r.add_argument("rig", help="rig file (rigs/*.toml)")
-    r.add_argument("--frames", type=int, required=True, help="number of framesets")
-    r.add_argument("-o", "--output", required=True, help="take file (.h5)")
+    n = r.add_mutually_exclusive_group(required=True)
+    n.add_argument("--frames", type=int, help="number of framesets")
+    n.add_argument("--seconds", type=float, help="duration")
+    r.add_argument("-o", "--output", required=True, help="take file (.h5): created, or the part added to it")
+    r.add_argument("--part", default="cameras", help="cameras (the take, default), background, calibration...")
+    r.add_argument("--compress", choices=COMPRESSORS, default="none",
+                   help="frame compression (lz4/zstd: Blosc via hdf5plugin; readers need `import hdf5plugin`)")
+    r.add_argument("--preview", metavar="PNG", help="refresh a downscaled grid of the cameras every second")
+    r.add_argument("--queue-mb", type=float, default=128, help="bound of each camera's queue (default 128)")
+    r.add_argument("--allow-drops", action="store_true", help="exit 0 even when frames were dropped")
     r.set_defaults(func=cmd_record)
 
     s = sub.add_parser("sim-models", help="write a simulated rig's true camera models")

@@ -1,15 +1,21 @@
-"""The density-sequence file written by `firerig reconstruct` (layout in README.md).
+"""The density-sequence file written by `firerig process` (layout in README.md) and its resumable writer.
 
-    /density      [T, Z, Y, X] float32, one timestep per chunk, compressed; NXdata (signal, axes)
+    /density      [T, Z, Y, X] float32, one timestep per chunk, Blosc-compressed; NXdata (signal, axes)
     /x /y /z      voxel-centre coordinates, m          /time   [T] s from the take's first frameset
+    /done         [T] bool: timestep t is stored (set, and flushed, only after its data is)
     /blobs/centres [M, 3] (x, y, z) m   /blobs/sigma [M] m   /blobs/weight [M]   /blobs/offsets [T + 1]
-    /quality/<figure> [T] per timestep (seconds, input_rmse, heldout_rel_rmse, density_nrmse, ...)
-    /             attrs: provenance (inputs, their sha256, parameters, software version), complete
+    /quality/<figure> [T] per timestep (QUALITY; NaN until done)
+    /             attrs: provenance (JSON: inputs, their sha256, parameters), software_version, complete
+
+The writer works in SWMR mode, so a killed run leaves a consistent file whose stored timesteps are those
+in /done (always a prefix: timesteps are stored in order). HDF5 cannot reopen a killed writer's file for
+writing, so resuming copies the stored timesteps into a fresh file that then replaces it.
 """
 from __future__ import annotations
 
 import hashlib
 import json
+import os
 
 import h5py
 import hdf5plugin
@@ -17,6 +23,12 @@ import numpy as np
 
 from capture.recording import software_version
 from recon.geometry import Volume
+
+from .take import InputError
+
+QUALITY = ("seconds", "task_seconds", "input_rmse", "heldout_rel_rmse", "density_nrmse", "n_blobs")
+FINGERPRINT = ("take_sha256", "camera_sha256", "parameters", "timesteps", "shape")  # must match to resume
+BLOBS = ("centres", "sigma", "weight")
 
 
 def sha256(path) -> str:
@@ -27,49 +39,158 @@ def sha256(path) -> str:
     return h.hexdigest()
 
 
-class DensityWriter:
-    """Creates the file for T timesteps; write(t, ...) fills timestep t; close() marks it complete."""
+def open_h5(path) -> h5py.File:
+    """Open any HDF5 file for reading, also one whose SWMR writer is running or was killed."""
+    try:
+        return h5py.File(path, "r")
+    except FileNotFoundError:
+        raise InputError(f"{path}: no such file") from None
+    except OSError:
+        try:
+            return h5py.File(path, "r", swmr=True, libver="latest")
+        except (OSError, RuntimeError):
+            raise InputError(f"{path}: not a readable HDF5 file") from None
 
-    QUALITY = ("seconds", "input_rmse", "heldout_rel_rmse", "density_nrmse")
 
-    def __init__(self, path, volume: Volume, times_s, provenance: dict):
-        self.path = str(path)
-        self.f = f = h5py.File(self.path, "w")
-        T = len(times_s)
-        nz, ny, nx = volume.shape
-        f.attrs.update(software_version=software_version(), complete=False,
-                       provenance=json.dumps(provenance, sort_keys=True))
-        d = f.create_dataset("density", shape=(T, nz, ny, nx), dtype=np.float32, chunks=(1, nz, ny, nx),
-                             fillvalue=np.nan, **hdf5plugin.Blosc(cname="lz4", clevel=5, shuffle=hdf5plugin.Blosc.SHUFFLE))
-        d.attrs.update(units="density (sigma_t * rho / sigma_t)", long_name="fire density")
-        f.attrs.update(NX_class="NXdata", signal="density", axes=["time", "z", "y", "x"])  # NeXus: root is the plot
-        for name, values, unit in (("x", volume.axis("x"), "m"), ("y", volume.axis("y"), "m"),
-                                   ("z", volume.axis("z"), "m"), ("time", np.asarray(times_s, float), "s")):
-            f.create_dataset(name, data=values).attrs["units"] = unit
-        q = f.create_group("quality")
-        for key in self.QUALITY:
-            q.create_dataset(key, shape=(T,), dtype=np.float64, fillvalue=np.nan)
-        self.blobs = []
+def is_density(f: h5py.File) -> bool:
+    return all(k in f for k in ("density", "done", "blobs/offsets")) and "provenance" in f.attrs
 
-    def write(self, t: int, density, blobs_xyz_sigma_weight, quality: dict) -> None:
-        self.f["density"][t] = density
-        for key, v in quality.items():
-            self.f["quality"][key][t] = v
-        self.blobs.append((t, blobs_xyz_sigma_weight))
 
-    def close(self) -> None:
-        g = self.f.create_group("blobs")
-        parts = [b for _, b in sorted(self.blobs, key=lambda x: x[0])]
-        sizes = [len(p[1]) for p in parts]
-        g["offsets"] = np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64)
-        g["centres"] = np.concatenate([p[0] for p in parts]) if parts else np.zeros((0, 3))
-        g["sigma"] = np.concatenate([p[1] for p in parts]) if parts else np.zeros(0)
-        g["weight"] = np.concatenate([p[2] for p in parts]) if parts else np.zeros(0)
-        self.f.attrs["complete"] = True
-        self.f.close()
+def volume_of(f: h5py.File) -> Volume:
+    """The box and grid of a density file, from its voxel-centre axes."""
+    axes = [f[a][()] for a in "xyz"]
+    half = [(a[-1] - a[0]) / (len(a) - 1) / 2 if len(a) > 1 else None for a in axes]
+    if None in half:
+        raise InputError(f"{f.filename}: an axis has a single voxel; its extent is unknown")
+    return Volume(tuple(a[0] - h for a, h in zip(axes, half)), tuple(a[-1] + h for a, h in zip(axes, half)),
+                  f["density"].shape[1:])
+
+
+def read_figures(f: h5py.File) -> list[dict]:
+    """The finite quality figures of every stored timestep, one dict each."""
+    done = np.flatnonzero(f["done"][()])
+    cols = {k: f["quality"][k][()] for k in f["quality"]}
+    return [{k: float(v[t]) for k, v in cols.items() if np.isfinite(v[t])} for t in done]
 
 
 def reconstruction_blobs(rec):
     """All blobs of a recon.Reconstruction as (centres (M, 3), sigma (M,), weight (M,))."""
     c = np.concatenate([np.column_stack([s.centres, np.full(len(s.centres), s.z)]) for s in rec.slices])
     return c, np.concatenate([s.sigmas for s in rec.slices]), np.concatenate([s.weights for s in rec.slices])
+
+
+class DensityWriter:
+    """The file of len(times_s) timesteps at `path`, created or resumed (same FINGERPRINT, unless force).
+
+    `todo` lists the timesteps still to compute; commit() takes results in any order and stores them in
+    order; close() marks the file complete once every timestep is stored.
+    """
+
+    def __init__(self, path, volume: Volume, times_s, provenance: dict, force: bool = False):
+        self.path = str(path)
+        self.provenance = json.loads(json.dumps(provenance, sort_keys=True))
+        T = len(times_s)
+        old = None if force or not os.path.exists(self.path) else self._resumable()
+        self.f, self.todo, self._pending = None, [], {}
+        if old is not None and old.attrs.get("complete", False):
+            old.close()
+            self.resumed = T  # nothing left to do
+            return
+        target = self.path + ".resume" if old is not None else self.path
+        self.f = self._create(target, volume, times_s)
+        self.resumed = 0
+        if old is not None:
+            with old:
+                self.resumed = self._copy_stored(old)
+            os.replace(target, self.path)
+        self.f.swmr_mode = True
+        self.todo = list(range(self.resumed, T))
+
+    def _resumable(self) -> h5py.File:
+        """The existing file, open, if it can be resumed; refuses one made from other inputs."""
+        hint = "; rerun with --force to start over"
+        try:
+            old = open_h5(self.path)
+        except InputError:
+            raise InputError(f"{self.path}: exists and is not a readable HDF5 file{hint}") from None
+        if not is_density(old):
+            old.close()
+            raise InputError(f"{self.path}: exists and is not a resumable firerig density file{hint}")
+        prev = json.loads(old.attrs["provenance"])
+        changed = [k for k in FINGERPRINT if prev.get(k) != self.provenance.get(k)]
+        if changed:
+            old.close()
+            raise InputError(f"{self.path}: was made with different {', '.join(changed)}{hint}")
+        return old
+
+    def _create(self, path, volume: Volume, times_s) -> h5py.File:
+        f = h5py.File(path, "w", libver="latest")
+        T, (nz, ny, nx) = len(times_s), volume.shape
+        f.attrs.update(software_version=software_version(), complete=False,
+                       provenance=json.dumps(self.provenance, sort_keys=True),
+                       NX_class="NXdata", signal="density", axes=["time", "z", "y", "x"])  # NeXus: root is the plot
+        d = f.create_dataset("density", shape=(T, nz, ny, nx), dtype=np.float32, chunks=(1, nz, ny, nx),
+                             fillvalue=np.nan,
+                             **hdf5plugin.Blosc(cname="lz4", clevel=5, shuffle=hdf5plugin.Blosc.SHUFFLE))
+        d.attrs.update(units="density (sigma_t * rho / sigma_t)", long_name="fire density")
+        for name, values, unit in (("x", volume.axis("x"), "m"), ("y", volume.axis("y"), "m"),
+                                   ("z", volume.axis("z"), "m"), ("time", np.asarray(times_s, float), "s")):
+            f.create_dataset(name, data=values).attrs["units"] = unit
+        f.create_dataset("done", shape=(T,), dtype=bool, chunks=(min(T, 4096),))
+        for key in QUALITY:
+            f.create_dataset(f"quality/{key}", shape=(T,), dtype=np.float64, fillvalue=np.nan,
+                             chunks=(min(T, 4096),))
+        f.create_dataset("blobs/offsets", shape=(T + 1,), dtype=np.int64, chunks=(min(T + 1, 4096),))
+        for name, shape in zip(BLOBS, ((3,), (), ())):
+            f.create_dataset(f"blobs/{name}", shape=(0, *shape), maxshape=(None, *shape), dtype=np.float64,
+                             chunks=(65536, *shape), **hdf5plugin.Blosc(cname="lz4", clevel=5))
+        return f
+
+    def _copy_stored(self, old: h5py.File) -> int:
+        """Store the old file's stored timesteps (a prefix of /done) again; returns their count."""
+        done = old["done"][()]
+        n = len(done) if done.all() else int(np.argmin(done))
+        offsets = old["blobs/offsets"][()]
+        for t in range(n):
+            rows = slice(offsets[t], offsets[t + 1])
+            self._store(t, old["density"][t], [old["blobs"][b][rows] for b in BLOBS],
+                        {k: old["quality"][k][t] for k in QUALITY if k in old["quality"]})
+        return n
+
+    def _store(self, t: int, density, blobs, quality: dict) -> None:
+        f = self.f
+        f["density"][t] = density
+        for key in QUALITY:
+            f["quality"][key][t] = quality.get(key, np.nan)
+        a = int(f["blobs/offsets"][t])
+        b = a + len(blobs[0])
+        for name, values in zip(BLOBS, blobs):
+            ds = f["blobs"][name]
+            ds.resize(b, axis=0)
+            ds[a:b] = values
+        f["blobs/offsets"][t + 1] = b
+        f.flush()  # the data first, then the flag that says it is there
+        f["done"][t] = True
+        f.flush()
+
+    def commit(self, t: int, density, blobs, quality: dict) -> list[tuple[int, dict]]:
+        """Accept timestep t's result; store every result now in order; returns (t, quality) stored."""
+        self._pending[t] = (density, blobs, quality)
+        stored = []
+        while self.todo and self.todo[0] in self._pending:
+            t0 = self.todo.pop(0)
+            self._store(t0, *self._pending[t0])
+            stored.append((t0, self._pending.pop(t0)[2]))
+        return stored
+
+    def close(self) -> bool:
+        """Close; marks the file complete when every timestep is stored. Returns whether it is."""
+        if self.f is None:
+            return True
+        complete = not self.todo
+        self.f.close()
+        self.f = None
+        if complete:
+            with h5py.File(self.path, "r+") as f:
+                f.attrs["complete"] = True
+        return complete

@@ -1,26 +1,27 @@
-"""`firerig reconstruct`: every frameset of a take -> a density sequence, with quality figures."""
+"""One timestep of a take -> density, blobs and quality figures: the work a `firerig process` worker does.
+
+A Task carries paths and indices, never data: the worker opens the take and the camera models itself
+(once per process) and reads only the frameset it reconstructs.
+"""
 from __future__ import annotations
 
-import sys
+import dataclasses
+import time
 
 import numpy as np
 
 import recon
+from recon.geometry import Volume
 from recon.metrics import nrmse, relative_rmse
 
-from .density import DensityWriter, reconstruction_blobs, sha256
+from .density import reconstruction_blobs
 from .take import InputError, Take, load_camera_models
 
 
 def scene_parameters(take: Take) -> dict:
-    """I_inf, sigma_t from the rig's [scene] table where present (simulated or declared by the user)."""
+    """I_inf, sigma_t, background from the rig's [scene] table where present (simulated or declared)."""
     sc = take.rig.scene or {}
-    out = {}
-    if "I_inf" in sc:
-        out["I_inf"] = float(sc["I_inf"])
-    if "sigma_t" in sc:
-        out["sigma_t"] = float(sc["sigma_t"])
-    return out
+    return {k: float(sc[k]) for k in ("I_inf", "sigma_t", "background") if k in sc}
 
 
 def check_models(take: Take, models: dict, folder) -> list[str]:
@@ -31,58 +32,69 @@ def check_models(take: Take, models: dict, folder) -> list[str]:
                          "has a model here")
     for n in inputs + [h for h in take.holdout_cameras() if h in models]:
         H, W = take.f[f"cameras/{n}/frames"].shape[1:3]
-        if tuple(models[n].imagersize()) != (W, H):
-            raise InputError(f"{folder}/{n}.cameramodel is {tuple(models[n].imagersize())}, "
-                             f"the take's {n} frames are {W}x{H}")
+        w, h = (int(v) for v in models[n].imagersize())
+        if (w, h) != (W, H):
+            raise InputError(f"{folder}/{n}.cameramodel is {w}x{h}, the take's {n} frames are {W}x{H}")
     return inputs
 
 
-def evaluate(rec, take: Take, t: int, models: dict) -> tuple[dict, dict]:
-    """Held-out relative RMSE (rendered vs recorded held-out views) and density NRMSE vs truth."""
-    q, renders = {}, {}
+@dataclasses.dataclass(frozen=True)
+class Task:
+    """Timestep `index` of the output = frameset `frameset` of the take, with recon.reconstruct options."""
+
+    take: str
+    take_sha256: str  # identifies the file version, so a worker never reuses a stale open take
+    cameras: str
+    frameset: int
+    index: int
+    inputs: tuple
+    volume: Volume
+    options: dict
+
+
+_open: dict = {}  # per worker process: (take path, sha256, cameras) -> (Take, models, backgrounds)
+
+
+def _inputs(task: Task):
+    key = (task.take, task.take_sha256, task.cameras)
+    if key not in _open:
+        for take, *_ in _open.values():
+            take.close()
+        _open.clear()
+        take = Take(task.take)
+        _open[key] = (take, load_camera_models(task.cameras), {n: take.background(n) for n in take.names})
+    return _open[key]
+
+
+def evaluate(rec, rho, take: Take, t: int, models: dict, backgrounds: dict) -> dict:
+    """Held-out relative RMSE (rendered over `backgrounds[h]` vs recorded) and density NRMSE vs truth."""
+    q = {}
     held = [h for h in take.holdout_cameras() if h in models]
     imgs = take.images(t, held)
-    errs = []
-    for h in held:
-        if h in imgs:
-            renders[h] = rec.render(models[h])
-            errs.append(relative_rmse(renders[h], imgs[h]))
+    errs = [relative_rmse(recon.render.render_image(rho, rec.volume, models[h], rec.sigma_t, rec.I_inf,
+                                                    backgrounds[h]), imgs[h]) for h in held if h in imgs]
     if errs:
         q["heldout_rel_rmse"] = float(np.mean(errs))
     truth = take.truth_density(t)
     if truth is not None:
-        q["density_nrmse"] = nrmse(rec.density(truth.shape), truth)
-    return q, renders
+        q["density_nrmse"] = nrmse(rho if truth.shape == rho.shape else rec.density(truth.shape), truth)
+    return q
 
 
-def run(take_path, cameras_dir, out, timesteps=None, shape=None, progress=sys.stderr, **options) -> list[dict]:
-    """Reconstruct frameset range `timesteps` (a slice, default all); returns per-timestep figures."""
-    with Take(take_path) as take:
-        models = load_camera_models(cameras_dir)
-        inputs = check_models(take, models, cameras_dir)
-        ts = range(take.n_framesets)[timesteps or slice(None)]
-        if len(ts) == 0:
-            raise InputError(f"{take_path}: no framesets in the requested range")
-        volume = take.volume(shape)
-        params = {**scene_parameters(take), **options}
-        t0 = take.frameset_ts[0]
-        provenance = {"take": str(take_path), "take_sha256": sha256(take_path), "cameras_dir": str(cameras_dir),
-                      "cameras": inputs, "parameters": params, "timesteps": [ts.start, ts.stop]}
-        writer = DensityWriter(out, volume, (take.frameset_ts[list(ts)] - t0) * 1e-9, provenance)
-        figures = []
-        try:
-            for j, t in enumerate(ts):
-                images = take.images(t, inputs)
-                rec = recon.reconstruct(images, {n: models[n] for n in images}, volume, **params)
-                q, _ = evaluate(rec, take, t, models)
-                q.update(seconds=rec.seconds, input_rmse=float(np.sqrt(np.mean([s.residual_rms ** 2 for s in rec.slices]))))
-                writer.write(j, rec.density(), reconstruction_blobs(rec), q)
-                figures.append(q)
-                print(f"\rreconstruct: {j + 1}/{len(ts)} timesteps, {rec.seconds:.1f} s each", end="",
-                      file=progress, flush=True)
-            print(file=progress)
-        except BaseException:
-            writer.f.close()  # left with complete=False: never looks finished
-            raise
-        writer.close()
-    return figures
+def reconstruct_timestep(task: Task) -> dict:
+    """Reconstruct one timestep (in a worker); returns index, density, blobs and quality figures."""
+    t_start = time.perf_counter()
+    take, models, backgrounds = _inputs(task)
+    images = take.images(task.frameset, task.inputs)
+    options = dict(task.options)
+    scalar = options.get("background", 0.0)
+    bg = {n: scalar if b is None else b for n, b in backgrounds.items()}
+    if any(backgrounds[n] is not None for n in images):  # the take's empty-scene frames (Eq. 5.6)
+        options["background"] = {n: bg[n] for n in images}
+    rec = recon.reconstruct(images, {n: models[n] for n in images}, task.volume, **options)
+    rho = rec.density()
+    q = evaluate(rec, rho, take, task.frameset, models, bg)
+    q.update(seconds=rec.seconds, n_blobs=rec.n_blobs,
+             input_rmse=float(np.sqrt(np.mean([s.residual_rms ** 2 for s in rec.slices]))),
+             task_seconds=time.perf_counter() - t_start)
+    return {"index": task.index, "density": rho, "blobs": reconstruction_blobs(rec), "quality": q}

@@ -1,0 +1,121 @@
+"""`firerig inspect FILE [--plot PNG]`: structure and figures of a take or a density file; the summary plot."""
+from __future__ import annotations
+
+import json
+
+import h5py
+import numpy as np
+
+from .density import QUALITY, is_density, open_h5, read_figures
+from .report import summary_lines
+from .take import InputError, Take
+
+
+def _filters(ds: h5py.Dataset) -> str:
+    plist = ds.id.get_create_plist()
+    return "+".join(plist.get_filter(i)[3].decode() for i in range(plist.get_nfilters()))
+
+
+def structure(f: h5py.File) -> list[str]:
+    """One line per group and dataset: shape, type, chunks, filters."""
+    lines = []
+
+    def visit(name, obj):
+        pad = "  " * (name.count("/") + 1)
+        if isinstance(obj, h5py.Dataset):
+            filters = _filters(obj) if obj.chunks else ""
+            extra = (f" chunks {obj.chunks}" if obj.chunks else "") + (f" [{filters}]" if filters else "")
+            lines.append(f"{pad}{name.rsplit('/', 1)[-1]:18s} {str(obj.shape):20s} {obj.dtype}{extra}")
+        else:
+            lines.append(f"{pad}{name.rsplit('/', 1)[-1]}/")
+    f.visititems(visit)
+    return lines
+
+
+def density_lines(path, f: h5py.File) -> list[str]:
+    prov = json.loads(f.attrs["provenance"])
+    done = f["done"][()]
+    lines = [f"{path}: firerig density sequence, {int(done.sum())}/{len(done)} timesteps stored, "
+             f"{'complete' if f.attrs.get('complete', False) else 'INCOMPLETE'}, software {f.attrs.get('software_version')}",
+             f"  take {prov['take']} (sha256 {prov['take_sha256'][:12]}), framesets {prov['timesteps'][0]}.."
+             f"{prov['timesteps'][1] - 1}",
+             f"  cameras {', '.join(prov['cameras'])} from {prov['cameras_dir']}; background images: "
+             f"{', '.join(prov.get('background_images', [])) or 'none'}",
+             f"  preset {prov.get('preset')}, parameters {json.dumps(prov['parameters'], sort_keys=True)}"]
+    return lines + summary_lines(read_figures(f))
+
+
+def take_lines(path, swmr: bool = False) -> list[str]:
+    with Take(path, swmr=swmr) as take:
+        f = take.f
+        ts = take.frameset_ts
+        rate = 1e9 / np.median(np.diff(ts)) if len(ts) > 1 else float("nan")
+        lines = [f"{path}: firerig recording of rig {take.rig.name}, {take.n_framesets} framesets "
+                 f"({rate:.1f}/s), {'complete' if take.complete else 'INCOMPLETE (not closed cleanly)'}"]
+        for c, n in enumerate(take.names):
+            frames = f[f"cameras/{n}/frames"]
+            status = f[f"cameras/{n}/status"][()] if f"cameras/{n}/status" in f else np.zeros(0)
+            lines.append(f"  {n:8s} {take.role(n):8s} {frames.shape[0]} frames {frames.shape[2]}x{frames.shape[1]} "
+                         f"{frames.dtype}, missing in {int((take.index[:, c] < 0).sum())} framesets, "
+                         f"{int((status != 0).sum())} flagged, background {'yes' if take.background(n) is not None else 'no'}")
+        lines.append(f"  simulated truth: {'yes' if 'truth/density' in f else 'no'}")
+    return lines
+
+
+def inspect_file(path) -> list[str]:
+    """The description of a take or a density file; InputError for anything else."""
+    with open_h5(path) as f:
+        if is_density(f):
+            return density_lines(path, f) + ["  structure:"] + structure(f)
+        if "framesets" not in f:
+            raise InputError(f"{path}: neither a firerig recording nor a density file")
+        tree, swmr = structure(f), f.swmr_mode
+    return take_lines(path, swmr) + ["  structure:"] + tree
+
+
+def plot_summary(density_path, png) -> str:
+    """PNG of quality and time per timestep of a density file; returns its path."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    with open_h5(density_path) as f:
+        if not is_density(f):
+            raise InputError(f"{density_path}: not a firerig density file")
+        done = f["done"][()]
+        q = {k: np.where(done, f["quality"][k][()], np.nan) for k in QUALITY if k in f["quality"]}
+    t = np.arange(len(done))
+    fig, (a, b) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    for key, label in (("heldout_rel_rmse", "held-out relative RMSE"), ("density_nrmse", "3D density NRMSE")):
+        if key in q and np.isfinite(q[key]).any():
+            a.plot(t, q[key], "o-", label=label)
+    a.set_ylabel("error")
+    a.set_ylim(bottom=0)
+    a.legend()
+    a.set_title(f"{density_path}: {int(done.sum())}/{len(done)} timesteps")
+    for key, label in (("seconds", "reconstruction"), ("task_seconds", "whole task (read, solve, evaluate)")):
+        if key in q:
+            b.plot(t, q[key], "o-", label=label)
+    b.set_ylabel("seconds per timestep")
+    b.set_xlabel("timestep")
+    b.set_ylim(bottom=0)
+    b.legend()
+    fig.tight_layout()
+    fig.savefig(png, dpi=90)
+    plt.close(fig)
+    return str(png)
+
+
+def cmd_inspect(args) -> int:
+    for line in inspect_file(args.file):
+        print(line)
+    if args.plot:
+        print(f"  summary plot: {plot_summary(args.file, args.plot)}")
+    return 0
+
+
+def register(sub) -> None:
+    p = sub.add_parser("inspect", help="print the structure and figures of a take or density file")
+    p.add_argument("file")
+    p.add_argument("--plot", metavar="PNG", help="also write the quality/time summary plot of a density file")
+    p.set_defaults(func=cmd_inspect)

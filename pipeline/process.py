@@ -1,0 +1,258 @@
+"""`firerig process`: every timestep of a take -> a density sequence, on local processes or a Dask cluster.
+
+The parent plans (checks the inputs, hashes them, resolves the preset), sends Tasks (paths and indices) to
+worker processes that each read their own frames, and is the one writer: it stores results in timestep
+order as they arrive and flushes after each (pipeline.density). Rerunning an interrupted command resumes.
+Workers use one BLAS thread each and start by 'spawn': no HDF5 file is ever open across a fork.
+
+Test hook: FIRERIG_TEST_KILL_AFTER=N makes the parent SIGKILL itself once at least N timesteps are stored
+(exactly N with one worker).
+"""
+from __future__ import annotations
+
+import concurrent.futures
+import contextlib
+import fcntl
+import inspect
+import json
+import logging
+import multiprocessing
+import os
+import pathlib
+import re
+import signal
+import sys
+import threading
+import time
+import warnings
+
+from tqdm import tqdm
+
+import recon
+
+from . import presets
+from .cli import _timesteps
+from .density import DensityWriter, open_h5, read_figures, sha256
+from .reconstruct import Task, check_models, reconstruct_timestep, scene_parameters
+from .take import InputError, Take, load_camera_models
+
+KILL_HOOK = "FIRERIG_TEST_KILL_AFTER"
+ONE_THREAD = {v: "1" for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
+RUN_DEFAULTS = {"preset": "balanced", "timesteps": None, "workers": None, "scheduler": None, "force": False,
+                "log": None, "options": None}
+
+
+def parse_options(pairs) -> dict:
+    """KEY=VALUE strings (VALUE as JSON, else text) -> recon.reconstruct options; refuses unknown keys."""
+    known = [n for n, p in inspect.signature(recon.reconstruct).parameters.items() if p.kind == p.KEYWORD_ONLY]
+    out = {}
+    for pair in pairs or ():
+        key, eq, text = pair.partition("=")
+        if not eq or key not in known:
+            raise ValueError(f"--set {pair!r}: expected KEY=VALUE with KEY one of {', '.join(known)}")
+        try:
+            out[key] = json.loads(text)
+        except json.JSONDecodeError:
+            out[key] = text
+    return out
+
+
+def plan(take_path, cameras_dir, timesteps=None, preset="balanced", options=None):
+    """Check the inputs; returns (tasks, volume, times_s, provenance)."""
+    take_path, cameras_dir = os.path.abspath(take_path), os.path.abspath(cameras_dir)
+    with Take(take_path) as take:
+        models = load_camera_models(cameras_dir)
+        inputs = check_models(take, models, cameras_dir)
+        ts = range(take.n_framesets)[timesteps or slice(None)]
+        if len(ts) == 0:
+            raise InputError(f"{take_path}: no framesets in the requested range")
+        volume = take.volume()
+        params = {**scene_parameters(take), **presets.resolve(preset, volume), **(options or {})}
+        times = (take.frameset_ts[list(ts)] - take.frameset_ts[0]) * 1e-9
+        used = inputs + [h for h in take.holdout_cameras() if h in models]
+        backgrounds = [n for n in used if take.background(n) is not None]
+        if not take.complete:
+            warnings.warn(f"{take_path}: the recording was not closed cleanly")
+    provenance = {"take": take_path, "take_sha256": sha256(take_path), "cameras_dir": cameras_dir,
+                  "cameras": inputs, "camera_sha256": {n: sha256(f"{cameras_dir}/{n}.cameramodel") for n in used},
+                  "parameters": params, "preset": preset, "timesteps": [ts.start, ts.stop],
+                  "shape": list(volume.shape), "background_images": backgrounds}
+    tasks = [Task(take_path, provenance["take_sha256"], cameras_dir, t, j, tuple(inputs), volume, params)
+             for j, t in enumerate(ts)]
+    return tasks, volume, times, provenance
+
+
+def _ready() -> int:
+    return os.getpid()
+
+
+def _exit_with(parent: int) -> None:
+    """Worker initializer: leave when the parent dies (a killed parent never closes the task queue)."""
+    def watch():
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os._exit(1)
+    threading.Thread(target=watch, daemon=True).start()
+
+
+@contextlib.contextmanager
+def _env(values: dict):
+    saved = {k: os.environ.get(k) for k in values}
+    os.environ.update(values)
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                del os.environ[k]
+            else:
+                os.environ[k] = v
+
+
+def check_execution(workers: int | None, scheduler: str | None) -> None:
+    if workers is not None and workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {workers}")
+    if scheduler is not None and not (re.fullmatch(r"local-dask:[1-9][0-9]*", scheduler) or "://" in scheduler):
+        raise ValueError(f"--scheduler {scheduler!r}: expected local-dask:N or tcp://HOST:PORT")
+
+
+@contextlib.contextmanager
+def executor(workers: int | None, scheduler: str | None):
+    """Yields (results(fn, items) -> iterator in completion order, description); workers are started and warm."""
+    with _env(ONE_THREAD):  # inherited by every worker process started in here
+        if scheduler is None:
+            with concurrent.futures.ProcessPoolExecutor(workers, multiprocessing.get_context("spawn"),
+                                                        initializer=_exit_with, initargs=(os.getpid(),)) as pool:
+                concurrent.futures.wait([pool.submit(_ready) for _ in range(workers)])
+
+                def results(fn, items):
+                    futures = [pool.submit(fn, x) for x in items]
+                    try:
+                        for fut in concurrent.futures.as_completed(futures):
+                            yield fut.result()
+                    finally:
+                        for fut in futures:
+                            fut.cancel()
+                yield results, f"{workers} local worker process{'es' * (workers > 1)}"
+            return
+        import distributed
+        with contextlib.ExitStack() as stack:
+            target = scheduler
+            if scheduler.startswith("local-dask:"):
+                target = stack.enter_context(distributed.LocalCluster(
+                    n_workers=int(scheduler.partition(":")[2]), threads_per_worker=1, processes=True,
+                    dashboard_address=None, silence_logs=logging.ERROR))
+            client = stack.enter_context(distributed.Client(target, timeout="20s"))
+            client.run(_ready)
+
+            def results(fn, items):
+                futures = [client.submit(fn, x, pure=False) for x in items]
+                try:
+                    for fut in distributed.as_completed(futures):
+                        yield fut.result()
+                        fut.release()
+                finally:
+                    client.cancel(futures)
+            yield results, f"Dask cluster {client.scheduler.address} ({len(client.nthreads())} workers)"
+
+
+def _logger(path) -> logging.Logger:
+    """The run's log file, locked so that a second run on the same output refuses to start."""
+    log = logging.getLogger("firerig.process")
+    log.setLevel(logging.INFO)
+    log.propagate = False
+    handler = logging.FileHandler(path)
+    handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
+    try:
+        fcntl.flock(handler.stream.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except BlockingIOError:
+        handler.close()
+        raise RuntimeError(f"{path}: locked: another firerig process is writing this output") from None
+    log.addHandler(handler)
+    return log
+
+
+def _compute(writer, tasks, workers, scheduler, logger, stats: dict, t_start: float, progress: bool) -> None:
+    """Fan writer.todo out to the workers; store (and log) results as they arrive."""
+    kill_after = int(os.environ.get(KILL_HOOK, "0"))
+    n = workers or min(len(os.sched_getaffinity(0)), len(writer.todo))
+    with executor(n, scheduler) as (results, where):
+        stats["workers"], stats["startup_s"] = where, time.perf_counter() - t_start
+        logger.info("started %s in %.1f s", where, stats["startup_s"])
+        with tqdm(total=len(tasks), initial=writer.resumed, unit="timestep", desc="process", file=sys.stderr,
+                  disable=not progress, dynamic_ncols=True) as bar:
+            for r in results(reconstruct_timestep, [tasks[j] for j in writer.todo]):
+                for j, q in writer.commit(r["index"], r["density"], r["blobs"], r["quality"]):
+                    stats["computed"] += 1
+                    bar.update()
+                    logger.info("timestep %d (frameset %d): %s", j, tasks[j].frameset,
+                                json.dumps({k: round(v, 6) for k, v in q.items()}))
+                    if stats["computed"] == kill_after:
+                        os.kill(os.getpid(), signal.SIGKILL)
+
+
+def run(take, cameras, out, timesteps=None, preset="balanced", options=None, workers=None, scheduler=None,
+        force=False, log=None, progress=True) -> dict:
+    """Reconstruct (or finish reconstructing) timesteps `timesteps` of `take` into `out`; returns figures, stats."""
+    check_execution(workers, scheduler)
+    tasks, volume, times, provenance = plan(take, cameras, timesteps, preset, options)
+    log_path = log or f"{out}.log"
+    logger = _logger(log_path)
+    handler = logger.handlers[-1]
+    stats = {"log": log_path, "computed": 0, "startup_s": 0.0, "workers": "none"}
+    t_start = time.perf_counter()
+    try:
+        writer = DensityWriter(out, volume, times, provenance, force)
+        stats["resumed"] = writer.resumed
+        logger.info("process %s -> %s: %d timesteps, %d stored before, preset %s, parameters %s", take, out,
+                    len(tasks), writer.resumed, preset, json.dumps(provenance["parameters"]))
+        try:
+            if writer.todo:
+                _compute(writer, tasks, workers, scheduler, logger, stats, t_start, progress)
+        finally:
+            stats["complete"] = writer.close()
+        stats["wall_s"] = time.perf_counter() - t_start
+        with open_h5(out) as f:
+            stats["figures"] = read_figures(f)
+        from .inspect_cmd import plot_summary
+        stats["plot"] = plot_summary(out, str(pathlib.Path(out).with_suffix(".summary.png")))
+        logger.info("done: %d computed, %d resumed, %.1f s", stats["computed"], stats["resumed"], stats["wall_s"])
+    except BaseException as e:
+        logger.error("failed: %s: %s", e.__class__.__name__, e)
+        raise
+    finally:
+        logger.removeHandler(handler)
+        handler.close()
+    return stats
+
+
+def cmd_process(args, **fixed) -> int:
+    a = {**RUN_DEFAULTS, **vars(args), **fixed}
+    stats = run(a["take"], a["cameras"], a["output"], a["timesteps"], a["preset"], parse_options(a["options"]),
+                a["workers"], a["scheduler"], a["force"], a["log"])
+    from .report import summary_lines
+    for line in summary_lines(stats["figures"]):
+        print(line)
+    how = (f"{stats['computed']} computed on {stats['workers']}, {stats['resumed']} stored before" if stats["computed"]
+           else "all stored before")
+    print(f"{args.command}: {len(stats['figures'])} timesteps in {a['output']} ({how}); log {stats['log']}; "
+          f"plot {stats['plot']}")
+    return 0
+
+
+def register(sub) -> None:
+    p = sub.add_parser("process", help="reconstruct every timestep of a take into a density sequence")
+    p.add_argument("take")
+    p.add_argument("--cameras", required=True, help="folder of <name>.cameramodel")
+    p.add_argument("-o", "--output", required=True, help="density file (.h5); rerun the same command to resume")
+    p.add_argument("--preset", choices=list(presets.PRESETS), default=RUN_DEFAULTS["preset"])
+    p.add_argument("--timesteps", type=_timesteps, default=None, help="A:B (framesets A..B-1) or N")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--workers", type=int, help="local worker processes (default: one per core)")
+    g.add_argument("--scheduler", help="local-dask:N (a local Dask cluster of N processes) or tcp://HOST:PORT "
+                   "(an existing one; its workers must see the same paths)")
+    p.add_argument("--set", dest="options", action="append", metavar="KEY=VALUE",
+                   help="a recon.reconstruct option over the preset (repeatable)")
+    p.add_argument("--force", action="store_true", help="start over when the output was made differently")
+    p.add_argument("--log", help="log file (default: OUTPUT.log)")
+    p.set_defaults(func=cmd_process)
