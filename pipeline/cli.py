@@ -3,9 +3,15 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import pathlib
 import sys
 import warnings
+
+# One BLAS thread: the slice systems are a few hundred columns, where OpenBLAS's threads only contend
+# (measured: a 396 x 396 Cholesky 27x slower with 2 threads on a loaded 2-core machine). Set before numpy loads.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
 EXIT_BAD_INPUT = 2
 

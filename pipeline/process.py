@@ -30,7 +30,7 @@ from tqdm import tqdm
 
 import recon
 
-from . import presets
+from recon import presets
 from .cli import _timesteps
 from .density import DensityWriter, open_h5, read_figures, sha256
 from .reconstruct import Task, check_models, reconstruct_timestep, scene_parameters
@@ -67,7 +67,7 @@ def plan(take_path, cameras_dir, timesteps=None, preset="balanced", options=None
         if len(ts) == 0:
             raise InputError(f"{take_path}: no framesets in the requested range")
         volume = take.volume()
-        params = {**scene_parameters(take), **presets.resolve(preset, volume), **(options or {})}
+        params = {**scene_parameters(take), **presets.options(preset), **(options or {})}
         times = (take.frameset_ts[list(ts)] - take.frameset_ts[0]) * 1e-9
         used = inputs + [h for h in take.holdout_cameras() if h in models]
         backgrounds = [n for n in used if take.background(n) is not None]

@@ -174,9 +174,9 @@ def _solve(solver, A, B, X0=None) -> np.ndarray:
 
 def reconstruct(images: dict, cameras: dict, volume: Volume, *, I_inf=None, background=0.0,
                 sigma_t: float = 1.0, eps: float | None = None, k: float = 2.0, blob_spacing: float | None = None,
-                blobs_per_ray: float = 0.5, n_slices: int | None = None, solver: str = "nnls_ws",
-                resample_steps: int = 0, resample_by: str = "variance", variance: str = "delaunay",
-                smooth_slices: int = 0, resample_neighbours: bool = False, colour: str = "shared",
+                blobs_per_ray: float = 0.25, n_slices: int | None = None, solver: str = "nnls_ws",
+                resample_steps: int = 1, resample_by: str = "variance", variance: str = "delaunay",
+                smooth_slices: int = 0, resample_neighbours: bool = True, colour: str = "shared",
                 saturated: str = "clamp", seed: int = 0, validation: dict | None = None,
                 method: str = "blobs") -> Reconstruction:
     """Reconstruct a density from synchronized images (one timestep) by Algorithm 2.
@@ -189,6 +189,7 @@ def reconstruct(images: dict, cameras: dict, volume: Volume, *, I_inf=None, back
     sigma_t: extinction per unit density (1/m); the density is returned as rho, not sigma_t * rho.
     eps: saturation margin, I_max = I_inf - eps (thesis: 1 DN); default 1 DN for integer images and
       I_inf / 256 for float images (the thesis's 8-bit ratio).
+    The defaults are recon.presets' "balanced" (chosen by `firerig bench recon`); see that module.
     k: neighbouring blobs k sigma apart (thesis: 2). blob_spacing (m) or blobs_per_ray: blobs per slice
       as a fraction of the slice's rays (the thesis keeps r <= q).
     resample_steps: resample-then-solve repetitions (thesis: 1), by 'variance' or 'density', sigmas by

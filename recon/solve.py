@@ -92,6 +92,8 @@ def nnls_ws(A, b, x0=None, *, grow: float = 1.2, tol: float = 1e-10) -> np.ndarr
     r = A.shape[1]
     if r == 0 or not b.any():
         return np.zeros(r)
+    if r > A.shape[0]:  # more blobs than rays: the r x r Gram matrix is larger than A itself
+        return nnls(A, b)
     G = scipy.linalg.blas.dsyrk(1.0, A, trans=1)  # upper triangle of A^T A
     G = np.triu(G) + np.triu(G, 1).T
     c = A.T @ b

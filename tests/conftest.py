@@ -3,7 +3,7 @@ import pathlib
 
 import pytest
 
-from pipeline.cli import main
+from pipeline.cli import main  # first: it pins BLAS to one thread before numpy loads
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 SIM_RIG = ROOT / "rigs" / "sim-5cam.toml"

@@ -17,7 +17,8 @@ from PIL import Image
 
 from pipeline.cli import main
 from pipeline.density import sha256
-from pipeline.presets import PRESETS, resolve
+from pipeline.take import Take
+from recon.presets import PRESETS
 from pipeline.process import KILL_HOOK
 from pipeline.render_cmd import turntable_cameras
 from recon.geometry import Volume, project
@@ -77,8 +78,7 @@ def test_workers_and_dask_write_identical_complete_files(runs, sim_take):
         assert np.all(np.isfinite(d[()])) and d[()].min() >= 0
     assert prov["take_sha256"] == sha256(take) and prov["preset"] == "fast"
     assert prov["camera_sha256"]["val0"] == sha256(cams / "val0.cameramodel")
-    assert prov["parameters"] == {"I_inf": 240.0, "sigma_t": 12.0, "background": 0.0, "blobs_per_ray": 0.25,
-                                  "n_slices": 48}
+    assert prov["parameters"] == {"I_inf": 240.0, "sigma_t": 12.0, "background": 0.0, **PRESETS["fast"]}
     assert np.all(q["heldout_rel_rmse"] < 0.2) and np.all(q["density_nrmse"] < 0.6)  # zero density: 1.0
     assert np.all(q["task_seconds"] >= q["seconds"]) and np.all(q["seconds"] > 0)
     log = pathlib.Path(f"{runs['w2']}.log").read_text()
@@ -198,7 +198,10 @@ def test_render_png_gif_mp4(runs, sim_take, tmp_path, capsys):
     png, gif, mp4 = tmp_path / "v.png", tmp_path / "t.gif", tmp_path / "t.mp4"
     assert main(["render", str(runs["w1"]), "--camera", str(cams / "val0.cameramodel"), "-o", str(png)]) == 0
     img = np.asarray(Image.open(png))
-    assert img.shape == (240, 320, 3) and (img.max(axis=2) > 100).mean() > 0.02  # the flame shows
+    assert img.shape == (240, 320, 3)
+    with Take(sim_take[0]) as t:
+        recorded = t.images(0, ["val0"])["val0"].astype(float)
+    assert np.corrcoef(img.max(axis=2).ravel(), recorded.ravel())[0, 1] > 0.8  # the flame shows where it was
     small = ["--turntable", "--frames", "3", "--size", "48x36"]
     assert main(["render", str(runs["w1"]), *small, "-o", str(gif)]) == 0
     assert Image.open(gif).n_frames == 3
@@ -207,13 +210,11 @@ def test_render_png_gif_mp4(runs, sim_take, tmp_path, capsys):
     assert "wrote 3 frames" in capsys.readouterr().out
 
 
-def test_presets_resolve_to_recon_options():
-    vol = Volume((0, 0, 0), (1, 1, 1), (96, 64, 64))
-    assert set(PRESETS) == {"fast", "balanced", "accurate"}
-    assert resolve("fast", vol) == {"blobs_per_ray": 0.25, "n_slices": 48}
-    assert resolve("balanced", vol) == {} and resolve("accurate", vol) == {"blobs_per_ray": 0.8}
-    with pytest.raises(ValueError, match="unknown preset"):
-        resolve("turbo", vol)
+def test_process_offers_recons_presets(capsys):
+    with pytest.raises(SystemExit):
+        main(["process", "--help"])
+    out = capsys.readouterr().out
+    assert all(name in out for name in PRESETS)
 
 
 def test_the_takes_background_is_used(runs, sim_take, tmp_path):

@@ -20,7 +20,7 @@ RIG = load_rig(SIM_RIG)
 MODELS = sim_camera_models(RIG)
 INPUTS = ["cam0", "cam1", "cam2", "cam3", "cam4"]
 VOLUME = recon.Volume(tuple(RIG.volume_min), tuple(RIG.volume_max), (24, 32, 32))
-FAST = dict(n_slices=6, I_inf=240.0)
+FAST = dict(n_slices=6, I_inf=240.0, resample_steps=0)  # resampling where a test asks for it
 
 
 def blob_scene(volume=VOLUME):
@@ -184,9 +184,12 @@ def test_collinear_views_warn():
 
 def test_blobs_below_half_a_pixel_warn(scene):
     _, images = scene
+    small = recon.Volume((-0.03, -0.03, 0.2), (0.03, 0.03, 0.25), (4, 8, 8))  # ~1000 blobs of 1 mm
     with pytest.warns(UserWarning, match="below half a pixel"):
-        res = run({n: images[n] for n in ("cam0", "cam4")}, blob_spacing=0.002, n_slices=1)
-    finite_nonneg(res)
+        res = recon.reconstruct({n: images[n] for n in ("cam0", "cam4")}, MODELS, small, I_inf=240.0,
+                                blob_spacing=0.002, n_slices=1)
+    assert len(res.slices[0].sigmas) > 500
+    finite_nonneg(res, small.shape)
 
 
 @pytest.mark.parametrize("dtype", [np.uint8, np.uint16, np.float32])

@@ -107,3 +107,12 @@ def test_solve_many_rejects_mismatched_stacks_and_unknown_solvers(rig_systems):
         solve.solve_many([A, A], [b])
     with pytest.raises(KeyError):
         solve.solve_many([A], [b], "lsqlin")
+
+
+def test_working_set_solver_handles_more_blobs_than_rays():
+    """Underdetermined slices (r > q) must not build an r x r Gram matrix; the result is still optimal."""
+    rng = np.random.default_rng(5)
+    A = rng.uniform(0, 1, (30, 400)) * (rng.uniform(size=(30, 400)) < 0.1)
+    b = rng.uniform(0, 1, 30)
+    x = solve.nnls_ws(A, b)
+    assert x.min() >= 0 and solve.kkt_violation(A, b, x) < 1e-8
