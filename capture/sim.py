@@ -17,7 +17,7 @@ from recon.render import render_image
 
 from .base import Camera, CameraSettings, CaptureError, CaptureTimeout, Frame, host_now_ns
 from .rig import CameraSpec, Rig, RigError
-from .simflame import FlameSimulation
+from .simflame import PRESETS, FlameSimulation
 from .simrig import sim_camera_model
 
 PIXEL_FORMATS = {"Mono8": (np.uint8, 1.0), "Mono16": (np.uint16, 257.0)}
@@ -46,10 +46,10 @@ class SimScene:
         self.sigma_t = float(sc.get("sigma_t", 10.0))
         self.I_inf = float(sc.get("I_inf", 240.0))
         self.background = float(sc.get("background", 0.0))
-        try:
-            self._sim = FlameSimulation(self.preset, self.volume.shape, self.seed)
-        except ValueError as e:
-            raise RigError(f"{rig.path}: [scene]: {e}") from None
+        if self.preset not in PRESETS:
+            raise RigError(f"{rig.path}: [scene] preset must be one of {', '.join(PRESETS)}, not {self.preset!r}")
+        self._path = rig.path
+        self._sim = None  # started (with its warm-up) on the first density() call
         self._cache: dict[int, np.ndarray] = {}
 
     @classmethod
@@ -62,6 +62,11 @@ class SimScene:
 
     def density(self, t: int) -> np.ndarray:
         """Flame density (Z, Y, X) float32 at frame index t >= current (steps forward as needed)."""
+        if self._sim is None:
+            try:
+                self._sim = FlameSimulation(self.preset, self.volume.shape, self.seed)
+            except ValueError as e:
+                raise RigError(f"{self._path}: [scene]: {e}") from None
         if t not in self._cache:
             if t < self._sim.time_index:
                 raise ValueError(f"the simulation has moved past frame {t}")
@@ -87,6 +92,7 @@ class SimCamera(Camera):
         self.pixel_format = o.get("pixel_format", "Mono8")
         self._rng = np.random.default_rng([int((rig.scene or {}).get("seed", 0)), zlib.crc32(spec.name.encode())])
         self._scene = None
+        self.empty_scene = False  # True: the flame is out (background captures)
         self._pending: list[int] = []
         self._next = 0
         self._running = False
@@ -136,7 +142,8 @@ class SimCamera(Camera):
         """The noisy, quantized image of frame t: (H, W) uint8 or uint16."""
         sc = self._scene
         dtype, scale = PIXEL_FORMATS[self.pixel_format]
-        clean = scale * render_image(sc.density(t), sc.volume, self.model, sc.sigma_t, sc.I_inf, sc.background)
+        rho = np.zeros(sc.volume.shape, np.float32) if self.empty_scene else sc.density(t)
+        clean = scale * render_image(rho, sc.volume, self.model, sc.sigma_t, sc.I_inf, sc.background)
         return self.add_noise(clean, dtype)
 
     def add_noise(self, clean_dn, dtype) -> np.ndarray:

@@ -55,6 +55,8 @@ def record(rig_path, out, frames: int | None = None, seconds: float | None = Non
         sync = SyncConfig.from_rig(rig.sync, device_ok)
         sim = [c for c in cams if c.backend == "sim"]
         truth = _SimTruth(sim) if sim and part == MAIN_PART else None
+        for c in sim:  # simulated background captures see the empty scene
+            c.empty_scene = part == "background"
         names = [spec.name for spec in rig.cameras]
 
         def open_writer(shapes):

@@ -96,3 +96,16 @@ def test_corrupt_take_gives_one_line_error(tmp_path, capsys, sim_take):
     bad.write_bytes(b"\x89HDF\r\n\x1a\n" + b"garbage" * 100)
     assert main(["reconstruct", str(bad), "--cameras", str(sim_take[1]), "-o", str(tmp_path / "d.h5")]) == 2
     assert "not a readable HDF5 recording" in capsys.readouterr().err
+
+
+def test_simulated_background_part_sees_the_empty_scene(sim_take, tmp_path):
+    """`record --part background` on the simulated rig renders the scene without the flame."""
+    import shutil
+    from .conftest import SIM_RIG
+    take = tmp_path / "take.h5"
+    shutil.copy(sim_take[0], take)
+    assert main(["record", str(SIM_RIG), "--frames", "2", "--part", "background", "-o", str(take)]) == 0
+    with Take(take) as t:
+        bg = t.background("cam2")
+        flame = t.images(0, ["cam2"])["cam2"]
+    assert bg.shape == flame.shape and bg.mean() < 1.0 < flame.mean()  # read noise only (0.8 DN)
