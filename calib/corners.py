@@ -7,7 +7,6 @@ square between corners (0,0) and (1,1) black. OpenCV's own ordering may be mirro
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 import pathlib
 
 import cv2
@@ -70,12 +69,6 @@ class Corners:
         return {n: np.flatnonzero(~self.found(n)).tolist() for n in self.corners}
 
 
-def file_sha256(path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def detect_take(h5file, board: BoardSpec, take_sha256: str = "", cache: pathlib.Path | None = None,

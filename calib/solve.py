@@ -15,10 +15,11 @@ import h5py
 import mrcal
 import numpy as np
 
+from capture.recording import file_sha256
 from capture.rig import Rig, load_rig, parse_rig
 
 from .config import BoardSpec, CalibConfig, CalibError, calib_config, frame_from_axes
-from .corners import Corners, detect_take, file_sha256
+from .corners import Corners, detect_take
 
 MANIFEST = "manifest.json"
 DEFAULT_LENSMODEL = "LENSMODEL_OPENCV8"

@@ -186,13 +186,17 @@ class AravisCamera(Camera):
         self._need_open()
         return self._dev.get_feature(feature) is not None
 
-    def get_feature(self, feature: str):
-        """A GenICam feature's value, typed by its node (enumeration/string, integer, float, boolean)."""
+    def _node_kind(self, feature: str) -> str:
+        """The GenICam node class name of `feature` (e.g. 'ArvGcFloatNode'); one-line error if absent."""
         self._need_open()
         node = self._dev.get_feature(feature)
         if node is None:
             raise CaptureError(f"camera {self.name}: no feature {feature}")
-        kind = type(node).__name__
+        return type(node).__name__
+
+    def get_feature(self, feature: str):
+        """A GenICam feature's value, typed by its node (enumeration/string, integer, float, boolean)."""
+        kind = self._node_kind(feature)
         try:
             if "Boolean" in kind:
                 return self._dev.get_boolean_feature_value(feature)
@@ -206,11 +210,7 @@ class AravisCamera(Camera):
 
     def set_feature(self, feature: str, value) -> None:
         """Set (or, for a command, execute) a GenICam feature by its node type; one-line errors."""
-        self._need_open()
-        node = self._dev.get_feature(feature)
-        if node is None:
-            raise CaptureError(f"camera {self.name}: no feature {feature}")
-        kind = type(node).__name__
+        kind = self._node_kind(feature)
         try:
             if "Command" in kind:
                 self._dev.execute_command(feature)

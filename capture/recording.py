@@ -21,6 +21,7 @@ before the last flush (at least once a second), but never looks finished. `stopp
 from __future__ import annotations
 
 import datetime
+import hashlib
 import errno
 import importlib.metadata
 import os
@@ -49,6 +50,15 @@ class DiskFull(OSError):
 def is_disk_full(err: BaseException) -> bool:
     return isinstance(err, OSError) and (err.errno == errno.ENOSPC or "No space left" in str(err)
                                          or "errno = 28" in str(err))
+
+
+def file_sha256(path) -> str:
+    """Hex SHA-256 of a file's bytes (provenance of takes, models and calibrations)."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
 
 
 def software_version() -> str:

@@ -13,7 +13,6 @@ writing, so resuming copies the stored timesteps into a fresh file that then rep
 """
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 
@@ -21,7 +20,7 @@ import h5py
 import hdf5plugin
 import numpy as np
 
-from capture.recording import software_version
+from capture.recording import file_sha256 as sha256, software_version  # noqa: F401 (re-exported)
 from recon.geometry import Volume
 
 from .take import InputError
@@ -31,12 +30,6 @@ FINGERPRINT = ("take_sha256", "camera_sha256", "parameters", "timesteps", "shape
 BLOBS = ("centres", "sigma", "weight")
 
 
-def sha256(path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def open_h5(path) -> h5py.File:

@@ -13,6 +13,7 @@ from calib import simboard
 from calib.cli import register
 from calib.config import BoardSpec, CalibError, calib_config
 from calib.corners import canonical_order, detect
+from capture.recording import file_sha256
 from capture.rig import load_rig, parse_rig
 from capture.simrig import sim_camera_models
 
@@ -96,7 +97,7 @@ def test_models_match_truth(calibrated, rig, true_models, take):
     assert man["world_frame"]["reference_seen_by"] == list(models)  # view 0 seen by all
     assert sum(c["views_used"] for c in man["cameras"].values()) / N_VIEWS > 4  # most views by several cameras
     np.testing.assert_array_equal(calib.load_manifest(out)["volume"]["min"], rig.volume_min)
-    assert man["source_take"]["sha256"] == calib.corners.file_sha256(take)
+    assert man["source_take"]["sha256"] == file_sha256(take)
     assert json.loads((out / "manifest.json").read_text())["lensmodel"] == "LENSMODEL_OPENCV8"
 
 
