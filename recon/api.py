@@ -112,13 +112,14 @@ def _check_views(cameras: dict, volume: Volume) -> None:
 
 @dataclasses.dataclass
 class _SliceSystem:
-    """The rays of one slice from every camera: lines, right-hand side (q, C), and each row's camera."""
+    """The rays of one slice from every camera: lines, right-hand side (q, C), each row's camera and pixel."""
 
     origins: np.ndarray
     directions: np.ndarray
     scale: np.ndarray
     b: np.ndarray
     camera: np.ndarray
+    pixels: np.ndarray
 
     def matrix(self, centres, sigmas):
         return blobs.line_matrix(self.origins, self.directions, centres, sigmas, self.scale)
@@ -162,9 +163,32 @@ def _gather(depth: dict, saturated: dict, cameras: dict, volume: Volume, zs, smo
             r = rays[s]
             keep = np.isfinite(b[s, :, 0])
             parts.append((np.broadcast_to(r.origin, (keep.sum(), 2)), r.directions[keep], r.path_scale[keep],
-                          b[s, keep], np.full(keep.sum(), ci)))
+                          b[s, keep], np.full(keep.sum(), ci), r.pixels[keep]))
         systems.append(_SliceSystem(*(np.concatenate(p) for p in zip(*parts))))
     return systems
+
+
+def _corrected_rhs(solution, systems, cameras, names, volume) -> list[np.ndarray]:
+    """b + (A x - P x) per slice: P the exact ray-traced optical depth of the current estimate x."""
+    vol = volume
+    xs, ys, zs = vol.axis("x"), vol.axis("y"), vol.axis("z")
+    planes = np.stack([_slice_grid(sl, xs, ys).reshape(len(ys), len(xs), -1) for sl in solution])
+    sigma_t_rho = slices.interpolate_planes(planes, [sl.z for sl in solution], zs)  # (Z, Y, X, C)
+    C = sigma_t_rho.shape[-1]
+    exact = {ci: np.stack([render.ray_line_integrals(np.clip(sigma_t_rho[..., c], 0, None), vol, cameras[n])
+                           for c in range(C)], axis=-1) for ci, n in enumerate(names)}
+    out = []
+    for sl, sys_ in zip(solution, systems):
+        if len(sys_.b) == 0:
+            out.append(sys_.b)
+            continue
+        pred = sys_.matrix(sl.centres, sl.sigmas) @ sl.weights
+        P = np.empty_like(sys_.b)
+        for ci in np.unique(sys_.camera):
+            rows = sys_.camera == ci
+            P[rows] = np.stack([slices.sample_image(exact[ci][..., c], sys_.pixels[rows]) for c in range(C)], 1)
+        out.append(sys_.b + pred - P)
+    return out
 
 
 def _solve(solver, A, B, X0=None) -> np.ndarray:
@@ -178,7 +202,7 @@ def reconstruct(images: dict, cameras: dict, volume: Volume, *, I_inf=None, back
                 resample_steps: int = 1, resample_by: str = "variance", variance: str = "delaunay",
                 smooth_slices: int = 0, resample_neighbours: bool = True, colour: str = "shared",
                 saturated: str = "clamp", seed: int = 0, validation: dict | None = None,
-                method: str = "blobs") -> Reconstruction:
+                method: str = "blobs", refine_steps: int = 0) -> Reconstruction:
     """Reconstruct a density from synchronized images (one timestep) by Algorithm 2.
 
     images: name -> (H, W) or (H, W, 3) array as captured (uint8, uint16 or float, intensity units).
@@ -200,6 +224,9 @@ def reconstruct(images: dict, cameras: dict, volume: Volume, *, I_inf=None, back
     saturated: 'clamp' (recon.imaging's rule) or 'drop' (leave saturated samples out of the system).
     method: 'blobs' (Algorithm 2) or, for exactly two cameras, a §5.2.2 solution of recon.twoview
       ('multiplication', 'sheet-a', 'sheet-b'); 'auto' picks among those that apply by validation.
+    refine_steps: defect-correction passes (beyond the thesis): the current estimate is ray-traced exactly
+      into every input camera, each slice's data is corrected by the difference between the slice
+      model's prediction and that exact one (the tilt of rays out of their slice), and solved again.
     blobs_per_ray and resample_steps may be 'auto': chosen by held-out-camera cross-validation
       (recon.select) on the `validation` cameras (name -> (image, model)) or leave-one-camera-out.
     """
@@ -208,7 +235,7 @@ def reconstruct(images: dict, cameras: dict, volume: Volume, *, I_inf=None, back
                 blobs_per_ray=blobs_per_ray, n_slices=n_slices, solver=solver, resample_steps=resample_steps,
                 resample_by=resample_by, variance=variance, smooth_slices=smooth_slices,
                 resample_neighbours=resample_neighbours, colour=colour, saturated=saturated, seed=seed,
-                method=method)
+                method=method, refine_steps=refine_steps)
     candidates = select.candidate_grid(args, n_cameras=len(images))
     if candidates:
         quick = {**args, "n_slices": min(n_slices or volume.shape[0], 16)}
@@ -301,16 +328,17 @@ def reconstruct(images: dict, cameras: dict, volume: Volume, *, I_inf=None, back
                       f"({min_sigma:.2e} m): they will overfit single rays")
     solver_fn = solve.SOLVERS[solver]
 
-    def solve_all(config):
+    def solve_all(config, rhs=None):
         out, prev = [], None
-        for z, sys_, (c, s) in zip(zs, systems, config):
+        for i, (z, sys_, (c, s)) in enumerate(zip(zs, systems, config)):
             if len(sys_.b) == 0 or len(c) == 0:
                 out.append(SliceSolution(float(z), c, s, np.zeros((len(c), n_channels)), 0.0))
                 continue
             A = sys_.matrix(c, s)  # step 3
+            b = sys_.b if rhs is None else rhs[i]
             # step 4; the coarse pass shares one blob set, so the slice below is a warm start
             warm = prev.weights if prev is not None and prev.centres is c else None
-            x = _solve(solver_fn, A, sys_.b, warm)
+            x = _solve(solver_fn, A, b, warm)
             out.append(SliceSolution(float(z), c, s, x, float(np.sqrt(np.mean((A @ x - sys_.b) ** 2)))))
             prev = out[-1]
         return out
@@ -333,13 +361,16 @@ def reconstruct(images: dict, cameras: dict, volume: Volume, *, I_inf=None, back
                 continue
             config.append((c, resample.blob_sigmas(c, k, variance, min_sigma, max_sigma=float(hi[0] - lo[0]))))
         solution = solve_all(config)
+    for _ in range(refine_steps):  # beyond the thesis: defect correction of the slice model's tilted rays
+        solution = solve_all([(sl.centres, sl.sigmas) for sl in solution],
+                             _corrected_rhs(solution, systems, cams, names, volume))
     if n_channels == 1:
         for s in solution:
             s.weights = s.weights[:, 0]
     options = dict(method="blobs", k=k, blob_spacing=blob_spacing, blobs_per_slice=len(centres), n_slices=len(zs), solver=solver,
                    eps=eps, resample_steps=resample_steps, resample_by=resample_by, variance=variance,
                    smooth_slices=smooth_slices, resample_neighbours=resample_neighbours, colour=colour,
-                   saturated=saturated, cameras=names, saturated_pixels=n_sat)
+                   saturated=saturated, refine_steps=refine_steps, cameras=names, saturated_pixels=n_sat)
     bg_scalar = 0.0 if isinstance(background, dict) or np.ndim(background) else float(background)
     I_out = float(I_c[0]) if n_channels == 1 else I_c.copy()
     return Reconstruction(volume, solution, float(sigma_t), I_out, bg_scalar, time.perf_counter() - t_start, options)

@@ -11,11 +11,16 @@ reconstruct option, and n_slices depends on the grid). Seconds are one run's; er
   fast      blobs_per_ray 0.15, 1 resample          0.75 / 0.1350        0.73 / 0.2400
   balanced  blobs_per_ray 0.25, 1 resample from     1.33 / 0.1217        1.55 / 0.1906
             this and the adjacent slices
-  accurate  blobs_per_ray 0.5, 1 resample from      5.33 / 0.1170        5.08 / 0.1803
+  accurate  balanced + 1 defect-correction pass      4.72 / 0.1064        (quick run: plume only)
+            (refine_steps 1: exact ray tracing
+            corrects the slice model; beyond thesis)
+  (was: blobs_per_ray 0.5, 1 resample from          5.33 / 0.1170        5.08 / 0.1803)
             this and the adjacent slices
   (reconstruct's defaults: blobs_per_ray 0.5,       1.24 / 0.1321        1.19 / 0.2234: dominated by balanced)
   (non-negative SART, recon.peers astra_sart 100    6.47 / 0.1179        6.71 / 0.1793)
 
+The accurate row is from `firerig bench recon --quick` after refine_steps was added: 0.902 x non-negative
+SART's held-out error (0.859 x against clean renders) at 0.725 x its time, in the same run.
 Resampling once is the cheapest gain in the sweep (Figure 5.11's single resample); more blobs without it
 (0.8: 3.4 s / 0.1224, 2.7 s / 0.1913) and image smoothing (smooth_slices 1: +-1 %) are dominated.
 """
@@ -24,7 +29,7 @@ from __future__ import annotations
 PRESETS: dict[str, dict] = {
     "fast": {"blobs_per_ray": 0.15, "resample_steps": 1},
     "balanced": {"blobs_per_ray": 0.25, "resample_steps": 1, "resample_neighbours": True},
-    "accurate": {"blobs_per_ray": 0.5, "resample_steps": 1, "resample_neighbours": True},
+    "accurate": {"blobs_per_ray": 0.25, "resample_steps": 1, "resample_neighbours": True, "refine_steps": 1},
 }
 
 

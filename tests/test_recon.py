@@ -250,3 +250,15 @@ def test_two_cameras_offer_the_sheet_solutions(scene):
     best = min(table, key=lambda row: row["heldout_rel_rmse"])
     assert res.options["method"] == best["method"]
     finite_nonneg(res)
+
+
+def test_defect_correction_reduces_the_tilted_ray_error(scene):
+    """refine_steps=1 corrects the slice model with exact ray tracing: the input and held-out views improve."""
+    rho, images = scene
+    base = run(images, sigma_t=10.0, n_slices=None)
+    refined = run(images, sigma_t=10.0, n_slices=None, refine_steps=1)
+    assert refined.options["refine_steps"] == 1
+    for cam in ("cam0", "val0"):
+        assert relative_rmse(refined.render(MODELS[cam]), images[cam]) < 0.9 * relative_rmse(
+            base.render(MODELS[cam]), images[cam])
+    finite_nonneg(refined)
