@@ -223,8 +223,11 @@ def test_ptp_switched_on_where_the_camera_has_it(sims, tmp_path):
     xml = tmp_path / "fake-ptp.xml"
     with contextlib.closing(AravisCamera("probe", sims[0].address)) as probe:
         probe.open()
-        text = probe._dev.get_genicam_xml()[0]
-    text = text.decode() if isinstance(text, bytes) else text
+        raw = probe._dev.get_genicam_xml()[0]
+    raw = raw.encode("latin-1") if isinstance(raw, str) else bytes(raw)
+    # the returned buffer can run past the document (stray bytes seen after it): keep the document only
+    end = raw.index(b"</RegisterDescription>") + len(b"</RegisterDescription>")
+    text = raw[:end].decode("utf-8")
     xml.write_text(text.replace("</RegisterDescription>", PTP_NODES + "</RegisterDescription>"))
     with simulators(1, "-g", str(xml)) as (sim,):
         plain = AravisCamera("plain", sim.address)
