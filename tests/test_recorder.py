@@ -2,6 +2,9 @@
 arv-fake-gv-camera-0.8 simulators on loopback: software trigger, free-run, parts of a take."""
 from __future__ import annotations
 
+import re
+import time
+
 import h5py
 import hdf5plugin  # noqa: F401  (reads lz4 frames)
 import numpy as np
@@ -147,3 +150,24 @@ def test_background_part_added_to_a_take(sims, tmp_path, capsys):
     capsys.readouterr()
     assert record(tmp_path, sims, "--frames", "3", "--part", "background")[0] == 2
     assert "already holds part 'background'" in capsys.readouterr().err
+
+
+def test_a_disk_that_cannot_keep_up_drops_loudly_with_bounded_queues(sims, tmp_path, capsys, monkeypatch):
+    """A writer slower than the cameras: the bounded queues fill, the recorder says so, counts the frames it
+    had to drop, keeps every frame it did queue, and exits 1 (frames were lost)."""
+    from capture import recording
+    slow = recording.RecordingWriter.append
+
+    def append(self, *a, **k):
+        time.sleep(0.05)  # a 20 frames/s disk against 3 cameras at 50 frames/s
+        return slow(self, *a, **k)
+    monkeypatch.setattr(recording.RecordingWriter, "append", append)
+    rc, out = record(tmp_path, sims, "--seconds", "2", "--queue-mb", "0.01", mode="free-run", rate=50.0)
+    err = capsys.readouterr().err
+    assert rc == 1 and "the disk cannot keep up" in err and "frames dropped" in err
+    queued = [int(m) for m in re.findall(r"queue (\d+)\)", err)]
+    assert sum(queued) > 0
+    with h5py.File(out, "r") as f:
+        assert f.attrs["complete"]
+        written = sum(f[f"cameras/{n}/frames"].shape[0] for n in f["framesets"].attrs["cameras"])
+    assert 0 < written < 3 * 50 * 2  # far fewer than delivered: the queues stayed bounded
