@@ -127,6 +127,7 @@ class _Cam:
         self.q: queue.Queue | None = None
         self.thread: threading.Thread | None = None
         self.last_frame = time.monotonic()
+        self.received = 0  # frames delivered (a trigger is answered by one frame)
         self.unanswered_since: float | None = None  # software trigger: the first trigger not answered yet
         self.triggering = None  # its trigger() call in flight (a Future)
         self.lost: str | None = None
@@ -208,9 +209,11 @@ class Recorder:
             self.triggers_done.set()
 
     def _finished(self, cs: _Cam, now: float) -> bool:
-        """Software trigger: every trigger answered (or given up on) after the last one."""
-        return self.triggers_done.is_set() and (cs.last_frame >= self.last_trigger
-                                                or now - self.last_trigger > self.sync.lost_after_s)
+        """Software trigger: as many frames as triggers (a slow camera may still hold queued triggers), or
+        none for lost_after_s since the last trigger and the last frame (those that never came are lost)."""
+        return self.triggers_done.is_set() and (
+            cs.received >= self.triggers_fired
+            or now - max(self.last_trigger, cs.last_frame) > self.sync.lost_after_s)
 
     def _grab_loop(self, cs: _Cam):
         try:
@@ -244,6 +247,7 @@ class Recorder:
         seq = cs.detector.add(frame)
         with self.cv:
             cs.last_frame, cs.unanswered_since = time.monotonic(), None
+            cs.received += 1
             self.cv.notify_all()
         try:
             cs.q.put_nowait((seq, frame))

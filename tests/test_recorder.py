@@ -171,3 +171,53 @@ def test_a_disk_that_cannot_keep_up_drops_loudly_with_bounded_queues(sims, tmp_p
         assert f.attrs["complete"]
         written = sum(f[f"cameras/{n}/frames"].shape[0] for n in f["framesets"].attrs["cameras"])
     assert 0 < written < 3 * 50 * 2  # far fewer than delivered: the queues stayed bounded
+
+
+class _SlowTriggeredCamera:
+    """A software-triggered camera that needs 0.3 s per frame (like the simulator rendering a flame)."""
+
+    backend = "sim"
+
+    def __init__(self, name):
+        self.name, self.pending, self.next = name, [], 0
+
+    def start(self):
+        pass
+
+    def trigger(self):
+        self.pending.append(self.next)
+        self.next += 1
+
+    def grab(self, timeout_s=1.0):
+        from capture.base import CaptureTimeout, Frame
+        if not self.pending:
+            time.sleep(0.01)
+            raise CaptureTimeout("no trigger")
+        time.sleep(0.3)
+        t = self.pending.pop(0)
+        return Frame(np.full((4, 4), t, np.uint8), t * 10_000_000, time.time_ns(), t)
+
+    def counters(self):
+        return {}
+
+    def stop(self):
+        pass
+
+    def close(self):
+        pass
+
+
+def test_slow_cameras_answer_every_queued_trigger(tmp_path):
+    """Triggers outpace a slow camera (3 periods of waiting, then the next fires): the recorder keeps
+    grabbing until every trigger has its frame, so a 3-frameset take holds 3 framesets and no drop."""
+    from capture.recorder import Recorder, SyncConfig
+    from capture.recording import RecordingWriter
+    cams = [_SlowTriggeredCamera("a"), _SlowTriggeredCamera("b")]
+    sync = SyncConfig.from_rig({"mode": "software", "frame_rate_hz": 100.0, "lost_after_s": 5.0}, False)
+
+    def open_writer(shapes):
+        return RecordingWriter(tmp_path / "t.h5", "", shapes)
+    summary = Recorder(cams, open_writer, sync, frames=3).run()
+    assert summary.framesets == 3 and summary.dropped == 0 and not summary.lost_cameras
+    with h5py.File(tmp_path / "t.h5") as f:
+        np.testing.assert_array_equal(f["cameras/a/frame_id"][()], [0, 1, 2])
