@@ -4,12 +4,12 @@ from __future__ import annotations
 import json
 
 import h5py
-import hdf5plugin  # noqa: F401  (registers the Blosc filter the density file uses)
 import numpy as np
 
 import recon
 from recon.metrics import relative_rmse
 
+from .density import is_density, open_h5, volume_of
 from .take import InputError, Take, load_camera_models
 
 
@@ -23,14 +23,10 @@ def summary_lines(figures: list[dict]) -> list[str]:
     return lines
 
 
-def open_density(path):
-    try:
-        f = h5py.File(path, "r")
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such file") from None
-    except OSError:
-        raise InputError(f"{path}: not a readable HDF5 file") from None
-    if "density" not in f or not f.attrs.get("complete", False):
+def open_density(path) -> h5py.File:
+    """A complete density file, open for reading (one-line InputError otherwise)."""
+    f = open_h5(path)
+    if not is_density(f) or not f.attrs.get("complete", False):
         f.close()
         raise InputError(f"{path}: not a complete firerig density file")
     return f
@@ -50,7 +46,7 @@ def compare_heldout(density_path, take_path, cameras_dir, png, t: int = 0) -> li
             raise InputError(f"{take_path}: no held-out camera with a model in {cameras_dir}")
         if not 0 <= t < f["density"].shape[0]:
             raise InputError(f"{density_path}: timestep {t} out of range")
-        volume = take.volume(f["density"].shape[1:])
+        volume = volume_of(f)
         params = prov["parameters"]
         frameset = prov["timesteps"][0] + t
         rho = f["density"][t]
