@@ -607,6 +607,11 @@ def plot(rows, solver_rows, out: pathlib.Path) -> list[pathlib.Path]:
     def sel(sc, study):
         return [r for r in rows if r["scene"] == sc and r["study"] == study]
 
+    def panels(width=5.5, height=4.0):
+        """A figure with one panel per scene: (fig, [(axis, scene), ...])."""
+        fig, axes = plt.subplots(1, len(scenes), figsize=(width * len(scenes), height), squeeze=False)
+        return fig, list(zip(axes[0], scenes))
+
     def save(fig, name):
         path = out / name
         fig.tight_layout()
@@ -616,8 +621,8 @@ def plot(rows, solver_rows, out: pathlib.Path) -> list[pathlib.Path]:
 
     for study, title in (("table51", "Table 5.1: variance methods (1 resample)"),
                          ("table52", "Table 5.2: coherence methods (1 resample)")):
-        fig, axes = plt.subplots(1, len(scenes), figsize=(5.5 * len(scenes), 4), squeeze=False)
-        for ax, sc in zip(axes[0], scenes):
+        fig, pairs = panels()
+        for ax, sc in pairs:
             r = sel(sc, study)
             x = np.arange(len(r))
             ax.bar(x - 0.2, [v["mse_input"] for v in r], 0.4, label="MSE (input)")
@@ -628,8 +633,8 @@ def plot(rows, solver_rows, out: pathlib.Path) -> list[pathlib.Path]:
             ax.legend(fontsize=8)
         save(fig, f"{study}.png")
 
-    fig, axes = plt.subplots(1, len(scenes), figsize=(5.5 * len(scenes), 4), squeeze=False)
-    for ax, sc in zip(axes[0], scenes):
+    fig, pairs = panels()
+    for ax, sc in pairs:
         r = sel(sc, "fig511")
         steps = [v["resample_steps"] for v in r]
         ax.plot(steps, [v["mse_input"] for v in r], "o-", label="MSE (input)")
@@ -640,8 +645,8 @@ def plot(rows, solver_rows, out: pathlib.Path) -> list[pathlib.Path]:
         ax.legend(fontsize=8)
     save(fig, "fig511.png")
 
-    fig, axes = plt.subplots(1, len(scenes), figsize=(5.5 * len(scenes), 4), squeeze=False)
-    for ax, sc in zip(axes[0], scenes):
+    fig, pairs = panels()
+    for ax, sc in pairs:
         for method, style in (("blobs", "o-"), ("astra_sart", "s--")):
             r = [v for v in sel(sc, "fig512") if v["method"] == method]
             if r:
@@ -655,8 +660,8 @@ def plot(rows, solver_rows, out: pathlib.Path) -> list[pathlib.Path]:
         ax.legend(fontsize=7)
     save(fig, "fig512.png")
 
-    fig, axes = plt.subplots(1, len(scenes), figsize=(5.5 * len(scenes), 4), squeeze=False)
-    for ax, sc in zip(axes[0], scenes):
+    fig, pairs = panels()
+    for ax, sc in pairs:
         r = sel(sc, "presets") + sel(sc, "peers")
         x = np.arange(len(r))
         ax.bar(x, [v["heldout_rel_rmse"] for v in r], color=["C0"] * len(sel(sc, "presets")) + ["C1"] * len(sel(sc, "peers")))
@@ -669,8 +674,8 @@ def plot(rows, solver_rows, out: pathlib.Path) -> list[pathlib.Path]:
         ax.set_title(f"{sc}: presets vs peers, 5 cameras", fontsize=9)
     save(fig, "peers.png")
 
-    fig, axes = plt.subplots(1, len(scenes), figsize=(6.5 * len(scenes), 5), squeeze=False)
-    for ax, sc in zip(axes[0], scenes):
+    fig, pairs = panels(6.5, 5.0)
+    for ax, sc in pairs:
         r = sel(sc, "pareto")
         t, e = np.array([v["seconds"] for v in r]), np.array([v["heldout_rel_rmse"] for v in r])
         front = np.array([v["pareto"] for v in r], bool)

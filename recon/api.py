@@ -91,6 +91,12 @@ def default_I_inf(image) -> float:
     raise ValueError("float images need an explicit I_inf (intensity of an infinitely thick flame)")
 
 
+def default_eps(image, I_inf: float) -> float:
+    """The saturation margin I_inf - I_max: 1 DN for integer images (thesis §5.1), I_inf / 256 for float
+    images (the thesis's 8-bit ratio)."""
+    return 1.0 if np.issubdtype(np.asarray(image).dtype, np.integer) else float(I_inf) / 256.0
+
+
 def pixel_footprint(cameras: dict, volume: Volume) -> float:
     """The largest size (m) of one pixel at the volume's centre over the cameras (for the half-pixel floor)."""
     centre = 0.5 * (np.asarray(volume.lo) + np.asarray(volume.hi))
@@ -143,8 +149,7 @@ def _gather(depth: dict, saturated: dict, cameras: dict, volume: Volume, zs, smo
                 rows = np.nonzero(v)[0][sat]
                 b[s, rows] = np.nan
         if smooth:
-            kernel = np.array([0.5 if abs(i) else 1.0 for i in range(-smooth, smooth + 1)])
-            kernel[np.abs(np.arange(-smooth, smooth + 1)) > 1] = 0.5
+            kernel = np.where(np.arange(-smooth, smooth + 1) == 0, 1.0, 0.5)  # [0.5, 1, 0.5], normalized below
             num = np.zeros_like(b)
             den = np.zeros(b.shape[:2] + (1,))
             for off, kw in zip(range(-smooth, smooth + 1), kernel):
@@ -249,11 +254,8 @@ def reconstruct(images: dict, cameras: dict, volume: Volume, *, I_inf=None, back
         result.seconds = time.perf_counter() - t_start
         return result
     if method in twoview.METHODS:
-        first_image = np.asarray(next(iter(images.values()))) if images else None
-        return twoview.reconstruct_two_view(
-            images, cameras, volume, method, I_inf=I_inf, background=background, sigma_t=sigma_t,
-            eps=eps if eps is not None else (1.0 if first_image is not None and np.issubdtype(first_image.dtype, np.integer)
-                                             else float(I_inf or 256.0) / 256.0))
+        return twoview.reconstruct_two_view(images, cameras, volume, method, I_inf=I_inf, background=background,
+                                            sigma_t=sigma_t, eps=eps)
     if method != "blobs":
         raise ValueError(f"unknown method {method!r}; choose from blobs, {', '.join(twoview.METHODS)}, auto")
     names = sorted(images)
@@ -287,8 +289,7 @@ def reconstruct(images: dict, cameras: dict, volume: Volume, *, I_inf=None, back
         return _merge_channels(parts, time.perf_counter() - t_start)
     I_inf = default_I_inf(first) if I_inf is None else I_inf
     I_c = np.broadcast_to(np.asarray(I_inf, float), (n_channels,))
-    if eps is None:
-        eps = 1.0 if np.issubdtype(first.dtype, np.integer) else float(I_c.min()) / 256.0
+    eps = default_eps(first, float(I_c.min())) if eps is None else eps
     zs = volume.axis("z") if n_slices is None else np.linspace(volume.lo[2], volume.hi[2], n_slices + 2)[1:-1]
 
     # Step 1 (Eqs. 5.4 / 5.6): optical depth per pixel; saturated pixels per `saturated`.

@@ -260,7 +260,7 @@ def slice_line_integrals(depth, model: mrcal.cameramodel, volume: Volume, z: flo
 
 def reconstruct_two_view(images: dict, cameras: dict, volume: Volume, method: str = "multiplication", *,
                          I_inf: float | None = None, background=0.0, sigma_t: float = 1.0,
-                         eps: float = 1.0) -> TwoViewReconstruction:
+                         eps: float | None = None) -> TwoViewReconstruction:
     """Reconstruct from exactly two synchronized images by a §5.2.2 solution in every slice z of the box.
 
     images: name -> (H, W) intensities; cameras: name -> mrcal.cameramodel (world frame, m, z up);
@@ -269,7 +269,7 @@ def reconstruct_two_view(images: dict, cameras: dict, volume: Volume, method: st
     recon.reconstruct. Each slice's two 1D images are rescaled to their mean total before solving (they
     differ by noise and discretization; SliceMarginals.imbalance records by how much).
     """
-    from .api import default_I_inf
+    from .api import default_eps, default_I_inf
 
     t0 = time.perf_counter()
     names = sorted(images)
@@ -281,6 +281,7 @@ def reconstruct_two_view(images: dict, cameras: dict, volume: Volume, method: st
     if missing:
         raise ValueError(f"no camera model for {', '.join(missing)}")
     I_inf = default_I_inf(images[names[0]]) if I_inf is None else float(I_inf)
+    eps = default_eps(images[names[0]], I_inf) if eps is None else eps
     warp = FanWarp.from_cameras(cameras[names[0]], cameras[names[1]], volume)
     depth = {}
     for n in names:
