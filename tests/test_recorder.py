@@ -130,7 +130,8 @@ def test_free_run_timestamp_matching(sims, tmp_path, capsys):
             got = idx[idx[:, c] >= 0, c]
             assert np.all(np.diff(got) >= 1)
             # a frameset misses this camera only where its timestamps skip a slot (the simulator under load)
-            skipped = np.round(np.diff(f[f"cameras/{n}/timestamp_ns"][()]) / 1e8) - 1
+            # (a short interval, like the simulator's first one after AcquisitionStart, skips nothing)
+            skipped = np.clip(np.round(np.diff(f[f"cameras/{n}/timestamp_ns"][()]) / 1e8) - 1, 0, None)
             assert (idx[:, c] < 0).sum() <= skipped.sum() + 1
 
 
