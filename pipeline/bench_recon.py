@@ -14,6 +14,7 @@ cameras at 11.25, 33.75, 56.25 and 78.75 degrees, in no input set. Figures per c
   heldout_clean_rel_rmse  the same against the noise-free held-out renders of the truth (no noise floor)
   nrmse_3d         ||rho - truth|| / ||truth|| on the voxel grid
   seconds          wall time of the reconstruction alone (recon.reconstruct's .seconds, or the peer's call)
+                   (the cameras' exact-ray matrices, built once per process, are built before timing)
 
 Renders for scoring go through `Projector`, the same midpoint-rule trilinear line integrals as
 recon.render.ray_line_integrals precomputed as one sparse matrix per camera (tests check it against
@@ -177,63 +178,20 @@ def binned_model(model, f: int = 2):
 # -------------------------------------------------------------------------------------------- scoring
 
 class Projector:
-    """Per-camera sparse line-integral matrices P (H*W, Z*Y*X): P @ rho.ravel() equals
-    recon.render.ray_line_integrals(rho, volume, model) (same rays, chunks, midpoint samples and trilinear
-    weights, 0 beyond the outer voxel centres), built once per camera and reused for every render."""
+    """Per-camera sparse line-integral matrices P (H*W, Z*Y*X) (recon.render.ray_matrix: P @ rho.ravel()
+    equals recon.render.ray_line_integrals(rho, volume, model)), built once per camera and reused for every
+    render."""
 
-    def __init__(self, volume, models: dict, chunk: int = 8192):
-        self.volume, self.models, self.chunk = volume, models, chunk
+    def __init__(self, volume, models: dict):
+        self.volume, self.models = volume, models
         self._P: dict = {}
 
     def matrix(self, name: str) -> scipy.sparse.csr_matrix:
+        from recon.render import ray_matrix
+
         if name not in self._P:
-            self._P[name] = self._build(self.models[name])
+            self._P[name] = ray_matrix(self.volume, self.models[name])
         return self._P[name]
-
-    def _build(self, model) -> scipy.sparse.csr_matrix:
-        from recon.geometry import camera_center, clip_rays_to_box, pixel_rays
-
-        vol = self.volume
-        Z, Y, X = vol.shape
-        W, H = (int(v) for v in model.imagersize())
-        step = float(0.5 * vol.voxel.min())
-        u, v = np.meshgrid(np.arange(W, dtype=float), np.arange(H, dtype=float))
-        dirs = pixel_rays(model, np.stack([u.ravel(), v.ravel()], axis=1))
-        origin = camera_center(model)
-        lo, voxel = np.asarray(vol.lo), vol.voxel
-        t0, t1 = clip_rays_to_box(origin, dirs, vol.lo, vol.hi)
-        hit = np.nonzero(t1 > t0)[0]
-        blocks = []
-        for a in range(0, len(hit), self.chunk):
-            idx = hit[a:a + self.chunk]
-            n = max(int(np.ceil((t1[idx] - t0[idx]).max() / step)), 1)
-            frac = (np.arange(n) + 0.5) / n
-            length = t1[idx] - t0[idx]
-            t = t0[idx, None] + frac[None, :] * length[:, None]
-            pts = origin + t[..., None] * dirs[idx, None, :]
-            c = ((pts - lo) / voxel - 0.5)[..., ::-1].reshape(-1, 3)  # (m*n, 3) fractional (z, y, x)
-            rows = np.repeat(idx, n)
-            w_seg = np.repeat(length / n, n)
-            inside = np.all((c >= 0) & (c <= np.array([Z - 1, Y - 1, X - 1])), axis=1)
-            c, rows, w_seg = c[inside], rows[inside], w_seg[inside]
-            i0 = np.minimum(np.floor(c).astype(np.int64), np.array([Z - 2, Y - 2, X - 2]).clip(0))
-            f = c - i0
-            r_all, c_all, v_all = [], [], []
-            for dz in (0, 1):
-                for dy in (0, 1):
-                    for dx in (0, 1):
-                        wgt = (f[:, 0] if dz else 1 - f[:, 0]) * (f[:, 1] if dy else 1 - f[:, 1]) \
-                            * (f[:, 2] if dx else 1 - f[:, 2])
-                        col = ((i0[:, 0] + dz) * Y + i0[:, 1] + dy) * X + i0[:, 2] + dx
-                        keep = wgt > 0
-                        r_all.append(rows[keep])
-                        c_all.append(col[keep])
-                        v_all.append(wgt[keep] * w_seg[keep])
-            blocks.append(scipy.sparse.csr_matrix((np.concatenate(v_all), (np.concatenate(r_all), np.concatenate(c_all))),
-                                                  shape=(H * W, Z * Y * X)))
-        P = sum(blocks[1:], blocks[0]) if blocks else scipy.sparse.csr_matrix((H * W, Z * Y * X))
-        P.sum_duplicates()
-        return P.astype(np.float32)
 
     def line_integrals(self, rho, name: str) -> np.ndarray:
         W, H = (int(v) for v in self.models[name].imagersize())
@@ -408,7 +366,8 @@ def camera_counts(mode: str) -> tuple[int, ...]:
 
 
 def pareto_grid(mode: str, full_slices: int) -> list[tuple[dict, int]]:
-    """(options, resolution) of the Pareto sweep: blob count, resampling, coherence, slices, resolution, solver."""
+    """(options, resolution) of the Pareto sweep: blob count, resampling, coherence, slices, resolution, solver,
+    exact-ray refinement iterations."""
     half = max(full_slices // 2, 1)
     if mode == "tiny":
         return [({"blobs_per_ray": 0.15}, 1), ({"blobs_per_ray": 0.25, "n_slices": half}, 1), ({"blobs_per_ray": 0.25}, 2)]
@@ -417,6 +376,8 @@ def pareto_grid(mode: str, full_slices: int) -> list[tuple[dict, int]]:
         grid += [({"blobs_per_ray": b, "resample_steps": 1, "resample_neighbours": True}, 1) for b in (0.15, 0.25, 0.5)]
         grid += [({"blobs_per_ray": b, "n_slices": half}, 1) for b in (0.25, 0.5)]
         grid += [({"blobs_per_ray": b}, 2) for b in (0.25, 0.5)]
+        grid += [({"blobs_per_ray": b, "resample_steps": 1, "resample_neighbours": True, "refine_iterations": i}, 1)
+                 for b in (0.15, 0.25, 0.5) for i in (5, 15)]
         return grid
     bprs = (0.15, 0.25, 0.5, 0.8)
     grid = [({"blobs_per_ray": b, "resample_steps": r, "smooth_slices": s}, 1) for b in bprs for r in (0, 1) for s in (0, 1)]
@@ -427,11 +388,16 @@ def pareto_grid(mode: str, full_slices: int) -> list[tuple[dict, int]]:
     grid += [({"blobs_per_ray": b, "resample_steps": 1, "smooth_slices": 1, "resample_neighbours": True}, 1)
              for b in (0.25, 0.5)]
     grid += [({"blobs_per_ray": b, "solver": "nnls"}, 1) for b in (0.25, 0.5)]
+    grid += [({"blobs_per_ray": b, "resample_steps": 1, "resample_neighbours": True, "refine_iterations": i}, 1)
+             for b in (0.15, 0.25, 0.5) for i in (5, 15, 30)]
+    grid += [({"blobs_per_ray": b, "resample_steps": 1, "resample_neighbours": True, "refine_iterations": 15}, 2)
+             for b in (0.25, 0.5)]
+    grid += [({"blobs_per_ray": b, "refine_iterations": 15}, 1) for b in (0.25, 0.5)]
     return grid
 
 
 KNOB_DEFAULTS = {"blobs_per_ray": 0.5, "resample_steps": 0, "smooth_slices": 0, "resample_neighbours": False,
-                 "n_slices": None, "solver": "nnls_ws"}
+                 "n_slices": None, "solver": "nnls_ws", "refine_iterations": 0}
 
 
 def knob_label(options: dict, resolution: int, full_slices: int) -> str:
@@ -439,6 +405,8 @@ def knob_label(options: dict, resolution: int, full_slices: int) -> str:
     parts = [f"bpr {o.get('blobs_per_ray', 0.5):g}", f"rs {o.get('resample_steps', 0)}",
              f"sm {o.get('smooth_slices', 0)}" + ("+nb" if o.get("resample_neighbours") else ""),
              f"z {o.get('n_slices') or full_slices}", f"res 1/{resolution}"]
+    if o.get("refine_iterations"):
+        parts.append(f"ref {o['refine_iterations']}")
     if o.get("solver", "nnls_ws") != "nnls_ws":
         parts.append(o["solver"])
     return " ".join(parts)
@@ -463,7 +431,7 @@ def run_scene(scene: Scene, projector: Projector, mode: str = "full", log=print)
     log(f"[{scene.name}] presets (5 cameras) and the peers")
     for name in PRESETS:
         rows.append(R.blobs("presets", name, preset_options(name)))
-    peer_methods = ("astra_sart", "fbp") if quick else peers.PEER_METHODS
+    peer_methods = ("astra_sart", "sirt3d", "fbp") if quick else peers.PEER_METHODS
     for m in peer_methods:
         if m.startswith("astra") and not peers.astra_available():
             log(f"  {m}: astra-toolbox not installed, skipped")
@@ -510,6 +478,35 @@ def run_scene(scene: Scene, projector: Projector, mode: str = "full", log=print)
         solver_rows += solver_study(scene, bpr, z_all, z_fista if bpr <= 0.25 else [], log)
     log(f"[{scene.name}] done in {time.perf_counter() - t_scene:.0f} s")
     return rows, solver_rows
+
+
+def finer_truth_study(rig, azimuths, models, projector, log=print) -> list[dict]:
+    """Presets and the 5-camera peers on the plume simulated and rendered at twice the grid resolution in
+    each axis, reconstructed on the usual grid: scene 'plume-2x', its truth the 2x2x2 block mean.
+
+    The main scenes render the truth with the very operator (recon.render on the same voxel grid) that
+    sirt3d and recon.refine fit, an inverse crime; here the images carry detail no reconstruction on the
+    grid can represent, as a real flame's do.
+    """
+    t = time.perf_counter()
+    coarse = projector.volume
+    azimuths = sorted(set(CAMERA_SETS[5]) | set(HELDOUT_AZ))  # the 5 inputs and the held-out cameras
+    fine = make_scene("plume", rig, azimuths, models=models, shape=tuple(2 * n for n in coarse.shape))
+    Z, Y, X = coarse.shape
+    truth = fine.truth.reshape(Z, 2, Y, 2, X, 2).mean(axis=(1, 3, 5))
+    scene = dataclasses.replace(fine, name="plume-2x", volume=coarse, truth=truth)
+    log(f"[plume-2x] the plume at {fine.truth.shape} rendered on its own grid ({time.perf_counter() - t:.0f} s); "
+        f"reconstructed on {coarse.shape}")
+    from recon import peers
+    from recon.presets import PRESETS, options as preset_options
+
+    R = Runner(scene, projector, log)
+    rows = [{"scene": scene.name, "study": "reference", "label": "truth", "method": "truth", "cameras": 5,
+             "seconds": 0.0, **score(scene, projector, truth, list(scene.inputs(5)[0]))}]
+    log(f"  plume-2x truth on the coarse grid: held-out {rows[0]['heldout_rel_rmse']:.4f} (the representation floor)")
+    rows += [R.blobs("presets", name, preset_options(name)) for name in PRESETS]
+    rows += [R.peer("peers", m) for m in ("astra_sart", "sirt3d") if m == "sirt3d" or peers.astra_available()]
+    return rows
 
 
 # ------------------------------------------------------------------------------------------- reporting
@@ -561,14 +558,16 @@ def summarize(rows, solver_rows, log=print) -> tuple[list[str], bool]:
         sart = next((r for r in rows if r["scene"] == sc and r["study"] == "peers" and r["label"] == "astra_sart"), None)
         if sart is None:
             continue
+        peers_ = [(lab, r) for lab, key in (("non-negative SART", "astra_sart"), ("exact-ray SIRT (sirt3d)", "sirt3d"))
+                  for r in rows if r["scene"] == sc and r["study"] == "peers" and r["label"] == key]
         for name in ("fast", "balanced", "accurate"):
             p = next((r for r in rows if r["scene"] == sc and r["study"] == "presets" and r["label"] == name), None)
-            if p:
-                log(f"ratio [{sc}] {name} / non-negative SART (5 cameras, same run): time {p['seconds'] / sart['seconds']:.3f}x "
-                    f"({p['seconds']:.2f} s vs {sart['seconds']:.2f} s), held-out {p['heldout_rel_rmse'] / sart['heldout_rel_rmse']:.3f}x "
-                    f"({p['heldout_rel_rmse']:.4f} vs {sart['heldout_rel_rmse']:.4f}), held-out vs clean "
-                    f"{p['heldout_clean_rel_rmse'] / sart['heldout_clean_rel_rmse']:.3f}x, 3D "
-                    f"{p['nrmse_3d'] / sart['nrmse_3d']:.3f}x")
+            for lab, q in peers_ if p else ():
+                log(f"ratio [{sc}] {name} / {lab} (5 cameras, same run): time {p['seconds'] / q['seconds']:.3f}x "
+                    f"({p['seconds']:.2f} s vs {q['seconds']:.2f} s), held-out {p['heldout_rel_rmse'] / q['heldout_rel_rmse']:.3f}x "
+                    f"({p['heldout_rel_rmse']:.4f} vs {q['heldout_rel_rmse']:.4f}), held-out vs clean "
+                    f"{p['heldout_clean_rel_rmse'] / q['heldout_clean_rel_rmse']:.3f}x, 3D "
+                    f"{p['nrmse_3d'] / q['nrmse_3d']:.3f}x")
         if sc == "plume":
             b = next(r for r in rows if r["scene"] == sc and r["study"] == "presets" and r["label"] == "balanced")
             ratio = b["heldout_rel_rmse"] / sart["heldout_rel_rmse"]
@@ -607,10 +606,11 @@ def plot(rows, solver_rows, out: pathlib.Path) -> list[pathlib.Path]:
     def sel(sc, study):
         return [r for r in rows if r["scene"] == sc and r["study"] == study]
 
-    def panels(width=5.5, height=4.0):
-        """A figure with one panel per scene: (fig, [(axis, scene), ...])."""
-        fig, axes = plt.subplots(1, len(scenes), figsize=(width * len(scenes), height), squeeze=False)
-        return fig, list(zip(axes[0], scenes))
+    def panels(study, width=5.5, height=4.0):
+        """A figure with one panel per scene that has rows of `study`: (fig, [(axis, scene), ...])."""
+        have = [sc for sc in scenes if sel(sc, study)] or scenes[:1]
+        fig, axes = plt.subplots(1, len(have), figsize=(width * len(have), height), squeeze=False)
+        return fig, list(zip(axes[0], have))
 
     def save(fig, name):
         path = out / name
@@ -621,7 +621,7 @@ def plot(rows, solver_rows, out: pathlib.Path) -> list[pathlib.Path]:
 
     for study, title in (("table51", "Table 5.1: variance methods (1 resample)"),
                          ("table52", "Table 5.2: coherence methods (1 resample)")):
-        fig, pairs = panels()
+        fig, pairs = panels(study)
         for ax, sc in pairs:
             r = sel(sc, study)
             x = np.arange(len(r))
@@ -633,7 +633,7 @@ def plot(rows, solver_rows, out: pathlib.Path) -> list[pathlib.Path]:
             ax.legend(fontsize=8)
         save(fig, f"{study}.png")
 
-    fig, pairs = panels()
+    fig, pairs = panels("fig511")
     for ax, sc in pairs:
         r = sel(sc, "fig511")
         steps = [v["resample_steps"] for v in r]
@@ -645,7 +645,7 @@ def plot(rows, solver_rows, out: pathlib.Path) -> list[pathlib.Path]:
         ax.legend(fontsize=8)
     save(fig, "fig511.png")
 
-    fig, pairs = panels()
+    fig, pairs = panels("fig512")
     for ax, sc in pairs:
         for method, style in (("blobs", "o-"), ("astra_sart", "s--")):
             r = [v for v in sel(sc, "fig512") if v["method"] == method]
@@ -660,7 +660,7 @@ def plot(rows, solver_rows, out: pathlib.Path) -> list[pathlib.Path]:
         ax.legend(fontsize=7)
     save(fig, "fig512.png")
 
-    fig, pairs = panels()
+    fig, pairs = panels("presets")
     for ax, sc in pairs:
         r = sel(sc, "presets") + sel(sc, "peers")
         x = np.arange(len(r))
@@ -674,7 +674,7 @@ def plot(rows, solver_rows, out: pathlib.Path) -> list[pathlib.Path]:
         ax.set_title(f"{sc}: presets vs peers, 5 cameras", fontsize=9)
     save(fig, "peers.png")
 
-    fig, pairs = panels(6.5, 5.0)
+    fig, pairs = panels("pareto", 6.5, 5.0)
     for ax, sc in pairs:
         r = sel(sc, "pareto")
         t, e = np.array([v["seconds"] for v in r]), np.array([v["heldout_rel_rmse"] for v in r])
@@ -738,14 +738,20 @@ def run(args) -> int:
     for name in scenes:
         t = time.perf_counter()
         scene = make_scene(name, rig, azimuths, models=models)
-        if projector is None:
+        t_scene = time.perf_counter() - t
+        if projector is None:  # recon.render.ray_matrix: the scoring's and recon.refine's exact rays
+            t = time.perf_counter()
             projector = Projector(scene.volume, models)
             for n in models:
                 projector.matrix(n)
-        log(f"[{name}] scene and {len(models)} cameras' renders and projectors in {time.perf_counter() - t:.0f} s")
+            log(f"exact-ray matrices of {len(models)} cameras (recon.render.ray_matrix, once per process and camera; "
+                f"not in the reconstruction times): {(time.perf_counter() - t) / len(models):.2f} s per camera")
+        log(f"[{name}] scene and {len(models)} cameras' renders in {t_scene:.0f} s")
         r, s = run_scene(scene, projector, mode, log)
         rows += r
         solver_rows += s
+    if mode == "full" and "plume" in scenes:
+        rows += finer_truth_study(rig, azimuths, models, projector, log)
     write_csv(out / "results.csv", rows, COLUMNS)
     write_csv(out / "solvers.csv", solver_rows, SOLVER_COLUMNS)
     log()

@@ -20,7 +20,7 @@ import mrcal
 import numpy as np
 import scipy.sparse
 
-from . import blobs, imaging, render, resample, select, slices, solve, twoview
+from . import blobs, imaging, refine, render, resample, select, slices, solve, twoview
 from .geometry import Volume, camera_center
 
 COLOUR_MODES = ("shared", "per-channel")
@@ -173,29 +173,6 @@ def _gather(depth: dict, saturated: dict, cameras: dict, volume: Volume, zs, smo
     return systems
 
 
-def _corrected_rhs(solution, systems, cameras, names, volume) -> list[np.ndarray]:
-    """b + (A x - P x) per slice: P the exact ray-traced optical depth of the current estimate x."""
-    vol = volume
-    xs, ys, zs = vol.axis("x"), vol.axis("y"), vol.axis("z")
-    planes = np.stack([_slice_grid(sl, xs, ys).reshape(len(ys), len(xs), -1) for sl in solution])
-    sigma_t_rho = slices.interpolate_planes(planes, [sl.z for sl in solution], zs)  # (Z, Y, X, C)
-    C = sigma_t_rho.shape[-1]
-    exact = {ci: np.stack([render.ray_line_integrals(np.clip(sigma_t_rho[..., c], 0, None), vol, cameras[n])
-                           for c in range(C)], axis=-1) for ci, n in enumerate(names)}
-    out = []
-    for sl, sys_ in zip(solution, systems):
-        if len(sys_.b) == 0:
-            out.append(sys_.b)
-            continue
-        pred = sys_.matrix(sl.centres, sl.sigmas) @ sl.weights
-        P = np.empty_like(sys_.b)
-        for ci in np.unique(sys_.camera):
-            rows = sys_.camera == ci
-            P[rows] = np.stack([slices.sample_image(exact[ci][..., c], sys_.pixels[rows]) for c in range(C)], 1)
-        out.append(sys_.b + pred - P)
-    return out
-
-
 def _solve(solver, A, B, X0=None) -> np.ndarray:
     """x >= 0 minimizing ||A x - b|| for each column of B (q, C): (r, C); X0 (r, C) a warm start."""
     return np.stack([solver(A, B[:, c], None if X0 is None else X0[:, c]) for c in range(B.shape[1])], axis=1)
@@ -207,7 +184,7 @@ def reconstruct(images: dict, cameras: dict, volume: Volume, *, I_inf=None, back
                 resample_steps: int = 1, resample_by: str = "variance", variance: str = "delaunay",
                 smooth_slices: int = 0, resample_neighbours: bool = True, colour: str = "shared",
                 saturated: str = "clamp", seed: int = 0, validation: dict | None = None,
-                method: str = "blobs", refine_steps: int = 0) -> Reconstruction:
+                method: str = "blobs", refine_iterations: int = 15) -> Reconstruction:
     """Reconstruct a density from synchronized images (one timestep) by Algorithm 2.
 
     images: name -> (H, W) or (H, W, 3) array as captured (uint8, uint16 or float, intensity units).
@@ -229,9 +206,9 @@ def reconstruct(images: dict, cameras: dict, volume: Volume, *, I_inf=None, back
     saturated: 'clamp' (recon.imaging's rule) or 'drop' (leave saturated samples out of the system).
     method: 'blobs' (Algorithm 2) or, for exactly two cameras, a §5.2.2 solution of recon.twoview
       ('multiplication', 'sheet-a', 'sheet-b'); 'auto' picks among those that apply by validation.
-    refine_steps: defect-correction passes (beyond the thesis): the current estimate is ray-traced exactly
-      into every input camera, each slice's data is corrected by the difference between the slice
-      model's prediction and that exact one (the tilt of rays out of their slice), and solved again.
+    refine_iterations: L-BFGS-B iterations of the exact-ray refinement (beyond the thesis, recon.refine):
+      every blob's weight re-fitted jointly against every pixel's exact ray, which tilts through
+      neighbouring slices; 0 keeps the thesis's slice solution.
     blobs_per_ray and resample_steps may be 'auto': chosen by held-out-camera cross-validation
       (recon.select) on the `validation` cameras (name -> (image, model)) or leave-one-camera-out.
     """
@@ -240,7 +217,7 @@ def reconstruct(images: dict, cameras: dict, volume: Volume, *, I_inf=None, back
                 blobs_per_ray=blobs_per_ray, n_slices=n_slices, solver=solver, resample_steps=resample_steps,
                 resample_by=resample_by, variance=variance, smooth_slices=smooth_slices,
                 resample_neighbours=resample_neighbours, colour=colour, saturated=saturated, seed=seed,
-                method=method, refine_steps=refine_steps)
+                method=method, refine_iterations=refine_iterations)
     candidates = select.candidate_grid(args, n_cameras=len(images))
     if candidates:
         quick = {**args, "n_slices": min(n_slices or volume.shape[0], 16)}
@@ -270,8 +247,10 @@ def reconstruct(images: dict, cameras: dict, volume: Volume, *, I_inf=None, back
                                 ("saturated", saturated, ("clamp", "drop"))):
         if value not in allowed:
             raise ValueError(f"unknown {key} {value!r}; choose from {', '.join(allowed)}")
-    if not (k > 0 and float(blobs_per_ray) > 0 and sigma_t > 0 and resample_steps >= 0 and smooth_slices >= 0):
-        raise ValueError("k, blobs_per_ray and sigma_t must be > 0; resample_steps and smooth_slices >= 0")
+    if not (k > 0 and float(blobs_per_ray) > 0 and sigma_t > 0 and resample_steps >= 0 and smooth_slices >= 0
+            and refine_iterations >= 0):
+        raise ValueError("k, blobs_per_ray and sigma_t must be > 0; resample_steps, smooth_slices and "
+                         "refine_iterations >= 0")
     cams = {n: cameras[n] for n in names}
     _check_views(cams, volume)
 
@@ -284,7 +263,8 @@ def reconstruct(images: dict, cameras: dict, volume: Volume, *, I_inf=None, back
                              blob_spacing=blob_spacing, blobs_per_ray=blobs_per_ray, n_slices=n_slices,
                              solver=solver, resample_steps=resample_steps, resample_by=resample_by,
                              variance=variance, smooth_slices=smooth_slices,
-                             resample_neighbours=resample_neighbours, saturated=saturated, seed=seed)
+                             resample_neighbours=resample_neighbours, saturated=saturated, seed=seed,
+                             refine_iterations=refine_iterations)
                  for c in range(n_channels)]
         return _merge_channels(parts, time.perf_counter() - t_start)
     I_inf = default_I_inf(first) if I_inf is None else I_inf
@@ -362,16 +342,21 @@ def reconstruct(images: dict, cameras: dict, volume: Volume, *, I_inf=None, back
                 continue
             config.append((c, resample.blob_sigmas(c, k, variance, min_sigma, max_sigma=float(hi[0] - lo[0]))))
         solution = solve_all(config)
-    for _ in range(refine_steps):  # beyond the thesis: defect correction of the slice model's tilted rays
-        solution = solve_all([(sl.centres, sl.sigmas) for sl in solution],
-                             _corrected_rhs(solution, systems, cams, names, volume))
+    refined = {}
+    if refine_iterations:  # beyond the thesis: all weights against the exact, tilted rays
+        refined = refine.refine_weights(solution, depth, cams, volume, refine_iterations,
+                                        dropped=sat if saturated == "drop" else None)
+        for sl, sys_ in zip(solution, systems):
+            if len(sys_.b) and len(sl.sigmas):
+                sl.residual_rms = float(np.sqrt(np.mean((sys_.matrix(sl.centres, sl.sigmas) @ sl.weights - sys_.b) ** 2)))
     if n_channels == 1:
         for s in solution:
             s.weights = s.weights[:, 0]
     options = dict(method="blobs", k=k, blob_spacing=blob_spacing, blobs_per_slice=len(centres), n_slices=len(zs), solver=solver,
                    eps=eps, resample_steps=resample_steps, resample_by=resample_by, variance=variance,
                    smooth_slices=smooth_slices, resample_neighbours=resample_neighbours, colour=colour,
-                   saturated=saturated, refine_steps=refine_steps, cameras=names, saturated_pixels=n_sat)
+                   saturated=saturated, refine_iterations=refine_iterations, cameras=names, saturated_pixels=n_sat,
+                   **refined)
     bg_scalar = 0.0 if isinstance(background, dict) or np.ndim(background) else float(background)
     I_out = float(I_c[0]) if n_channels == 1 else I_c.copy()
     return Reconstruction(volume, solution, float(sigma_t), I_out, bg_scalar, time.perf_counter() - t_start, options)

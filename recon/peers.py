@@ -8,6 +8,9 @@ recon.api's b (optical depths, Eq. 5.4). Methods (PEER_METHODS):
   "astra_cgls"                ASTRA CGLS (unconstrained; an all-zero sinogram returns 0, not ASTRA's NaN)
   "skimage_sart"              scikit-image iradon_sart, clip (0, inf)      } parallel-beam approximation,
   "fbp"                       scikit-image iradon (filtered back-projection) } see below
+  "sirt3d"                    SIRT with non-negativity on every pixel's exact ray through the voxel grid
+                              (recon.render.ray_matrix), not the slice rays: the classical peer of
+                              recon.refine's exact-ray refinement (ASTRA's 3D algorithms need a GPU)
 
 ASTRA runs on our own ray-pixel system matrix `ray_matrix` (line integrals by sampling at half a pixel
 with bilinear interpolation, times the ray's path scale) through its 'sparse_matrix' projector, one
@@ -24,11 +27,11 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse
 
-from . import imaging, slices
+from . import imaging, render, slices
 from .api import default_I_inf
 from .geometry import Volume
 
-PEER_METHODS = ("astra_sart", "astra_sirt", "astra_cgls", "skimage_sart", "fbp")
+PEER_METHODS = ("astra_sart", "astra_sirt", "astra_cgls", "skimage_sart", "fbp", "sirt3d")
 
 
 def astra_available() -> bool:
@@ -172,6 +175,8 @@ def peer_reconstruct(images: dict, cameras: dict, volume: Volume, *, method: str
     each slice z at the volume's z voxel centres; each slice is reconstructed on the volume's x-y voxel
     grid and divided by sigma_t (1/m) to give density.
     """
+    if method not in PEER_METHODS:
+        raise ValueError(f"unknown peer method {method!r}; choose from {', '.join(PEER_METHODS)}")
     names = sorted(images)
     I_inf = default_I_inf(images[names[0]]) if I_inf is None else float(I_inf)
     depth, angles = {}, {}
@@ -179,6 +184,9 @@ def peer_reconstruct(images: dict, cameras: dict, volume: Volume, *, method: str
         bg = background[n] if isinstance(background, dict) else background
         depth[n] = imaging.to_line_integral(np.asarray(images[n]), I_inf, bg, eps)[0]
         angles[n] = slices.fan_angles(cameras[n], volume)
+    if method == "sirt3d":
+        Ps = [render.ray_matrix(volume, cameras[n]) for n in names]
+        return sirt_3d(Ps, [depth[n].ravel() for n in names], iterations).reshape(volume.shape) / sigma_t
     xs, ys = volume.axis("x"), volume.axis("y")
     out = np.zeros(volume.shape, np.float32)
     for k, z in enumerate(volume.axis("z")):
@@ -191,3 +199,20 @@ def peer_reconstruct(images: dict, cameras: dict, volume: Volume, *, method: str
         if rays:
             out[k] = peer_reconstruct_slice(method, rays, bs, xs, ys, iterations=iterations) / sigma_t
     return out
+
+
+def sirt_3d(Ps, bs, iterations: int) -> np.ndarray:
+    """Non-negative SIRT x <- max(0, x + C P^T R (b - P x)) over all cameras at once: (N,) float32.
+
+    Ps: per camera (n_pixels, N) ray matrices; bs: their (n_pixels,) optical depths; R and C are the
+    inverse row and column sums of the stacked system (0 where a sum is 0), x starts at 0.
+    """
+    bs = [np.asarray(b, np.float32) for b in bs]
+    R = [np.where(rs > 0, 1.0 / np.maximum(rs, 1e-30), 0.0).astype(np.float32)
+         for rs in (np.asarray(P.sum(axis=1)).ravel() for P in Ps)]
+    cs = sum(np.asarray(P.sum(axis=0)).ravel() for P in Ps)
+    C = np.where(cs > 0, 1.0 / np.maximum(cs, 1e-30), 0.0).astype(np.float32)
+    x = np.zeros(Ps[0].shape[1], np.float32)
+    for _ in range(iterations):
+        x = np.maximum(x + C * sum(P.T @ (r * (b - P @ x)) for P, r, b in zip(Ps, R, bs)), 0.0)
+    return x

@@ -27,9 +27,9 @@ Resampling once is the cheapest gain in the sweep (Figure 5.11's single resample
 from __future__ import annotations
 
 PRESETS: dict[str, dict] = {
-    "fast": {"blobs_per_ray": 0.15, "resample_steps": 1},
-    "balanced": {"blobs_per_ray": 0.25, "resample_steps": 1, "resample_neighbours": True},
-    "accurate": {"blobs_per_ray": 0.25, "resample_steps": 1, "resample_neighbours": True, "refine_steps": 1},
+    "fast": {"blobs_per_ray": 0.15, "resample_steps": 1, "refine_iterations": 0},
+    "balanced": {"blobs_per_ray": 0.25, "resample_steps": 1, "resample_neighbours": True, "refine_iterations": 15},
+    "accurate": {"blobs_per_ray": 0.5, "resample_steps": 1, "resample_neighbours": True, "refine_iterations": 30},
 }
 
 

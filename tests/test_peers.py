@@ -84,3 +84,24 @@ def test_peer_reconstruct_full_volume_from_images():
     out = peers.peer_reconstruct(images, cams, vol, method=method, I_inf=240.0, sigma_t=12.0, iterations=20)
     assert out.shape == vol.shape and out.dtype == np.float32 and out.min() >= 0
     assert nrmse(out, rho) < 0.6
+
+
+def test_sirt3d_uses_the_exact_rays():
+    """SIRT on every pixel's exact ray: non-negative, and its exact-ray misfit shrinks below what slice SART
+    (whose rays stay in their slice) can reach on a scene that varies along z."""
+    from recon.render import ray_matrix, render_image
+    cams = {n: m for n, m in sim_camera_models(load_rig(SIM_RIG)).items() if n.startswith("cam")}
+    vol = Volume((-0.16, -0.16, 0.0), (0.16, 0.16, 0.48), (48, 24, 24))
+    z, y, x = np.meshgrid(vol.axis("z"), vol.axis("y"), vol.axis("x"), indexing="ij")
+    rho = (np.exp(-((x - 0.03) ** 2 + y ** 2) / (2 * 0.03 ** 2)) * np.exp(-((z - 0.36) ** 2) / (2 * 0.04 ** 2)))
+    rho = rho.astype(np.float32)
+    images = {n: render_image(rho, vol, m, 12.0, 240.0) for n, m in cams.items()}
+    kw = dict(I_inf=240.0, sigma_t=12.0)
+
+    def misfit(est):  # exact-ray residual in line-integral units, over all input pixels
+        return np.sqrt(np.mean([np.mean((ray_matrix(vol, cams[n]) @ (est - rho).ravel()) ** 2) for n in cams]))
+    fits = [peers.peer_reconstruct(images, cams, vol, method="sirt3d", iterations=i, **kw) for i in (20, 200)]
+    assert all(f.shape == vol.shape and f.dtype == np.float32 and f.min() >= 0 for f in fits)
+    slice_peer = "astra_sart" if peers.astra_available() else "skimage_sart"
+    ref = misfit(peers.peer_reconstruct(images, cams, vol, method=slice_peer, iterations=100, **kw))
+    assert misfit(fits[1]) < 0.7 * min(misfit(fits[0]), ref)

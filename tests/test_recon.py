@@ -212,6 +212,7 @@ def test_flame_leaving_the_volume():
 
 
 @pytest.mark.parametrize("kw,msg", [(dict(solver="magic"), "unknown solver"), (dict(k=0), "must be > 0"),
+                                    (dict(refine_iterations=-1), "refine_iterations >= 0"),
                                     (dict(colour="rgb"), "unknown colour"), (dict(variance="far"), "unknown variance")])
 def test_invalid_options_are_clear_errors(scene, kw, msg):
     _, images = scene
@@ -252,13 +253,39 @@ def test_two_cameras_offer_the_sheet_solutions(scene):
     finite_nonneg(res)
 
 
-def test_defect_correction_reduces_the_tilted_ray_error(scene):
-    """refine_steps=1 corrects the slice model with exact ray tracing: the input and held-out views improve."""
+def test_exact_ray_refinement_reduces_the_tilted_ray_error(scene):
+    """refine_iterations re-fits every blob against the exact (tilted) rays: input and held-out views improve."""
     rho, images = scene
-    base = run(images, sigma_t=10.0, n_slices=None)
-    refined = run(images, sigma_t=10.0, n_slices=None, refine_steps=1)
-    assert refined.options["refine_steps"] == 1
+    base = run(images, sigma_t=10.0, n_slices=None, refine_iterations=0)
+    refined = run(images, sigma_t=10.0, n_slices=None, refine_iterations=15)
+    o = refined.options
+    assert o["refine_iterations"] == 15 and o["exact_rms_after"][0] < 0.8 * o["exact_rms_before"][0]
     for cam in ("cam0", "val0"):
-        assert relative_rmse(refined.render(MODELS[cam]), images[cam]) < 0.9 * relative_rmse(
+        assert relative_rmse(refined.render(MODELS[cam]), images[cam]) < 0.8 * relative_rmse(
             base.render(MODELS[cam]), images[cam])
+    assert [len(s.sigmas) for s in refined.slices] == [len(s.sigmas) for s in base.slices]  # same blobs
     finite_nonneg(refined)
+
+
+@pytest.mark.parametrize("n_slices", [None, 5, 1])
+def test_blob_voxel_matrix_is_the_density_operator(scene, n_slices):
+    """recon.refine's E maps the blob weights to Reconstruction.density (slices at voxel planes, between
+    them and a single one), up to the blobs' truncation at TRUNCATE sigmas."""
+    from recon.refine import blob_voxel_matrix
+    rho, images = scene
+    res = run(images, sigma_t=10.0, n_slices=n_slices, resample_steps=1, refine_iterations=0)
+    E = blob_voxel_matrix(res.slices, VOLUME)
+    w = np.concatenate([s.weights for s in res.slices])
+    dens = res.density()
+    assert E.shape == (np.prod(VOLUME.shape), len(w))
+    assert np.abs(E @ w / 10.0 - dens.ravel()).max() < 1e-3 * dens.max()
+
+
+def test_refinement_leaves_dropped_saturated_pixels_out(scene):
+    """saturated='drop' keeps saturated pixels out of the exact-ray fit as out of the slices."""
+    rho, images = scene
+    top = np.floor(0.7 * max(float(np.max(im)) for im in images.values()))  # saturates at 70 % of the peak
+    clipped = {n: np.minimum(np.asarray(im), top) for n, im in images.items()}
+    res = run(clipped, sigma_t=10.0, I_inf=240.0, eps=240.0 - top, saturated="drop")
+    assert res.options["saturated_pixels"] > 0 and res.options["exact_rms_after"][0] < res.options["exact_rms_before"][0]
+    finite_nonneg(res)
