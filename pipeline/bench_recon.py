@@ -294,7 +294,8 @@ class Runner:
 
 def slice_systems(scene: Scene, cameras: int, blobs_per_ray: float, z_index, k: float = 2.0):
     """(A, b) of the slices z_index as recon.reconstruct builds them (no smoothing, uniform tiling, one
-    blob set for every slice): A dense (q, r) Eq. 5.9, b the rays' optical depths (Eq. 5.4)."""
+    blob set for every slice): A the scipy.sparse CSR (q, r) of Eq. 5.9 (blobs.line_matrix per camera,
+    stacked), b the rays' optical depths (Eq. 5.4)."""
     from recon import blobs, imaging, slices
 
     images, models = scene.inputs(cameras)
@@ -318,27 +319,32 @@ def slice_systems(scene: Scene, cameras: int, blobs_per_ray: float, z_index, k: 
             As.append(blobs.line_matrix(np.broadcast_to(r.origin, (v.sum(), 2)), r.directions[v], centres, sigmas,
                                         r.path_scale[v]))
             bs.append(slices.sample_image(depth[n], r.pixels[v]))
-        A = scipy.sparse.vstack(As)
-        out.append((A.toarray() if scipy.sparse.issparse(A) else np.asarray(A), np.concatenate(bs)))
+        out.append((scipy.sparse.vstack(As, format="csr"), np.concatenate(bs)))
     return out
 
 
 def solver_study(scene: Scene, blobs_per_ray: float, z_all, z_fista, log=print) -> list[dict]:
     """scipy nnls (dense, per slice, cold) vs nnls_ws (solve_many, warm-started) on slices z_all, and both
-    against fista on the subset z_fista (cold, as it is slow): time ratios and objective gaps vs nnls."""
+    against fista on the subset z_fista (cold, as it is slow): time ratios and objective gaps vs nnls.
+
+    The reference times scipy.optimize.nnls on the dense matrices, converted before its clock starts; the
+    other solvers are timed from the sparse CSR matrices as recon.api passes them, so their time includes
+    whatever they build from A (nnls_ws: its CSC copy and working-set Gram matrix; fista: the dense A)."""
     from recon import solve
 
     rows = []
+    solve.nnls_ws(scipy.sparse.eye(2, format="csr"), np.ones(2))  # numba's compile or cache load: not timed
     for solvers, zi in ((("nnls", "nnls_ws"), z_all), (("nnls", "fista"), z_fista)):
         if not zi:
             continue
         systems = slice_systems(scene, 5, blobs_per_ray, zi)
         As, bs = [A for A, _ in systems], [b for _, b in systems]
+        dense = [A.toarray() for A in As]
         ref_t, ref_obj = None, None
         for name in solvers:
             t = time.perf_counter()
             if name == "nnls":
-                xs = [solve.nnls(A, b) for A, b in systems]
+                xs = [solve.nnls(D, b) for D, b in zip(dense, bs)]
             else:
                 xs = solve.solve_many(As, bs, name, warm=(name == "nnls_ws"))
             sec = time.perf_counter() - t

@@ -10,14 +10,18 @@ where x0 is an optional warm start (e.g. the adjacent slice's weights); exact so
 
 Solvers (SOLVERS registry):
   "nnls"  exact Lawson-Hanson active set (scipy.optimize.nnls) on the dense A. The reference.
-  "nnls_ws" exact Lawson-Hanson on a warm-started working set of columns via the Cholesky factor of the
-          Gram matrix G = A^T A (r x r), grown until the full problem's KKT conditions hold.
+  "nnls_ws" exact Lawson-Hanson compiled with numba, on the Gram matrix of a warm-started working set of
+          columns (updated Cholesky factor), grown until the full problem's KKT conditions hold.
   "fista" accelerated projected gradient on the normal equations with gradient restart; approximate,
           stops on a certified relative duality gap (`duality_gap`) or the KKT conditions.
 
-Measured on the sim rig's 96 slice systems (q = 785 rays, r = 396 blobs, cond(G) ~ 3.5e10): see the
-report in tests/test_solvers.py's docstring. Block principal pivoting (Kim & Park 2011) was tried and
-cycles on systems this ill-conditioned; first-order methods need thousands of iterations for 0.1 %.
+Measured on the sim rig's 96 slice systems (q = 785 rays, cond(A^T A) ~ 3.5e10; 2 shared cores, one BLAS
+thread): nnls_ws from the sparse A, warm-started, is 4.5-4.8x, 7.1-7.6x and 13.8-14.5x faster than scipy
+nnls on the dense A at r = 120, 208, 396 blobs (blobs_per_ray 0.15, 0.25, 0.5), objective gaps ~1e-15;
+the report is in tests/test_solvers.py's docstring. Its numba kernels compile once (~12 s) into
+recon/__pycache__ and load from there in ~0.2 s per process. Block principal pivoting (Kim & Park 2011)
+was tried and cycles on systems this ill-conditioned; first-order methods need thousands of iterations
+for 0.1 %.
 
 The thesis solved this with Matlab's lsqlin (§5.3.5), which "does not converge on the global minimum";
 all three solvers here stop on the KKT conditions of the convex problem:
@@ -25,6 +29,7 @@ all three solvers here stop on the KKT conditions of the convex problem:
 """
 from __future__ import annotations
 
+import numba
 import numpy as np
 import scipy.linalg
 import scipy.optimize
@@ -78,49 +83,290 @@ def nnls(A, b, x0=None) -> np.ndarray:
     return x
 
 
-def nnls_ws(A, b, x0=None, *, grow: float = 1.2, tol: float = 1e-10) -> np.ndarray:
-    """Exact NNLS on a warm-started working set of columns, through the Gram matrix's Cholesky factor.
+# ---------------------------------------------------------------------------------- nnls_ws (numba)
+# Positions 0..nW-1 index the working set W (cols[pos] = column of A). G (cap, cap) is A_W^T A_W by
+# position, AW (q, cap) the working-set columns of A, dense; L (cap, cap) the lower Cholesky factor of
+# G[P, P] for the passive set P[:k] (positions, in factor order). fastmath only reorders sums.
+_jit = numba.njit(cache=True, nogil=True, fastmath={"reassoc", "contract", "nsz"})
+_PIVOT = 1e-13  # a column whose squared distance to span(A_P) is below _PIVOT * ||a_t||^2 is dependent
 
-    A: (q, r) dense or sparse; b: (q,); x0: (r,) optional warm start (the adjacent slice's weights).
-    ||A x - b||^2 = ||R x - d||^2 + const with G = A^T A = R^T R and d = R^-T A^T b, so Lawson-Hanson
-    (scipy.optimize.nnls) runs on the |W| x |W| factor of the working set W instead of the q x r A:
-    W starts as supp(x0) plus the most negative gradients g = A^T (A x0 - b) (grow * |supp(x0)| columns
-    in all), and grows by the columns whose gradient is < -tol * max|A^T b| until none is left: then x
-    satisfies the KKT conditions of the full problem (exact up to rounding). Returns x (r,) >= 0.
+
+@_jit
+def _chol_add(L, k, P, G, t):
+    """Grow L (lower, k x k, L L^T = G[P, P]) by position t: row k from one triangular solve, O(k^2).
+    False (L's first k rows untouched) if t is numerically dependent on P."""
+    for i in range(k):
+        s = G[t, P[i]]
+        for j in range(i):
+            s -= L[i, j] * L[k, j]
+        L[k, i] = s / L[i, i]
+    d2 = G[t, t]
+    for j in range(k):
+        d2 -= L[k, j] * L[k, j]
+    if not d2 > _PIVOT * G[t, t]:
+        return False
+    L[k, k] = np.sqrt(d2)
+    return True
+
+
+@_jit
+def _chol_drop(L, k, p):
+    """Remove entry p from L (lower, k x k): shift the rows below p up, then Givens rotations on columns
+    (i, i+1) restore the triangle, O(k^2)."""
+    for i in range(p, k - 1):
+        for j in range(i + 2):
+            L[i, j] = L[i + 1, j]
+    for i in range(p, k - 1):
+        a, e = L[i, i], L[i, i + 1]
+        h = np.hypot(a, e)
+        c, s = a / h, e / h
+        L[i, i], L[i, i + 1] = h, 0.0
+        for row in range(i + 1, k - 1):
+            u, v = L[row, i], L[row, i + 1]
+            L[row, i] = c * u + s * v
+            L[row, i + 1] = c * v - s * u
+
+
+@_jit
+def _chol_solve(L, k, P, cw, z):
+    """z[:k] = G[P, P]^-1 cw[P] through L L^T."""
+    for i in range(k):
+        s = cw[P[i]]
+        for j in range(i):
+            s -= L[i, j] * z[j]
+        z[i] = s / L[i, i]
+    for i in range(k - 1, -1, -1):
+        z[i] /= L[i, i]
+        zi = z[i]
+        for j in range(i):
+            z[j] -= L[i, j] * zi
+
+
+@_jit
+def _to_feasible(L, k, P, inP, cw, xw, z, new):
+    """Lawson-Hanson's inner loop: step from xw (> 0 on P) towards the passive-set optimum z, dropping the
+    weights that reach 0, until z > 0 on P; then xw[P] = z. new: P's last entry was just added; it is dropped
+    again (returns -1) if its weight comes out <= 0, which only rounding can cause. Returns k."""
+    while True:
+        _chol_solve(L, k, P, cw, z)
+        if new:
+            new = False
+            if not z[k - 1] > 0:
+                inP[P[k - 1]] = False
+                return -1
+        alpha, imin = 2.0, -1
+        for i in range(k):
+            if z[i] <= 0:
+                xi = xw[P[i]]
+                a = xi / (xi - z[i])
+                if a < alpha:
+                    alpha, imin = a, i
+        if imin < 0:
+            for i in range(k):
+                xw[P[i]] = z[i]
+            return k
+        for i in range(k):
+            xw[P[i]] += alpha * (z[i] - xw[P[i]])
+        xw[P[imin]] = 0.0
+        for i in range(k - 1, -1, -1):
+            if xw[P[i]] <= 0:
+                xw[P[i]] = 0.0
+                inP[P[i]] = False
+                _chol_drop(L, k, i)
+                for j in range(i, k - 1):
+                    P[j] = P[j + 1]
+                k -= 1
+
+
+@_jit
+def _lawson_hanson(G, cw, nW, L, k, P, inP, xw, z, blocked, tol_g, max_iter):
+    """Lawson-Hanson on min 1/2 x^T G x - cw^T x, x >= 0 over positions 0..nW-1, from a feasible xw whose
+    passive set P[:k] (factor L) it optimizes. Adds the largest cw - G xw > tol_g until none is left.
+    Returns k, or -1 past max_iter additions."""
+    blocked[:nW] = False
+    for _ in range(max_iter):
+        best, t = tol_g, -1
+        for pt in range(nW):
+            if not (inP[pt] or blocked[pt]):
+                s = cw[pt]
+                for i in range(nW):
+                    s -= G[pt, i] * xw[i]
+                if s > best:
+                    best, t = s, pt
+        if t < 0:
+            return k
+        blocked[t] = True  # skipped until P changes: numerically dependent on P, or rounding rejects it
+        if _chol_add(L, k, P, G, t):
+            P[k] = t
+            inP[t] = True
+            k2 = _to_feasible(L, k + 1, P, inP, cw, xw, z, True)
+            if k2 >= 0:
+                k = k2
+                blocked[:nW] = False
+    return -1
+
+
+@_jit
+def _transpose(indptr, indices, data, b, r):
+    """CSC form (column pointers, rows, values) of the CSR matrix A (q, r), and c = A^T b."""
+    q, nnz = len(b), indptr[len(b)]
+    cp = np.zeros(r + 1, np.int64)
+    for p in range(nnz):
+        cp[indices[p] + 1] += 1
+    for j in range(r):
+        cp[j + 1] += cp[j]
+    nxt = cp[:r].copy()
+    ri, cv, c = np.empty(nnz, np.int32), np.empty(nnz), np.zeros(r)
+    for l in range(q):
+        bl = b[l]
+        for p in range(indptr[l], indptr[l + 1]):
+            j, v = indices[p], data[p]
+            c[j] += v * bl
+            n = nxt[j]
+            ri[n] = l
+            cv[n] = v
+            nxt[j] = n + 1
+    return cp, ri, cv, c
+
+
+@_jit
+def _extend(cp, ri, cv, c, cols, n_old, nW, AW, G, cw):
+    """Bring positions n_old..nW-1 into AW, G = AW^T AW (each new row against the positions before it,
+    then mirrored) and cw = A_W^T b."""
+    for pj in range(n_old, nW):
+        j = cols[pj]
+        a, e = cp[j], cp[j + 1]
+        for p in range(a, e):
+            AW[ri[p], pj] += cv[p]
+        Gj = G[pj]
+        Gj[:pj + 1] = 0.0
+        m = pj + 1
+        p = a
+        while p + 4 <= e:  # four rows of AW per pass over Gj
+            v0, v1, v2, v3 = cv[p], cv[p + 1], cv[p + 2], cv[p + 3]
+            A0, A1, A2, A3 = AW[ri[p]], AW[ri[p + 1]], AW[ri[p + 2]], AW[ri[p + 3]]
+            for i in range(m):
+                Gj[i] += (v0 * A0[i] + v1 * A1[i]) + (v2 * A2[i] + v3 * A3[i])
+            p += 4
+        for p in range(p, e):
+            v0, A0 = cv[p], AW[ri[p]]
+            for i in range(m):
+                Gj[i] += v0 * A0[i]
+        for i in range(pj):
+            G[i, pj] = Gj[i]
+        cw[pj] = c[j]
+
+
+@_jit
+def _widen(M, rows, cap):
+    """M in the top-left corner of a zeroed (rows, cap) array."""
+    out = np.zeros((rows, cap))
+    n = min(rows, M.shape[0])
+    out[:n, :M.shape[1]] = M[:n]
+    return out
+
+
+@_jit
+def _select(g, pos, cols, nW, tol_g, m):
+    """Append to the working set the (at most m) columns outside it with the most negative g < -tol_g."""
+    cand = np.flatnonzero((pos < 0) & (g < -tol_g))
+    if len(cand) > m:
+        cand = cand[np.argsort(g[cand])[:m]]
+    for j in cand:
+        pos[j], cols[nW] = nW, j
+        nW += 1
+    return nW
+
+
+@_jit
+def _nnls_ws(indptr, indices, data, b, x0, tol):
+    """Exact NNLS of the CSR matrix (q, r) and b (q,) from x0 (r,) >= 0: (x (r,), converged)."""
+    q, r = len(b), len(x0)
+    cp, ri, cv, c = _transpose(indptr, indices, data, b, r)
+    x = np.zeros(r)
+    cmax = np.abs(c).max() if r else 0.0
+    if not cmax > 0:
+        return x, True
+    tol_g = tol * cmax
+    pos, cols = np.full(r, -1, np.int64), np.empty(r, np.int64)
+    nW = 0
+    for j in range(r):  # W starts as supp(x0) (empty columns excepted) ...
+        if x0[j] > 0 and cp[j + 1] > cp[j]:
+            pos[j], cols[nW] = nW, j
+            nW += 1
+    n0 = nW
+    g = -c  # the gradient at x = 0
+    if n0 == 0:  # ... or, cold, as the most negative gradients there
+        nW = _select(g, pos, cols, 0, tol_g, max(8, r // 8))
+    cap = min(r, nW + max(16, nW // 2))
+    AW, G, L = np.zeros((q, cap)), np.empty((cap, cap)), np.empty((cap, cap))
+    cw, xw, z = np.zeros(r), np.zeros(r), np.empty(r)
+    inP, blocked, P = np.zeros(r, np.bool_), np.zeros(r, np.bool_), np.empty(r, np.int64)
+    y = np.empty(q)
+    _extend(cp, ri, cv, c, cols, 0, nW, AW, G, cw)
+    k = 0
+    for i in range(n0):  # the warm start's weights, as far as their columns are independent
+        if _chol_add(L, k, P, G, i):
+            P[k], inP[i], xw[i] = i, True, x0[cols[i]]
+            k += 1
+    k = _to_feasible(L, k, P, inP, cw, xw, z, False)
+    while True:
+        k = _lawson_hanson(G, cw, nW, L, k, P, inP, xw, z, blocked, tol_g, 3 * r + 50)
+        if k < 0:
+            return x, False
+        for l in range(q):  # y = A x - b, g = A^T y outside W: the full problem's KKT conditions
+            s, Al = -b[l], AW[l]
+            for i in range(nW):
+                s += Al[i] * xw[i]
+            y[l] = s
+        for j in range(r):
+            if pos[j] < 0:
+                s = 0.0
+                for p in range(cp[j], cp[j + 1]):
+                    s += cv[p] * y[ri[p]]
+                g[j] = s
+        n_old = nW
+        nW = _select(g, pos, cols, nW, tol_g, max(8, nW // 2))
+        if nW == n_old:
+            break
+        if nW > cap:
+            cap = min(r, max(cap + cap // 2, nW + 16))
+            AW, G, L = _widen(AW, q, cap), _widen(G, cap, cap), _widen(L, cap, cap)
+        _extend(cp, ri, cv, c, cols, n_old, nW, AW, G, cw)
+    for i in range(nW):
+        x[cols[i]] = xw[i]
+    return x, True
+
+
+def nnls_ws(A, b, x0=None, *, tol: float = 1e-10) -> np.ndarray:
+    """Exact NNLS (Lawson-Hanson) on a warm-started working set of columns, compiled with numba.
+
+    A: (q, r) scipy.sparse (CSR as recon.api builds it) or dense; b: (q,); x0: (r,) optional warm start
+    (the adjacent slice's weights). One pass turns A into columns (CSC) and c = A^T b. The working set W
+    starts as supp(x0) (cold: the max(8, r/8) most negative gradients -c); G = A_W^T A_W is built from A's
+    sparse columns against a dense copy of A_W, and Lawson-Hanson runs on (G, A_W^T b) from x0: the
+    passive set P = supp(x0) first steps back to feasibility, then the most negative gradient joins P, the
+    Cholesky factor of G[P, P] updated, not refactored (append: one triangular solve; removal: Givens
+    rotations; both O(|P|^2)). Then g = A^T (A x - b) outside W, and the (at most max(8, |W|/2)) most
+    negative g < -tol * max|A^T b| join W, until none is left: x satisfies the full problem's KKT
+    conditions (exact up to rounding). Numerically dependent columns (duplicates, r > q) stay out of P; a
+    run that does not converge falls back to scipy nnls. Returns x (r,) >= 0.
     """
-    A, b = _dense(A, b)
-    r = A.shape[1]
+    if scipy.sparse.issparse(A):
+        A = A.tocsr()
+    else:
+        A = scipy.sparse.csr_matrix(np.asarray(A, float))
+    b = np.ascontiguousarray(b, dtype=float).ravel()
+    q, r = A.shape
+    if len(b) != q:
+        raise ValueError(f"A must be (q, r) with q = len(b) = {len(b)}, got {A.shape}")
     if r == 0 or not b.any():
         return np.zeros(r)
-    if r > A.shape[0]:  # more blobs than rays: the r x r Gram matrix is larger than A itself
-        return nnls(A, b)
-    G = scipy.linalg.blas.dsyrk(1.0, A, trans=1)  # upper triangle of A^T A
-    G = np.triu(G) + np.triu(G, 1).T
-    c = A.T @ b
-    tol_g = tol * max(np.abs(c).max(), np.finfo(float).tiny)
-    live = np.diag(G) > 0  # empty columns have zero gradient: they stay at 0
-    W = live.copy()
-    if x0 is not None and np.any(np.asarray(x0) > 0):
-        x0 = np.maximum(np.asarray(x0, float).ravel(), 0.0)
-        g0 = G @ x0 - c
-        W = live & (x0 > 0)
-        cand = np.flatnonzero(live & ~W & (g0 < -tol_g))
-        W[cand[np.argsort(g0[cand])[:max(int(grow * W.sum()) - int(W.sum()), 0)]]] = True
-    while True:
-        idx = np.flatnonzero(W)
-        x = np.zeros(r)
-        if len(idx):
-            Gw = G[np.ix_(idx, idx)]
-            try:
-                R = scipy.linalg.cholesky(Gw, check_finite=False)
-                d = scipy.linalg.solve_triangular(R, c[idx], trans="T", check_finite=False)
-                x[idx] = scipy.optimize.nnls(R, d, maxiter=50 * len(idx))[0]
-            except np.linalg.LinAlgError:  # singular working set (duplicated columns): use A itself
-                x[idx] = scipy.optimize.nnls(A[:, idx], b, maxiter=50 * len(idx))[0]
-        grow_by = live & ~W & (G @ x - c < -tol_g)
-        if not grow_by.any():
-            return x
-        W |= grow_by
+    x0 = np.zeros(r) if x0 is None else np.maximum(np.asarray(x0, float).ravel(), 0.0)
+    if len(x0) != r:
+        raise ValueError(f"x0 must have r = {r} weights, got {len(x0)}")
+    x, ok = _nnls_ws(A.indptr, A.indices, np.ascontiguousarray(A.data, dtype=float), b, x0, tol)
+    return x if ok else nnls(A, b)
 
 
 def duality_gap(A, b, x) -> float:

@@ -1,9 +1,20 @@
 """recon.solve on realistic slice systems: the sim rig's rays (recon.slices) through recon.api's blob tiling.
 
-Measured (2 shared cores, OPENBLAS_NUM_THREADS=1, the 96 slice systems of one rendered sim frame,
-q = 785 rays, r = 396 blobs, cond(A^T A) ~ 3.5e10; /tmp/fr/bench.py in the solver report):
-scipy nnls 1.78 s, nnls_ws 0.88 s warm-started (2.0x, objective gap < 2e-15), FISTA ~100 s (far slower:
-thousands of iterations at this conditioning).
+Measured (2 shared cores, OPENBLAS_NUM_THREADS=1; pipeline.bench_recon.solver_study on all 96 slice systems
+of the plume frame, 5 cameras, q = 785 rays, cond(A^T A) ~ 3.5e10; scipy nnls on the dense A, converted
+before timing, vs nnls_ws through solve_many from the sparse CSR A, warm-started, numba compile excluded):
+
+    blobs_per_ray   r    scipy nnls          nnls_ws        speed-up     objective gap max
+    0.15           120   1.4-1.6 ms/slice    0.31-0.33 ms   4.5-4.8x     +3.6e-16
+    0.25           208   3.9-4.4 ms/slice    0.55-0.57 ms   7.1-7.6x     +6.4e-16
+    0.50           396   15-16 ms/slice      1.1 ms         13.8-14.5x   +1.1e-15
+
+(two runs; `firerig bench recon --quick`, whose 16 mid-height slices have larger supports: 5.1x, 10.2x,
+13.6x). Over all 96 slices the 10x target holds at r = 396 only: at the smaller sizes scipy's dense
+solve is cheap and nnls_ws's passes over A dominate (1-3 ns per nonzero here, A being cold in memory):
+reading A once into columns (~40 % of its time), then the working set's Gram matrix and the KKT passes
+A^T (A x - b) (~20 % each). Cold (no warm start) nnls_ws is ~1.3x slower. FISTA is far slower (thousands
+of iterations at this conditioning).
 """
 import numpy as np
 import pytest
@@ -110,9 +121,42 @@ def test_solve_many_rejects_mismatched_stacks_and_unknown_solvers(rig_systems):
 
 
 def test_working_set_solver_handles_more_blobs_than_rays():
-    """Underdetermined slices (r > q) must not build an r x r Gram matrix; the result is still optimal."""
+    """Underdetermined slices (r > q): at most q columns are independent, the rest stay out of the passive
+    set; the result is still optimal, cold and from a warm start on every column."""
     rng = np.random.default_rng(5)
     A = rng.uniform(0, 1, (30, 400)) * (rng.uniform(size=(30, 400)) < 0.1)
     b = rng.uniform(0, 1, 30)
-    x = solve.nnls_ws(A, b)
-    assert x.min() >= 0 and solve.kkt_violation(A, b, x) < 1e-8
+    ref = solve.objective(A, b, solve.nnls(A, b))
+    for x0 in (None, np.ones(400)):
+        x = solve.nnls_ws(scipy.sparse.csr_matrix(A), b, x0=x0)
+        assert x.min() >= 0 and solve.kkt_violation(A, b, x) < 1e-8
+        assert solve.objective(A, b, x) == pytest.approx(ref, rel=1e-9, abs=1e-14)
+
+
+def test_nnls_ws_exact_from_far_warm_starts(rig_systems):
+    """A warm start far from the solution (every blob on, an unrelated slice's weights, the right support
+    scaled up 1000x) only costs time: the optimum is the same, as are dense and sparse A."""
+    (A, b), = rig_systems([0.22])
+    (A_far, b_far), = rig_systems([0.30], blobs_per_ray=0.5, seed=3)  # same tiling, other phantom and slice
+    xe = solve.nnls(A, b)
+    ref = solve.objective(A, b, xe)
+    for x0 in (np.ones(A.shape[1]), solve.nnls(A_far, b_far), 1e3 * xe, np.where(xe > 0, 0.0, 1.0)):
+        x = solve.nnls_ws(A, b, x0=x0)
+        _check(A, b, x, ref, rel=1e-9)
+        assert solve.kkt_violation(A, b, x) < 1e-8
+    assert np.allclose(solve.nnls_ws(A.toarray(), b), solve.nnls_ws(A, b), rtol=1e-9, atol=1e-12)
+
+
+def test_nnls_ws_duplicated_columns_do_not_break_the_factor(rig_systems):
+    """Exactly duplicated blobs make G singular: the copy is numerically dependent and stays at 0 (or shares
+    the weight), and the objective is still the optimum."""
+    (A, b), = rig_systems([0.24], blobs_per_ray=0.15)
+    A2 = scipy.sparse.hstack([A, A[:, :20]], format="csr")
+    ref = solve.objective(A, b, solve.nnls(A, b))
+    for x0 in (None, np.ones(A2.shape[1])):
+        x = solve.nnls_ws(A2, b, x0=x0)
+        assert np.all(np.isfinite(x)) and x.min() >= 0
+        assert solve.objective(A2, b, x) == pytest.approx(ref, rel=1e-9)
+        assert solve.kkt_violation(A2, b, x) < 1e-8
+    with pytest.raises(ValueError):
+        solve.nnls_ws(A, b, x0=np.ones(3))
