@@ -333,7 +333,7 @@ def solver_study(scene: Scene, blobs_per_ray: float, z_all, z_fista, log=print) 
     from recon import solve
 
     rows = []
-    solve.nnls_ws(scipy.sparse.eye(2, format="csr"), np.ones(2))  # numba's compile or cache load: not timed
+    solve.solve_many([scipy.sparse.eye(2, format="csr")] * 2, [np.ones(2)] * 2)  # numba's compile or cache load: not timed
     for solvers, zi in ((("nnls", "nnls_ws"), z_all), (("nnls", "fista"), z_fista)):
         if not zi:
             continue

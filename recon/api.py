@@ -309,20 +309,23 @@ def reconstruct(images: dict, cameras: dict, volume: Volume, *, I_inf=None, back
                       f"({min_sigma:.2e} m): they will overfit single rays")
     solver_fn = solve.SOLVERS[solver]
 
-    def solve_all(config, rhs=None):
-        out, prev = [], None
-        for i, (z, sys_, (c, s)) in enumerate(zip(zs, systems, config)):
-            if len(sys_.b) == 0 or len(c) == 0:
-                out.append(SliceSolution(float(z), c, s, np.zeros((len(c), n_channels)), 0.0))
-                continue
-            A = sys_.matrix(c, s)  # step 3
-            b = sys_.b if rhs is None else rhs[i]
-            # step 4; the coarse pass shares one blob set, so the slice below is a warm start
-            warm = prev.weights if prev is not None and prev.centres is c else None
-            x = _solve(solver_fn, A, b, warm)
-            out.append(SliceSolution(float(z), c, s, x, float(np.sqrt(np.mean((A @ x - sys_.b) ** 2)))))
-            prev = out[-1]
-        return out
+    def solve_all(config):
+        """Steps 3-4 for every slice: config[i] = (centres, sigmas) of slice i. The coarse pass shares one blob
+        set, so solve.solve_many warm-starts each slice from the one below and shares the Gram matrix."""
+        live = [i for i, (sys_, (c, _)) in enumerate(zip(systems, config)) if len(sys_.b) and len(c)]
+        mats = {i: systems[i].matrix(*config[i]) for i in live}  # step 3
+        X = {i: np.zeros((len(config[i][0]), n_channels)) for i in live}
+        if len({id(config[i][0]) for i in live}) <= 1:  # step 4, one stack per channel
+            for ch in range(n_channels):
+                for i, x in zip(live, solve.solve_many([mats[i] for i in live],
+                                                       [systems[i].b[:, ch] for i in live], solver)):
+                    X[i][:, ch] = x
+        else:  # resampled slices: each its own blobs, solved cold
+            for i in live:
+                X[i] = _solve(solver_fn, mats[i], systems[i].b)
+        return [SliceSolution(float(z), c, s, X[i], float(np.sqrt(np.mean((mats[i] @ X[i] - systems[i].b) ** 2))))
+                if i in X else SliceSolution(float(z), c, s, np.zeros((len(c), n_channels)), 0.0)
+                for i, (z, (c, s)) in enumerate(zip(zs, config))]
 
     solution = solve_all([(centres, sigmas)] * len(zs))
     rng = np.random.default_rng(seed)

@@ -15,13 +15,17 @@ Solvers (SOLVERS registry):
   "fista" accelerated projected gradient on the normal equations with gradient restart; approximate,
           stops on a certified relative duality gap (`duality_gap`) or the KKT conditions.
 
-Measured on the sim rig's 96 slice systems (q = 785 rays, cond(A^T A) ~ 3.5e10; 2 shared cores, one BLAS
-thread): nnls_ws from the sparse A, warm-started, is 4.5-4.8x, 7.1-7.6x and 13.8-14.5x faster than scipy
-nnls on the dense A at r = 120, 208, 396 blobs (blobs_per_ray 0.15, 0.25, 0.5), objective gaps ~1e-15;
-the report is in tests/test_solvers.py's docstring. Its numba kernels compile once (~12 s) into
-recon/__pycache__ and load from there in ~0.2 s per process. Block principal pivoting (Kim & Park 2011)
-was tried and cycles on systems this ill-conditioned; first-order methods need thousands of iterations
-for 0.1 %.
+`solve_many` (what recon.api's coarse pass calls) adds the structure of a stack of slices: systems that
+are multiples of one another (the coarse pass: one fan of rays, one blob set, a tilt factor per slice)
+share one Gram matrix, and each slice starts from its neighbours' extrapolated solution.
+
+Measured on the sim rig's 96 coarse-pass slice systems (q = 785 rays, cond(A^T A) ~ 3.5e10; 2 shared
+cores, one BLAS thread) against scipy nnls on the dense A: solve_many with nnls_ws is 10.0-10.3x, 13-16x
+and 24-27x faster at r = 120, 208, 396 blobs (blobs_per_ray 0.15, 0.25, 0.5), nnls_ws alone on each slice
+4.5-4.8x, 7.1-7.6x and 13.8-14.5x, objective gaps ~1e-15; the report is in tests/test_solvers.py's
+docstring. The numba kernels compile once (~12 s) into recon/__pycache__ and load from there in ~0.2 s
+per process. Block principal pivoting (Kim & Park 2011) was tried and cycles on systems this
+ill-conditioned; first-order methods need thousands of iterations for 0.1 %.
 
 The thesis solved this with Matlab's lsqlin (§5.3.5), which "does not converge on the global minimum";
 all three solvers here stop on the KKT conditions of the convex problem:
@@ -184,15 +188,17 @@ def _lawson_hanson(G, cw, nW, L, k, P, inP, xw, z, blocked, tol_g, max_iter):
     passive set P[:k] (factor L) it optimizes. Adds the largest cw - G xw > tol_g until none is left.
     Returns k, or -1 past max_iter additions."""
     blocked[:nW] = False
+    g = np.empty(nW)
     for _ in range(max_iter):
+        g[:] = cw[:nW]  # cw - G xw, xw being 0 outside P: rows of the symmetric G, O(k nW), vectorized
+        for i in range(k):
+            row, w = G[P[i]], xw[P[i]]
+            for pt in range(nW):
+                g[pt] -= row[pt] * w
         best, t = tol_g, -1
         for pt in range(nW):
-            if not (inP[pt] or blocked[pt]):
-                s = cw[pt]
-                for i in range(nW):
-                    s -= G[pt, i] * xw[i]
-                if s > best:
-                    best, t = s, pt
+            if g[pt] > best and not (inP[pt] or blocked[pt]):
+                best, t = g[pt], pt
         if t < 0:
             return k
         blocked[t] = True  # skipped until P changes: numerically dependent on P, or rounding rejects it
@@ -338,6 +344,76 @@ def _nnls_ws(indptr, indices, data, b, x0, tol):
     return x, True
 
 
+@_jit
+def _gram_start(G, x0, L, P, inP, xw):
+    """Passive set P[:k] = supp(x0) (as far as its columns are independent), L its Cholesky factor of
+    G[P, P], xw = x0 there and 0 elsewhere. Returns k."""
+    k = 0
+    inP[:] = False
+    xw[:] = 0.0
+    for i in range(len(x0)):
+        if x0[i] > 0 and _chol_add(L, k, P, G, i):
+            P[k], inP[i], xw[i] = i, True, x0[i]
+            k += 1
+    return k
+
+
+@_jit
+def _gram_solve(G, c, L, k, P, inP, xw, z, blocked, tol):
+    """Exact NNLS min 1/2 x^T G x - c^T x, x >= 0 for a full Gram matrix G (r, r), c (r,), continuing from
+    the passive set P[:k] with factor L and weights xw > 0 on it (0 elsewhere): Lawson-Hanson as in
+    _nnls_ws. Leaves the optimum in xw and its passive set in (L, P, inP); returns k, or -1 past its
+    iteration limit."""
+    r = len(c)
+    cmax = np.abs(c).max() if r else 0.0
+    if not cmax > 0:
+        xw[:] = 0.0
+        inP[:] = False
+        return 0
+    k = _to_feasible(L, k, P, inP, c, xw, z, False)
+    return _lawson_hanson(G, c, r, L, k, P, inP, xw, z, blocked, tol * cmax, 3 * r + 50)
+
+
+@_jit
+def _scale_and_rhs(indptr, indices, data, ref_indptr, ref_indices, ref_data, b, r):
+    """(s, c): s > 0 with A = s * ref for CSR arrays (q, r) of the same pattern (values proportional to
+    1e-12), else -1; then also c = ref^T b (r,) if b has q entries (one pass over both matrices)."""
+    fail = (-1.0, np.zeros(0))
+    if len(indptr) != len(ref_indptr) or len(data) != len(ref_data) or len(data) == 0 or not ref_data[0] != 0:
+        return fail
+    s = data[0] / ref_data[0]
+    if not s > 0:
+        return fail
+    with_rhs = len(b) == len(indptr) - 1
+    c = np.zeros(r if with_rhs else 0)
+    differ, excess = 0, 0.0
+    for l in range(len(indptr) - 1):
+        if indptr[l + 1] != ref_indptr[l + 1]:
+            return fail
+        bl = b[l] if with_rhs else 0.0
+        for p in range(indptr[l], indptr[l + 1]):
+            j, v = ref_indices[p], ref_data[p]
+            differ += indices[p] != j
+            excess = max(excess, abs(data[p] - s * v) - 1e-12 * s * abs(v))
+            if with_rhs:
+                c[j] += v * bl
+    if differ or excess > 0:
+        return fail
+    return s, c
+
+
+def proportional_to(A, ref) -> float | None:
+    """s > 0 with A = s * ref (the same CSR pattern, values proportional to rounding), else None.
+
+    A slice's fan of rays is the same in every slice (recon.slices samples it at the same angles), only
+    its tilt's path-length factor changes: so with one blob set (the coarse pass) A_z = s_z A_ref.
+    """
+    if not (scipy.sparse.isspmatrix_csr(A) and scipy.sparse.isspmatrix_csr(ref)) or A.shape != ref.shape:
+        return None
+    s, _ = _scale_and_rhs(A.indptr, A.indices, A.data, ref.indptr, ref.indices, ref.data, np.zeros(0), A.shape[1])
+    return s if s > 0 else None
+
+
 def nnls_ws(A, b, x0=None, *, tol: float = 1e-10) -> np.ndarray:
     """Exact NNLS (Lawson-Hanson) on a warm-started working set of columns, compiled with numba.
 
@@ -430,6 +506,11 @@ def fista(A, b, x0=None, *, gap: float = 2e-4, max_iter: int = 20000, check_ever
 SOLVERS = {"nnls": nnls, "nnls_ws": nnls_ws, "fista": fista}
 
 
+EXTRAPOLATE = 1.0  # solve_many's shared-Gram warm start: x_k + (x_k - x_(k-1)); its support starts P.
+# On the sim rig's 96 coarse-pass slices at r = 120 blobs, ms per slice in solve_many: the previous passive
+# set and factor kept 0.165, extrapolation by 1.0 0.137-0.140, by 0.7 0.145-0.147 (scipy nnls: 1.4-1.5).
+
+
 def solve_many(As, bs, solver: str = "nnls_ws", x0=None, warm: bool = True) -> list[np.ndarray]:
     """Solve a stack of slice systems (e.g. every slice z of one timestep, in z order).
 
@@ -437,12 +518,49 @@ def solve_many(As, bs, solver: str = "nnls_ws", x0=None, warm: bool = True) -> l
     x0: warm start (r_0,) for the first system. With warm=True each system starts from the previous
     system's solution when their column counts match (the coarse pass's blob set is the same in every
     slice, and adjacent slices' weights are similar, thesis §5.3.4). Returns a list of (r_k,) weights.
+
+    nnls_ws shares the Gram matrix across the stack (the Gram matrix shared by every slice of the coarse
+    pass): a system that is s times the last factored one (`proportional_to`, checked entry by entry) is
+    solved exactly as y = argmin ||A_ref y - b||, y >= 0 on G_ref = A_ref^T A_ref (`_gram_solve`: only
+    c = A_ref^T b is new), x = y / s, warm-started from the linear extrapolation of the two slices before
+    (EXTRAPOLATE); any other system gets nnls_ws and becomes the reference.
     """
     fn = SOLVERS[solver]
-    out, prev = [], x0
-    for A, b in zip(As, bs, strict=True):
+    As, bs = list(As), list(bs)
+    if len(As) != len(bs):
+        raise ValueError(f"{len(As)} matrices but {len(bs)} right-hand sides")
+    out, prev, y_prev = [], x0, None
+    ref, gram = None, None  # the last factored system, and its shared state (G, L, P, inP, xw, z, blocked, k, s)
+    for A, b in zip(As, bs):
         start = prev if prev is not None and len(prev) == A.shape[1] else None
-        x = fn(A, b, x0=start)
+        s, c = -1.0, None
+        if ref is not None and scipy.sparse.isspmatrix_csr(A) and A.shape == ref.shape:
+            b = np.ascontiguousarray(b, dtype=float).ravel()
+            s, c = _scale_and_rhs(A.indptr, A.indices, A.data, ref.indptr, ref.indices, ref.data, b, A.shape[1])
+        if s <= 0:
+            x = fn(A, b, x0=start)
+            ref, gram = (A, None) if solver == "nnls_ws" and scipy.sparse.isspmatrix_csr(A) else (None, None)
+        else:
+            r = A.shape[1]
+            if gram is None or start is None:  # (re)start the passive set from the warm start
+                G = np.ascontiguousarray((ref.T @ ref).toarray()) if gram is None else gram[0]
+                L, P, inP, xw = np.empty((r, r)), np.empty(r, np.int64), np.zeros(r, np.bool_), np.zeros(r)
+                y0 = np.zeros(r) if start is None else s * np.maximum(np.asarray(start, float), 0.0)
+                gram = [G, L, P, inP, xw, np.empty(r), np.zeros(r, np.bool_), _gram_start(G, y0, L, P, inP, xw), s]
+            elif y_prev is not None:  # start from the extrapolation of the last two solutions, y = s x
+                y0 = np.maximum((1.0 + EXTRAPOLATE) * s * np.asarray(start, float) - EXTRAPOLATE * s * y_prev, 0.0)
+                gram[7] = _gram_start(gram[0], y0, gram[1], gram[2], gram[3], gram[4])
+            else:  # keep the previous slice's passive set and factor, its weights rescaled
+                gram[4] *= s / gram[8]
+            gram[8] = s
+            G, L, P, inP, xw, z, blocked, k, _ = gram
+            k = _gram_solve(G, c, L, k, P, inP, xw, z, blocked, 1e-10)
+            if k < 0:
+                x, gram = fn(A, b, x0=start), None
+            else:
+                gram[7] = k
+                x = xw / s
+        y_prev = start if (warm and s > 0 and gram is not None and start is not None) else None
         out.append(x)
         prev = x if warm else None
     return out

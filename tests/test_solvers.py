@@ -1,20 +1,20 @@
 """recon.solve on realistic slice systems: the sim rig's rays (recon.slices) through recon.api's blob tiling.
 
-Measured (2 shared cores, OPENBLAS_NUM_THREADS=1; pipeline.bench_recon.solver_study on all 96 slice systems
-of the plume frame, 5 cameras, q = 785 rays, cond(A^T A) ~ 3.5e10; scipy nnls on the dense A, converted
-before timing, vs nnls_ws through solve_many from the sparse CSR A, warm-started, numba compile excluded):
+Measured (2 shared cores, OPENBLAS_NUM_THREADS=1; all 96 coarse-pass slice systems of the plume frame,
+5 cameras, q = 785 rays, cond(A^T A) ~ 3.5e10; scipy nnls on the dense A, converted before timing, vs
+solve_many(..., "nnls_ws") from the sparse CSR A, warm-started, numba compile excluded; /tmp/lead/sm3.py):
 
-    blobs_per_ray   r    scipy nnls          nnls_ws        speed-up     objective gap max
-    0.15           120   1.4-1.6 ms/slice    0.31-0.33 ms   4.5-4.8x     +3.6e-16
-    0.25           208   3.9-4.4 ms/slice    0.55-0.57 ms   7.1-7.6x     +6.4e-16
-    0.50           396   15-16 ms/slice      1.1 ms         13.8-14.5x   +1.1e-15
+    blobs_per_ray   r    scipy nnls          nnls_ws alone    solve_many (shared Gram)   objective gap max
+    0.15           120   1.4-1.5 ms/slice    0.31-0.33 ms     0.137-0.143 ms  10.0-10.3x  +3.8e-16
+    0.25           208   3.9-4.2 ms/slice    0.55-0.57 ms     0.24-0.30 ms    13-16x      +6.7e-16
+    0.50           396   15-17 ms/slice      1.1 ms           0.63-0.67 ms    24-27x      +1.1e-15
 
-(two runs; `firerig bench recon --quick`, whose 16 mid-height slices have larger supports: 5.1x, 10.2x,
-13.6x). Over all 96 slices the 10x target holds at r = 396 only: at the smaller sizes scipy's dense
-solve is cheap and nnls_ws's passes over A dominate (1-3 ns per nonzero here, A being cold in memory):
-reading A once into columns (~40 % of its time), then the working set's Gram matrix and the KKT passes
-A^T (A x - b) (~20 % each). Cold (no warm start) nnls_ws is ~1.3x slower. FISTA is far slower (thousands
-of iterations at this conditioning).
+nnls_ws alone (one system, its own working-set Gram matrix) spends its time passing over A (1-3 ns per
+nonzero here, A being cold in memory): reading A into columns (~40 %), the working set's Gram matrix and
+the KKT passes (~20 % each). solve_many avoids most of that: the coarse pass's systems are multiples of
+one another, so it factors one Gram matrix, and per slice only checks A = s A_ref entry by entry while
+forming A_ref^T b (~64 us at r = 120, memory-bound) and runs Lawson-Hanson from the extrapolated
+neighbours (~60 us). FISTA is far slower (thousands of iterations at this conditioning).
 """
 import numpy as np
 import pytest
@@ -160,3 +160,24 @@ def test_nnls_ws_duplicated_columns_do_not_break_the_factor(rig_systems):
         assert solve.kkt_violation(A2, b, x) < 1e-8
     with pytest.raises(ValueError):
         solve.nnls_ws(A, b, x0=np.ones(3))
+
+
+def test_solve_many_shares_the_gram_matrix_of_proportional_slices(rig_systems):
+    """The coarse pass's slices are multiples of one another (same fan, same blobs, another tilt factor):
+    solve_many solves them on one Gram matrix, exactly; a system that is not a multiple is solved alone."""
+    systems = rig_systems([0.12, 0.13, 0.14, 0.15, 0.16], blobs_per_ray=0.25)
+    As, bs = [A for A, _ in systems], [b for _, b in systems]
+    scales = [solve.proportional_to(A, As[0]) for A in As[1:]]
+    assert all(s is not None and s > 0 for s in scales) and len(set(scales)) > 1
+    bent = As[2].copy()
+    bent.data[7] *= 1 + 1e-9  # one entry off by a billionth: no longer a multiple
+    assert solve.proportional_to(bent, As[0]) is None
+    assert solve.proportional_to(As[1][:, :-1].tocsr(), As[0][:, :-1].tocsr()) is not None
+    for stack in (As, As[:2] + [bent] + As[3:]):
+        xs = solve.solve_many(stack, bs, "nnls_ws")
+        for A, b, x in zip(stack, bs, xs):
+            _check(A, b, x, solve.objective(A, b, solve.nnls(A, b)), rel=1e-9)
+            assert solve.kkt_violation(A, b, x) < 1e-8
+    warm, cold = solve.solve_many(As, bs, "nnls_ws"), solve.solve_many(As, bs, "nnls_ws", warm=False)
+    assert all(solve.objective(A, b, x) == pytest.approx(solve.objective(A, b, y), rel=1e-9)
+               for A, b, x, y in zip(As, bs, cold, warm))
