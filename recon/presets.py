@@ -7,22 +7,21 @@ held-out relative RMSE over 4 held-out cameras, single-threaded BLAS on 2 shared
 out/bench-recon/results.csv), among the points reachable by options alone (image binning is not a
 reconstruct option, and n_slices depends on the grid). Seconds are one run's; errors are deterministic:
 
-  preset    options                                 plume s / held-out   torch s / held-out
-  fast      blobs_per_ray 0.15, 1 resample          0.75 / 0.1350        0.73 / 0.2400
-  balanced  blobs_per_ray 0.25, 1 resample from     1.33 / 0.1217        1.55 / 0.1906
-            this and the adjacent slices
-  accurate  balanced + 1 defect-correction pass      4.72 / 0.1064        (quick run: plume only)
-            (refine_steps 1: exact ray tracing
-            corrects the slice model; beyond thesis)
-  (was: blobs_per_ray 0.5, 1 resample from          5.33 / 0.1170        5.08 / 0.1803)
-            this and the adjacent slices
-  (reconstruct's defaults: blobs_per_ray 0.5,       1.24 / 0.1321        1.19 / 0.2234: dominated by balanced)
-  (non-negative SART, recon.peers astra_sart 100    6.47 / 0.1179        6.71 / 0.1793)
+  preset    options                                   plume s / held-out   torch s / held-out
+  fast      blobs_per_ray 0.15, 1 resample from        0.60 / 0.1325        0.54 / 0.2537
+            this and the adjacent slices (the thesis's method alone)
+  balanced  blobs_per_ray 0.25, 1 resample as fast,    4.38 / 0.0892        4.25 / 0.1715
+            15 iterations of exact-ray refinement (recon.refine)
+  accurate  blobs_per_ray 0.5, 1 resample, 30          6.80 / 0.0802        6.72 / 0.1478
+            iterations of exact-ray refinement
+  (non-negative SART, recon.peers astra_sart 100       7.28 / 0.1179        6.86 / 0.1793)
+  (exact-ray SIRT, recon.peers sirt3d 100              10.53 / 0.0856       8.55 / 0.1568)
 
-The accurate row is from `firerig bench recon --quick` after refine_steps was added: 0.902 x non-negative
-SART's held-out error (0.859 x against clean renders) at 0.725 x its time, in the same run.
-Resampling once is the cheapest gain in the sweep (Figure 5.11's single resample); more blobs without it
-(0.8: 3.4 s / 0.1224, 2.7 s / 0.1913) and image smoothing (smooth_slices 1: +-1 %) are dominated.
+Balanced is 0.757 x SART's held-out error on the plume at 0.60 x its time (same run). The refinement is the
+largest gain on the front: the thesis's method alone reaches 0.1170 at best (blobs_per_ray 0.5, 1.6 s).
+blobs_per_ray 0.5 with 5 refinement iterations ties balanced (4.50 s / 0.0877) but its 3D NRMSE is
+worse (0.444 against 0.357), so balanced keeps 0.25 and 15. Two or three resamples, image smoothing and
+refinement without a resample are dominated (Figures 5.11, Table 5.2; 0.1463 at 2.85 s).
 """
 from __future__ import annotations
 
