@@ -121,7 +121,7 @@ def _ray_matrix_csr(origin, dirs, t0, t1, n, lo, voxel, Z, Y, X):
         if n[l] > 0:
             seg = (t1[l] - t0[l]) / n[l]
             for j in range(n[l]):
-                t = t0[l] + (j + 0.5) * seg
+                t = t0[l] + ((j + 0.5) / n[l]) * (t1[l] - t0[l])  # as _ray_samples, to the last bit at the edges
                 c = np.empty(3)  # fractional voxel index (z, y, x), centres at integers
                 for a in range(3):
                     c[2 - a] = (origin[a] + t * dirs[l, a] - lo[a]) / voxel[a] - 0.5
