@@ -78,7 +78,8 @@ CAMERA_SETS = {2: (0.0, 90.0), 3: (0.0, 45.0, 90.0), 5: (0.0, 22.5, 45.0, 67.5, 
                10: tuple(float(a) for a in np.linspace(0.0, 90.0, 10))}
 PEER_ITERATIONS = 100  # recon.peers' default
 COLUMNS = ("scene", "study", "label", "method", "cameras", "blobs_per_ray", "resample_steps", "variance",
-           "smooth_slices", "resample_neighbours", "n_slices", "solver", "resolution", "n_blobs", "seconds",
+           "smooth_slices", "resample_neighbours", "n_slices", "solver", "refine_iterations", "resolution", "n_blobs",
+           "seconds",
            "mse_input", "mse_heldout", "mse_all", "heldout_rel_rmse", "heldout_clean_rel_rmse", "nrmse_3d", "pareto")
 SOLVER_COLUMNS = ("scene", "blobs_per_ray", "slices", "rays", "blobs", "solver", "seconds", "time_ratio_vs_nnls",
                   "objective", "objective_gap_max", "objective_gap_total")
@@ -263,6 +264,7 @@ class Runner:
             row = dict(method="blobs", cameras=cameras, blobs_per_ray=options.get("blobs_per_ray", 0.5),
                        resample_steps=o["resample_steps"], variance=o["variance"], smooth_slices=o["smooth_slices"],
                        resample_neighbours=o["resample_neighbours"], n_slices=o["n_slices"], solver=o["solver"],
+                       refine_iterations=o.get("refine_iterations", 0),
                        resolution=resolution, n_blobs=res.n_blobs, seconds=res.seconds,
                        **score(self.scene, self.projector, res.density(), list(self.scene.inputs(cameras)[0])))
             self._memo[key] = row
@@ -525,6 +527,23 @@ def write_csv(path, rows, columns) -> None:
             w.writerow({c: _fmt(r.get(c, "")) for c in columns})
 
 
+def read_csv(path) -> list[dict]:
+    """Rows written by write_csv, with numbers, booleans and empty cells (None) parsed back."""
+    def parse(v):
+        if v == "":
+            return None
+        if v in ("True", "False"):
+            return v == "True"
+        for kind in (int, float):
+            try:
+                return kind(v)
+            except ValueError:
+                pass
+        return v
+    with open(path, newline="") as f:
+        return [{k: parse(v) for k, v in row.items()} for row in csv.DictReader(f)]
+
+
 def _fmt(v):
     if isinstance(v, float):
         return f"{v:.6g}"
@@ -688,9 +707,13 @@ def plot(rows, solver_rows, out: pathlib.Path) -> list[pathlib.Path]:
         ax.scatter(t[~front], e[~front], c="0.6", s=18, label="configuration")
         o = np.argsort(t[front])
         ax.plot(t[front][o], e[front][o], "o-", c="C3", label="non-dominated front")
-        for v in np.array(r, dtype=object)[front]:
-            ax.annotate(v["label"], (v["seconds"], v["heldout_rel_rmse"]), fontsize=6, xytext=(3, 3),
-                        textcoords="offset points")
+        last = None
+        for v in np.array(r, dtype=object)[front][o]:  # label the front, skipping points crowding the last label
+            here = np.log10([v["seconds"], v["heldout_rel_rmse"]])
+            if last is None or np.abs((here - last) / [0.25, 0.03]).max() > 1:
+                ax.annotate(v["label"], (v["seconds"], v["heldout_rel_rmse"]), fontsize=6, xytext=(3, 3),
+                            textcoords="offset points")
+                last = here
         for v in sel(sc, "peers"):
             ax.scatter([v["seconds"]], [v["heldout_rel_rmse"]], marker="x", c="C1")
             ax.annotate(v["label"], (v["seconds"], v["heldout_rel_rmse"]), fontsize=6, color="C1")
@@ -699,6 +722,7 @@ def plot(rows, solver_rows, out: pathlib.Path) -> list[pathlib.Path]:
             ax.annotate(v["label"], (v["seconds"], v["heldout_rel_rmse"]), fontsize=7, color="C2", xytext=(3, -9),
                         textcoords="offset points")
         ax.set_xscale("log")
+        ax.set_yscale("log")
         ax.set_xlabel("reconstruction time (s, this run)")
         ax.set_ylabel("held-out relative RMSE")
         ax.set_title(f"{sc}: time vs held-out error, 5 cameras", fontsize=9)
@@ -715,19 +739,29 @@ def add_arguments(p) -> None:
                    help="simulated scene(s) (default: both; --quick: plume)")
     p.add_argument("--quick", action="store_true", help="fewer configurations and one scene (about 1-2 minutes)")
     p.add_argument("--blas-threads", type=int, default=1, help="OpenBLAS threads during the bench (default 1)")
+    p.add_argument("--replot", action="store_true",
+                   help="only re-read --out's results.csv and solvers.csv: print the tables and verdicts, redraw the plots")
 
 
 def run(args) -> int:
     from capture.rig import load_rig
 
     out = pathlib.Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     lines: list[str] = []
 
     def log(msg=""):
         print(msg, flush=True)
         lines.append(msg)
     t0 = time.perf_counter()
+    if args.replot:
+        missing = [p.name for p in (out / "results.csv", out / "solvers.csv") if not p.is_file()]
+        if missing:
+            raise ValueError(f"{out}: no {' or '.join(missing)} to replot (run `firerig bench recon --out {out}` first)")
+        rows, solver_rows = read_csv(out / "results.csv"), read_csv(out / "solvers.csv")
+        summarize(rows, solver_rows, log)
+        log(f"redrew {', '.join(p.name for p in plot(rows, solver_rows, out))} in {out}")
+        return 0
+    out.mkdir(parents=True, exist_ok=True)
     set_libs = limit_blas_threads(args.blas_threads)
     scene_arg = args.scene or ("plume" if args.quick else "both")
     scenes = SCENES if scene_arg == "both" else (scene_arg,)

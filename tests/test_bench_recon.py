@@ -1,5 +1,6 @@
 """`firerig bench recon`: the Pareto front, the presets, the scoring projector, and the bench's smallest path
 (every study on a coarse scene through the same functions as the full run)."""
+import argparse
 import csv
 
 import numpy as np
@@ -108,6 +109,19 @@ def test_smallest_bench_path_writes_every_study(tiny_scene, tmp_path):
     pngs = B.plot(rows, solver_rows, tmp_path)
     assert {p.name for p in pngs} == {"table51.png", "table52.png", "fig511.png", "fig512.png", "peers.png", "pareto.png"}
     assert all(p.stat().st_size > 1000 for p in pngs)
+
+    # --replot: the CSVs read back give the same verdicts and redraw every plot
+    back = B.read_csv(tmp_path / "results.csv")
+    assert [r["heldout_rel_rmse"] for r in back] == pytest.approx([r["heldout_rel_rmse"] for r in rows], rel=1e-5)
+    assert [r["pareto"] for r in back if r["study"] == "pareto"] == [r["pareto"] for r in pareto]
+    assert B.summarize(back, B.read_csv(tmp_path / "solvers.csv"), [].append)[0] == verdicts
+    for p in pngs:
+        p.unlink()
+    assert B.run(argparse.Namespace(out=str(tmp_path), replot=True)) == 0
+    assert all(p.is_file() for p in pngs)
+    with pytest.raises(ValueError, match="no results.csv or solvers.csv to replot"):
+        B.run(argparse.Namespace(out=str(tmp_path / "none"), replot=True))
+    assert not (tmp_path / "none").exists()
 
 
 def test_bench_recon_is_a_bench_target():
