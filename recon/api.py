@@ -311,7 +311,8 @@ def reconstruct(images: dict, cameras: dict, volume: Volume, *, I_inf=None, back
 
     def solve_all(config):
         """Steps 3-4 for every slice: config[i] = (centres, sigmas) of slice i. The coarse pass shares one blob
-        set, so solve.solve_many warm-starts each slice from the one below and shares the Gram matrix."""
+        set, so solve.solve_many warm-starts each slice from the one below and shares the Gram matrix.
+        Returns the slices' solutions and their matrices (slice index -> A)."""
         live = [i for i, (sys_, (c, _)) in enumerate(zip(systems, config)) if len(sys_.b) and len(c)]
         mats = {i: systems[i].matrix(*config[i]) for i in live}  # step 3
         X = {i: np.zeros((len(config[i][0]), n_channels)) for i in live}
@@ -325,9 +326,9 @@ def reconstruct(images: dict, cameras: dict, volume: Volume, *, I_inf=None, back
                 X[i] = _solve(solver_fn, mats[i], systems[i].b)
         return [SliceSolution(float(z), c, s, X[i], float(np.sqrt(np.mean((mats[i] @ X[i] - systems[i].b) ** 2))))
                 if i in X else SliceSolution(float(z), c, s, np.zeros((len(c), n_channels)), 0.0)
-                for i, (z, (c, s)) in enumerate(zip(zs, config))]
+                for i, (z, (c, s)) in enumerate(zip(zs, config))], mats
 
-    solution = solve_all([(centres, sigmas)] * len(zs))
+    solution, mats = solve_all([(centres, sigmas)] * len(zs))
     rng = np.random.default_rng(seed)
     xs, ys = np.linspace(lo[0], hi[0], 96), np.linspace(lo[1], hi[1], 96)
     for _ in range(resample_steps):  # steps 5-6
@@ -344,14 +345,13 @@ def reconstruct(images: dict, cameras: dict, volume: Volume, *, I_inf=None, back
                 config.append((s.centres, s.sigmas))
                 continue
             config.append((c, resample.blob_sigmas(c, k, variance, min_sigma, max_sigma=float(hi[0] - lo[0]))))
-        solution = solve_all(config)
+        solution, mats = solve_all(config)
     refined = {}
     if refine_iterations:  # beyond the thesis: all weights against the exact, tilted rays
         refined = refine.refine_weights(solution, depth, cams, volume, refine_iterations,
                                         dropped=sat if saturated == "drop" else None)
-        for sl, sys_ in zip(solution, systems):
-            if len(sys_.b) and len(sl.sigmas):
-                sl.residual_rms = float(np.sqrt(np.mean((sys_.matrix(sl.centres, sl.sigmas) @ sl.weights - sys_.b) ** 2)))
+        for i, A in mats.items():  # the slice model's residual of the refined weights
+            solution[i].residual_rms = float(np.sqrt(np.mean((A @ solution[i].weights - systems[i].b) ** 2)))
     if n_channels == 1:
         for s in solution:
             s.weights = s.weights[:, 0]
