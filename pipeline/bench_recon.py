@@ -692,9 +692,10 @@ def plot(rows, solver_rows, out: pathlib.Path) -> list[pathlib.Path]:
         ax.bar(x, [v["heldout_rel_rmse"] for v in r], color=["C0"] * len(sel(sc, "presets")) + ["C1"] * len(sel(sc, "peers")))
         floor = sel(sc, "reference")
         if floor:
-            ax.axhline(floor[0]["heldout_rel_rmse"], color="k", lw=0.8, ls=":", label="truth (noise floor)")
+            ax.axhline(floor[0]["heldout_rel_rmse"], color="k", lw=0.8, ls=":",
+                       label="truth on this grid" if sc.endswith("-2x") else "truth (noise floor)")
             ax.legend(fontsize=8)
-        ax.set_xticks(x, [f"{v['label']}\n{v['seconds']:.1f} s" for v in r], fontsize=7)
+        ax.set_xticks(x, [f"{v['label']}\n{v['seconds']:.1f} s" for v in r], fontsize=7, rotation=30)
         ax.set_ylabel("held-out relative RMSE")
         ax.set_title(f"{sc}: presets vs peers, 5 cameras", fontsize=9)
     save(fig, "peers.png")
