@@ -221,6 +221,12 @@ def score(scene: Scene, projector: Projector, rho, input_names) -> dict:
                 nrmse_3d=nrmse(rho, scene.truth))
 
 
+def reference_row(scene: Scene, projector: Projector) -> dict:
+    """The 'reference' study's row: the truth itself scored (the floor of the image errors)."""
+    return {"scene": scene.name, "study": "reference", "label": "truth", "method": "truth", "cameras": 5,
+            "seconds": 0.0, **score(scene, projector, scene.truth, list(scene.inputs(5)[0]))}
+
+
 def pareto_front(times, errors) -> np.ndarray:
     """(n,) bool: True where no other point is at least as fast and as accurate and better in one of them."""
     t, e = np.asarray(times, float), np.asarray(errors, float)
@@ -433,8 +439,7 @@ def run_scene(scene: Scene, projector: Projector, mode: str = "full", log=print)
     t_scene = time.perf_counter()
 
     log(f"[{scene.name}] reference: the truth itself (the noise floor of the image errors)")
-    rows.append({"scene": scene.name, "study": "reference", "label": "truth", "method": "truth", "cameras": 5,
-                 "seconds": 0.0, **score(scene, projector, scene.truth, list(scene.inputs(5)[0]))})
+    rows.append(reference_row(scene, projector))
 
     log(f"[{scene.name}] presets (5 cameras) and the peers")
     for name in PRESETS:
@@ -509,8 +514,7 @@ def finer_truth_study(rig, azimuths, models, projector, log=print) -> list[dict]
     from recon.presets import PRESETS, options as preset_options
 
     R = Runner(scene, projector, log)
-    rows = [{"scene": scene.name, "study": "reference", "label": "truth", "method": "truth", "cameras": 5,
-             "seconds": 0.0, **score(scene, projector, truth, list(scene.inputs(5)[0]))}]
+    rows = [reference_row(scene, projector)]
     log(f"  plume-2x truth on the coarse grid: held-out {rows[0]['heldout_rel_rmse']:.4f} (the representation floor)")
     rows += [R.blobs("presets", name, preset_options(name)) for name in PRESETS]
     rows += [R.peer("peers", m) for m in ("astra_sart", "sirt3d") if m == "sirt3d" or peers.astra_available()]
@@ -637,6 +641,12 @@ def plot(rows, solver_rows, out: pathlib.Path) -> list[pathlib.Path]:
         fig, axes = plt.subplots(1, len(have), figsize=(width * len(have), height), squeeze=False)
         return fig, list(zip(axes[0], have))
 
+    def mse_axes(ax, xlabel, title, legend=8):
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel("per-pixel MSE (DN$^2$)")
+        ax.set_title(title, fontsize=9)
+        ax.legend(fontsize=legend)
+
     def save(fig, name):
         path = out / name
         fig.tight_layout()
@@ -653,9 +663,7 @@ def plot(rows, solver_rows, out: pathlib.Path) -> list[pathlib.Path]:
             ax.bar(x - 0.2, [v["mse_input"] for v in r], 0.4, label="MSE (input)")
             ax.bar(x + 0.2, [v["mse_all"] for v in r], 0.4, label="MSE (all)")
             ax.set_xticks(x, [v["label"] for v in r], rotation=15, fontsize=8)
-            ax.set_ylabel("per-pixel MSE (DN$^2$)")
-            ax.set_title(f"{sc}: {title}", fontsize=9)
-            ax.legend(fontsize=8)
+            mse_axes(ax, "", f"{sc}: {title}")
         save(fig, f"{study}.png")
 
     fig, pairs = panels("fig511")
@@ -664,10 +672,7 @@ def plot(rows, solver_rows, out: pathlib.Path) -> list[pathlib.Path]:
         steps = [v["resample_steps"] for v in r]
         ax.plot(steps, [v["mse_input"] for v in r], "o-", label="MSE (input)")
         ax.plot(steps, [v["mse_all"] for v in r], "s-", label="MSE (all)")
-        ax.set_xlabel("number of resamples")
-        ax.set_ylabel("per-pixel MSE (DN$^2$)")
-        ax.set_title(f"{sc}: Figure 5.11, 5 cameras", fontsize=9)
-        ax.legend(fontsize=8)
+        mse_axes(ax, "number of resamples", f"{sc}: Figure 5.11, 5 cameras")
     save(fig, "fig511.png")
 
     fig, pairs = panels("fig512")
@@ -678,11 +683,8 @@ def plot(rows, solver_rows, out: pathlib.Path) -> list[pathlib.Path]:
                 ax.plot([v["cameras"] for v in r], [v["mse_all"] for v in r], style, label=f"{method}: MSE (all)")
                 ax.plot([v["cameras"] for v in r], [v["mse_input"] for v in r], style, alpha=0.5,
                         label=f"{method}: MSE (input)")
-        ax.set_xlabel("number of input cameras")
-        ax.set_ylabel("per-pixel MSE (DN$^2$)")
         ax.set_yscale("log")
-        ax.set_title(f"{sc}: Figure 5.12", fontsize=9)
-        ax.legend(fontsize=7)
+        mse_axes(ax, "number of input cameras", f"{sc}: Figure 5.12", legend=7)
     save(fig, "fig512.png")
 
     fig, pairs = panels("presets")

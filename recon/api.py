@@ -173,9 +173,9 @@ def _gather(depth: dict, saturated: dict, cameras: dict, volume: Volume, zs, smo
     return systems
 
 
-def _solve(solver, A, B, X0=None) -> np.ndarray:
-    """x >= 0 minimizing ||A x - b|| for each column of B (q, C): (r, C); X0 (r, C) a warm start."""
-    return np.stack([solver(A, B[:, c], None if X0 is None else X0[:, c]) for c in range(B.shape[1])], axis=1)
+def _solve(solver, A, B) -> np.ndarray:
+    """x >= 0 minimizing ||A x - b|| for each column of B (q, C): (r, C)."""
+    return np.stack([solver(A, B[:, c]) for c in range(B.shape[1])], axis=1)
 
 
 def reconstruct(images: dict, cameras: dict, volume: Volume, *, I_inf=None, background=0.0,

@@ -22,28 +22,44 @@ RAY_MATRIX_CACHE_BYTES = 2 << 30  # matrices kept per process (~60 MB for a 320x
 _ray_matrix_cache: collections.OrderedDict = collections.OrderedDict()
 
 
-def _ray_samples(volume: Volume, model: mrcal.cameramodel, step: float | None, chunk: int):
-    """Midpoint samples of every pixel ray through the box, chunk by chunk.
+def _ray_chords(volume: Volume, model: mrcal.cameramodel, step: float | None, chunk: int):
+    """Every pixel ray's chord through the box and its number of midpoint segments.
 
-    Yields (rays (m,) flat pixel indices, coords (m * n, 3) fractional voxel indices (z, y, x) with voxel
-    centres at integers, seg (m,) segment length of each ray's n equal segments, m).
+    Returns origin (3,) m, dirs (H * W, 3) unit, t0, t1 (H * W,) entry and exit distances (m), n (H * W,)
+    segments per ray: for the rays that hit the box, taken chunk by chunk in pixel order, each chunk's
+    longest chord / step (default step half the smallest voxel); 0 for rays that miss.
     """
     W, H = (int(v) for v in model.imagersize())
     step = float(step or 0.5 * volume.voxel.min())
     u, v = np.meshgrid(np.arange(W, dtype=float), np.arange(H, dtype=float))
     dirs = pixel_rays(model, np.stack([u.ravel(), v.ravel()], axis=1))
     origin = camera_center(model)
-    lo, voxel = np.asarray(volume.lo), volume.voxel
     t0, t1 = clip_rays_to_box(origin, dirs, volume.lo, volume.hi)
     hit = np.nonzero(t1 > t0)[0]
+    n = np.zeros(H * W, np.int64)
     for a in range(0, len(hit), chunk):
         idx = hit[a:a + chunk]
-        n = max(int(np.ceil((t1[idx] - t0[idx]).max() / step)), 1)
-        frac = (np.arange(n) + 0.5) / n  # midpoints of n equal segments per ray
+        n[idx] = max(int(np.ceil((t1[idx] - t0[idx]).max() / step)), 1)
+    return origin, dirs, np.where(n > 0, t0, 0.0), t1, n
+
+
+def _ray_samples(volume: Volume, model: mrcal.cameramodel, step: float | None, chunk: int):
+    """Midpoint samples of every pixel ray through the box, chunk by chunk (_ray_chords' chunks).
+
+    Yields (rays (m,) flat pixel indices, coords (m * n, 3) fractional voxel indices (z, y, x) with voxel
+    centres at integers, seg (m,) segment length of each ray's n equal segments, m).
+    """
+    origin, dirs, t0, t1, n = _ray_chords(volume, model, step, chunk)
+    lo, voxel = np.asarray(volume.lo), volume.voxel
+    hit = np.flatnonzero(n)
+    for a in range(0, len(hit), chunk):
+        idx = hit[a:a + chunk]
+        k = int(n[idx[0]])  # one segment count per chunk
+        frac = (np.arange(k) + 0.5) / k  # midpoints of k equal segments per ray
         length = t1[idx] - t0[idx]
         t = t0[idx, None] + frac[None, :] * length[:, None]
-        pts = origin + t[..., None] * dirs[idx, None, :]  # (m, n, 3) world
-        yield idx, ((pts - lo) / voxel - 0.5)[..., ::-1].reshape(-1, 3), length / n
+        pts = origin + t[..., None] * dirs[idx, None, :]  # (m, k, 3) world
+        yield idx, ((pts - lo) / voxel - 0.5)[..., ::-1].reshape(-1, 3), length / k
 
 
 def ray_line_integrals(density, volume: Volume, model: mrcal.cameramodel, step: float | None = None,
@@ -85,17 +101,9 @@ def ray_matrix(volume: Volume, model: mrcal.cameramodel, step: float | None = No
         return _ray_matrix_cache[key]
     Z, Y, X = volume.shape
     W, H = (int(v) for v in model.imagersize())
-    step = float(step or 0.5 * volume.voxel.min())
-    u, v = np.meshgrid(np.arange(W, dtype=float), np.arange(H, dtype=float))
-    dirs = pixel_rays(model, np.stack([u.ravel(), v.ravel()], axis=1))
-    t0, t1 = clip_rays_to_box(camera_center(model), dirs, volume.lo, volume.hi)
-    hit = np.nonzero(t1 > t0)[0]
-    n = np.zeros(H * W, np.int64)  # segments per ray: as _ray_samples, the longest chord of its chunk
-    for a in range(0, len(hit), chunk):
-        idx = hit[a:a + chunk]
-        n[idx] = max(int(np.ceil((t1[idx] - t0[idx]).max() / step)), 1)
-    indptr, indices, data = _ray_matrix_csr(camera_center(model), dirs, np.where(t1 > t0, t0, 0.0), t1, n,
-                                            np.asarray(volume.lo, float), volume.voxel, Z, Y, X)
+    origin, dirs, t0, t1, n = _ray_chords(volume, model, step, chunk)
+    indptr, indices, data = _ray_matrix_csr(origin, dirs, t0, t1, n, np.asarray(volume.lo, float), volume.voxel,
+                                            Z, Y, X)
     P = scipy.sparse.csr_matrix((data, indices, indptr), shape=(H * W, Z * Y * X))
     _ray_matrix_cache[key] = P
     while len(_ray_matrix_cache) > 1 and sum(

@@ -310,11 +310,7 @@ def _nnls_ws(indptr, indices, data, b, x0, tol):
     inP, blocked, P = np.zeros(r, np.bool_), np.zeros(r, np.bool_), np.empty(r, np.int64)
     y = np.empty(q)
     _extend(cp, ri, cv, c, cols, 0, nW, AW, G, cw)
-    k = 0
-    for i in range(n0):  # the warm start's weights, as far as their columns are independent
-        if _chol_add(L, k, P, G, i):
-            P[k], inP[i], xw[i] = i, True, x0[cols[i]]
-            k += 1
+    k = _gram_start(G, x0[cols[:n0]], L, P, inP, xw)  # the warm start, over the working set's positions
     k = _to_feasible(L, k, P, inP, cw, xw, z, False)
     while True:
         k = _lawson_hanson(G, cw, nW, L, k, P, inP, xw, z, blocked, tol_g, 3 * r + 50)
@@ -529,8 +525,9 @@ def solve_many(As, bs, solver: str = "nnls_ws", x0=None, warm: bool = True) -> l
     As, bs = list(As), list(bs)
     if len(As) != len(bs):
         raise ValueError(f"{len(As)} matrices but {len(bs)} right-hand sides")
-    out, prev, y_prev = [], x0, None
-    ref, gram = None, None  # the last factored system, and its shared state (G, L, P, inP, xw, z, blocked, k, s)
+    out, prev = [], x0
+    ref, gram = None, None  # the last system solved on its own, and the Lawson-Hanson state on its Gram matrix
+    before = None  # the solution two slices back, while the stack stays proportional to ref
     for A, b in zip(As, bs):
         start = prev if prev is not None and len(prev) == A.shape[1] else None
         s, c = -1.0, None
@@ -539,28 +536,41 @@ def solve_many(As, bs, solver: str = "nnls_ws", x0=None, warm: bool = True) -> l
             s, c = _scale_and_rhs(A.indptr, A.indices, A.data, ref.indptr, ref.indices, ref.data, b, A.shape[1])
         if s <= 0:
             x = fn(A, b, x0=start)
-            ref, gram = (A, None) if solver == "nnls_ws" and scipy.sparse.isspmatrix_csr(A) else (None, None)
-        else:
-            r = A.shape[1]
+            ref, gram = (A if solver == "nnls_ws" and scipy.sparse.isspmatrix_csr(A) else None), None
+        else:  # A = s ref: solve for y = s x on ref's Gram matrix
             if gram is None or start is None:  # (re)start the passive set from the warm start
-                G = np.ascontiguousarray((ref.T @ ref).toarray()) if gram is None else gram[0]
-                L, P, inP, xw = np.empty((r, r)), np.empty(r, np.int64), np.zeros(r, np.bool_), np.zeros(r)
-                y0 = np.zeros(r) if start is None else s * np.maximum(np.asarray(start, float), 0.0)
-                gram = [G, L, P, inP, xw, np.empty(r), np.zeros(r, np.bool_), _gram_start(G, y0, L, P, inP, xw), s]
-            elif y_prev is not None:  # start from the extrapolation of the last two solutions, y = s x
-                y0 = np.maximum((1.0 + EXTRAPOLATE) * s * np.asarray(start, float) - EXTRAPOLATE * s * y_prev, 0.0)
-                gram[7] = _gram_start(gram[0], y0, gram[1], gram[2], gram[3], gram[4])
+                gram = gram or _SharedGram(ref)
+                gram.start(np.zeros(A.shape[1]) if start is None else s * np.asarray(start, float))
+            elif before is not None:  # from the extrapolation of the last two solutions
+                gram.start(np.maximum(s * ((1.0 + EXTRAPOLATE) * np.asarray(start, float) - EXTRAPOLATE * before), 0.0))
             else:  # keep the previous slice's passive set and factor, its weights rescaled
-                gram[4] *= s / gram[8]
-            gram[8] = s
-            G, L, P, inP, xw, z, blocked, k, _ = gram
-            k = _gram_solve(G, c, L, k, P, inP, xw, z, blocked, 1e-10)
-            if k < 0:
+                gram.xw *= s / gram.s
+            x = gram.solve(c, s)
+            if x is None:  # past Lawson-Hanson's iteration limit
                 x, gram = fn(A, b, x0=start), None
-            else:
-                gram[7] = k
-                x = xw / s
-        y_prev = start if (warm and s > 0 and gram is not None and start is not None) else None
+        before = start if (warm and s > 0 and gram is not None and start is not None) else None
         out.append(x)
         prev = x if warm else None
     return out
+
+
+class _SharedGram:
+    """solve_many's Lawson-Hanson state on one Gram matrix G = A_ref^T A_ref (r, r), from slice to slice:
+    the passive set P[:k], its Cholesky factor L, the weights xw (of y = s x), scratch z and blocked."""
+
+    def __init__(self, ref):
+        r = ref.shape[1]
+        self.G = np.ascontiguousarray((ref.T @ ref).toarray())
+        self.L, self.P, self.inP = np.empty((r, r)), np.empty(r, np.int64), np.zeros(r, np.bool_)
+        self.xw, self.z, self.blocked = np.zeros(r), np.empty(r), np.zeros(r, np.bool_)
+        self.k, self.s = 0, 1.0
+
+    def start(self, y0) -> None:
+        """Passive set and factor anew from supp(y0), y0 (r,) >= 0."""
+        self.k = _gram_start(self.G, np.asarray(y0, float), self.L, self.P, self.inP, self.xw)
+
+    def solve(self, c, s: float) -> np.ndarray | None:
+        """x = y / s with y the exact NNLS optimum for c = A_ref^T b (r,), or None past the iteration limit."""
+        self.k = _gram_solve(self.G, c, self.L, self.k, self.P, self.inP, self.xw, self.z, self.blocked, 1e-10)
+        self.s = s
+        return None if self.k < 0 else self.xw / s
