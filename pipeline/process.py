@@ -13,7 +13,6 @@ from __future__ import annotations
 import concurrent.futures
 import contextlib
 import fcntl
-import inspect
 import json
 import logging
 import multiprocessing
@@ -43,18 +42,8 @@ RUN_DEFAULTS = {"preset": "balanced", "timesteps": None, "workers": None, "sched
 
 
 def parse_options(pairs) -> dict:
-    """KEY=VALUE strings (VALUE as JSON, else text) -> recon.reconstruct options; refuses unknown keys."""
-    known = [n for n, p in inspect.signature(recon.reconstruct).parameters.items() if p.kind == p.KEYWORD_ONLY]
-    out = {}
-    for pair in pairs or ():
-        key, eq, text = pair.partition("=")
-        if not eq or key not in known:
-            raise ValueError(f"--set {pair!r}: expected KEY=VALUE with KEY one of {', '.join(known)}")
-        try:
-            out[key] = json.loads(text)
-        except json.JSONDecodeError:
-            out[key] = text
-    return out
+    """KEY=VALUE strings (VALUE as JSON, else text) -> recon.reconstruct options; refuses unknown keys and values."""
+    return recon.ReconOptions.parse_set(pairs)
 
 
 def plan(take_path, cameras_dir, timesteps=None, preset="balanced", options=None):

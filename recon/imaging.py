@@ -46,3 +46,23 @@ def to_line_integral(image, I_inf: float, background=0.0, eps: float = 1.0):
 def max_line_integral(I_inf: float, background=0.0, eps: float = 1.0):
     """The largest optical depth the transform can report, log((I_inf - I_bg)/eps)."""
     return np.log((I_inf - np.asarray(background, dtype=np.float64)) / eps)
+
+
+def default_I_inf(image) -> float:
+    """Thesis §5.1: I_inf = I_max + eps with I_max the sensor's full scale (255 -> 256).
+
+    Raises
+    ------
+    ValueError
+        For float images, which have no full scale: they need an explicit I_inf.
+    """
+    a = np.asarray(image)
+    if np.issubdtype(a.dtype, np.integer):
+        return float(np.iinfo(a.dtype).max) + 1.0
+    raise ValueError("float images need an explicit I_inf (intensity of an infinitely thick flame)")
+
+
+def default_eps(image, I_inf: float) -> float:
+    """The saturation margin I_inf - I_max: 1 DN for integer images (thesis §5.1), I_inf / 256 for float
+    images (the thesis's 8-bit ratio)."""
+    return 1.0 if np.issubdtype(np.asarray(image).dtype, np.integer) else float(I_inf) / 256.0

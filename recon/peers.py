@@ -2,7 +2,7 @@
 
 Each slice z is an n_y x n_x pixel grid over the box's x-y cross-section (the volume's voxel centres). The
 slice's rays are exactly recon.slices.slice_rays' (origin, directions, path scales), the data exactly
-recon.api's b (optical depths, Eq. 5.4). Methods (PEER_METHODS):
+recon.slices.build_slice_systems' b (optical depths, Eq. 5.4), built by the same function. Methods (PEER_METHODS):
 
   "astra_sart", "astra_sirt"  ASTRA toolbox 2.5 CPU SART / SIRT with MinConstraint 0 (non-negative)
   "astra_cgls"                ASTRA CGLS (unconstrained; an all-zero sinogram returns 0, not ASTRA's NaN)
@@ -28,7 +28,7 @@ import numpy as np
 import scipy.sparse
 
 from . import imaging, render, slices
-from .api import default_I_inf
+from .imaging import default_I_inf
 from .geometry import Volume
 
 PEER_METHODS = ("astra_sart", "astra_sirt", "astra_cgls", "skimage_sart", "fbp", "sirt3d")
@@ -85,7 +85,7 @@ def _astra(method, W_blocks, b_blocks, shape, iterations):
     W = scipy.sparse.vstack(pad).tocsr().astype(np.float32)
     sino = np.stack([np.pad(bb, (0, det - len(bb))) for bb in b_blocks]).astype(np.float32)
     if not np.any(sino):
-        return np.zeros(shape)  # CGLS divides 0 by 0 on an all-zero sinogram (DESIGN.md)
+        return np.zeros(shape)  # ASTRA's CGLS divides 0 by 0 on an all-zero sinogram and returns NaN
     mid = astra.matrix.create(W)
     vol_geom = astra.create_vol_geom(*shape)
     proj_geom = astra.create_proj_geom("sparse_matrix", 1.0, det, np.zeros(len(W_blocks)), mid)
@@ -132,7 +132,7 @@ def peer_reconstruct_slice(method: str, rays, b_blocks, xs, ys, *, iterations: i
     """One slice by a classical method: (len(ys), len(xs)) of sigma_t * rho (1/m), >= 0 except CGLS/FBP.
 
     rays: per camera, a recon.slices.SliceRays (only its valid rays are used); b_blocks: per camera,
-    the valid rays' optical depths (q_j,), the same b as recon.api; xs, ys: the grid's pixel centres, m.
+    the valid rays' optical depths (q_j,), the same b as recon.reconstruct's (recon.slices.build_slice_systems); xs, ys: the grid's pixel centres, m.
     iterations: SIRT/CGLS iterations, or SART sweeps over all cameras (skimage_sart: sweeps too).
     """
     if method not in PEER_METHODS:
@@ -171,7 +171,7 @@ def peer_reconstruct(images: dict, cameras: dict, volume: Volume, *, method: str
                      iterations: int = 100) -> np.ndarray:
     """Full volume by a classical method from the same inputs as recon.reconstruct: (Z, Y, X) float32 rho.
 
-    Same steps as recon.api: Eq. 5.4/5.6 optical depths, the fan angles of recon.slices, the rays of
+    Same steps as recon.reconstruct: Eq. 5.4/5.6 optical depths and recon.slices.build_slice_systems' rays of
     each slice z at the volume's z voxel centres; each slice is reconstructed on the volume's x-y voxel
     grid and divided by sigma_t (1/m) to give density.
     """
@@ -179,25 +179,21 @@ def peer_reconstruct(images: dict, cameras: dict, volume: Volume, *, method: str
         raise ValueError(f"unknown peer method {method!r}; choose from {', '.join(PEER_METHODS)}")
     names = sorted(images)
     I_inf = default_I_inf(images[names[0]]) if I_inf is None else float(I_inf)
-    depth, angles = {}, {}
+    depth = {}
     for n in names:
         bg = background[n] if isinstance(background, dict) else background
         depth[n] = imaging.to_line_integral(np.asarray(images[n]), I_inf, bg, eps)[0]
-        angles[n] = slices.fan_angles(cameras[n], volume)
     if method == "sirt3d":
         Ps = [render.ray_matrix(volume, cameras[n]) for n in names]
         return sirt_3d(Ps, [depth[n].ravel() for n in names], iterations).reshape(volume.shape) / sigma_t
     xs, ys = volume.axis("x"), volume.axis("y")
     out = np.zeros(volume.shape, np.float32)
-    for k, z in enumerate(volume.axis("z")):
-        rays, bs = [], []
-        for n in names:
-            r = slices.slice_rays(cameras[n], volume, z, angles[n])
-            if r.valid.any():
-                rays.append(r)
-                bs.append(slices.sample_image(depth[n], r.pixels[r.valid]))
-        if rays:
-            out[k] = peer_reconstruct_slice(method, rays, bs, xs, ys, iterations=iterations) / sigma_t
+    systems = slices.build_slice_systems(depth, cameras, volume, volume.axis("z"))
+    for k, system in enumerate(systems):
+        blocks = [system.camera_rays(ci) for ci in range(len(names)) if np.any(system.camera == ci)]
+        if blocks:
+            out[k] = peer_reconstruct_slice(method, [r for r, _ in blocks], [b[:, 0] for _, b in blocks], xs, ys,
+                                            iterations=iterations) / sigma_t
     return out
 
 

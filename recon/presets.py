@@ -1,5 +1,6 @@
 """Named option sets for recon.reconstruct, chosen from the measured time-vs-held-out-error Pareto front.
 
+    recon.reconstruct(images, cameras, volume, presets.FAST, I_inf=240.0)
     recon.reconstruct(images, cameras, volume, **presets.options("fast", I_inf=240.0))
 
 Chosen from `firerig bench recon` (full run, both scenes, 5 cameras on the sim rig's 90-degree arc,
@@ -25,18 +26,23 @@ refinement without a resample are dominated (Figures 5.11, Table 5.2; 0.1463 at 
 """
 from __future__ import annotations
 
-PRESETS: dict[str, dict] = {
-    "fast": {"blobs_per_ray": 0.15, "resample_steps": 1, "refine_iterations": 0},
-    "balanced": {"blobs_per_ray": 0.25, "resample_steps": 1, "resample_neighbours": True, "refine_iterations": 15},
-    "accurate": {"blobs_per_ray": 0.5, "resample_steps": 1, "resample_neighbours": True, "refine_iterations": 30},
-}
+from .options import ReconOptions
+
+BALANCED = ReconOptions()  # the defaults
+FAST = BALANCED.replace(blobs_per_ray=0.15, refine_iterations=0)
+ACCURATE = BALANCED.replace(blobs_per_ray=0.5, refine_iterations=30)
+PRESETS: dict[str, ReconOptions] = {"fast": FAST, "balanced": BALANCED, "accurate": ACCURATE}
 
 
 def options(preset: str, **overrides) -> dict:
-    """recon.reconstruct keyword options of `preset` (a PRESETS name), updated by `overrides`.
+    """recon.reconstruct keywords of `preset` (a PRESETS name): every option's value, updated by `overrides`.
 
-    Raises ValueError for an unknown preset name. The returned dict is a fresh copy.
+    Raises
+    ------
+    ValueError
+        For an unknown preset name (or, through ReconOptions, a bad option override).
     """
     if preset not in PRESETS:
         raise ValueError(f"unknown preset {preset!r}; choose from {', '.join(PRESETS)}")
-    return {**PRESETS[preset], **overrides}
+    opts = {k: v for k, v in overrides.items() if k in ReconOptions.keys()}
+    return {**PRESETS[preset].replace(**opts).to_dict(), **overrides}

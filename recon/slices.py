@@ -89,3 +89,102 @@ def interpolate_planes(planes, plane_z, z) -> np.ndarray:
     i = np.clip(np.searchsorted(zk, z) - 1, 0, len(zk) - 2)
     f = np.clip((z - zk[i]) / (zk[i + 1] - zk[i]), 0.0, 1.0).reshape(-1, *[1] * (planes.ndim - 1))
     return (1 - f) * planes[i] + f * planes[i + 1]
+
+
+@dataclasses.dataclass
+class SliceSystem:
+    """The rays of one slice from every camera, stacked: thesis Eq. 5.9's rows for that slice.
+
+    origins, directions: (q, 2) each ray's line in the slice plane (m, unit vectors); scale: (q,) path-length
+    factor (>= 1); b: (q, C) optical depths (Eq. 5.4); camera: (q,) index into the sorted camera names;
+    pixels: (q, 2) image coordinates (u, v) of each ray's sample.
+    """
+
+    origins: np.ndarray
+    directions: np.ndarray
+    scale: np.ndarray
+    b: np.ndarray
+    camera: np.ndarray
+    pixels: np.ndarray
+
+    def matrix(self, centres: np.ndarray, sigmas: np.ndarray):
+        """The slice's system matrix (q, r) for blobs at centres (r, 2) m with sigmas (r,) m (Eq. 5.9)."""
+        from .blobs import line_matrix
+
+        return line_matrix(self.origins, self.directions, centres, sigmas, self.scale)
+
+    def camera_rays(self, index: int) -> tuple[SliceRays, np.ndarray]:
+        """Camera `index`'s rows as (SliceRays with every ray valid, b (q_j, C)) for per-camera methods."""
+        rows = self.camera == index
+        n = int(rows.sum())
+        origin = self.origins[rows][0] if n else np.zeros(2)
+        return SliceRays(origin, self.directions[rows], self.pixels[rows], self.scale[rows], np.ones(n, bool)), \
+            self.b[rows]
+
+
+def build_slice_systems(depth: dict, cameras: dict, volume: Volume, zs, smooth: int = 0,
+                        dropped: dict | None = None) -> list[SliceSystem]:
+    """Per-slice systems at heights zs (m) from optical-depth images: the one builder of Eq. 5.9's rows.
+
+    Parameters
+    ----------
+    depth : dict
+        name -> (H, W) or (H, W, C) optical depth (recon.imaging.to_line_integral).
+    cameras : dict
+        name -> mrcal.cameramodel; rows are stacked in sorted-name order.
+    volume : Volume
+        The box; each camera's fan covers its cross-section (fan_angles).
+    zs : array_like
+        (S,) slice heights, m.
+    smooth : int
+        d of the smoothing of b over 2d+1 slices with weights [0.5, 1, 0.5], normalized over the slices
+        that exist (thesis Eqs. 5.10-5.11); 0 for none.
+    dropped : dict or None
+        name -> (H, W) bool of samples to leave out (saturated pixels under saturated='drop').
+
+    Returns
+    -------
+    list of SliceSystem
+        One per height; rays outside an image or dropped are not rows.
+    """
+    names = sorted(depth)
+    per_cam = {}
+    for n in names:
+        d = depth[n] if np.ndim(depth[n]) == 3 else np.asarray(depth[n])[..., None]
+        angles = fan_angles(cameras[n], volume)
+        rays = [slice_rays(cameras[n], volume, z, angles) for z in zs]
+        C = d.shape[2]
+        b = np.full((len(zs), len(angles), C), np.nan)
+        for s, r in enumerate(rays):
+            v = r.valid
+            b[s, v] = np.stack([sample_image(d[..., c], r.pixels[v]) for c in range(C)], axis=1)
+            if dropped is not None:
+                sat = sample_image(dropped[n].astype(float), r.pixels[v]) > 0
+                b[s, np.nonzero(v)[0][sat]] = np.nan
+        per_cam[n] = (rays, _smooth_slices(b, smooth) if smooth else b)
+    systems = []
+    for s in range(len(zs)):
+        parts = []
+        for ci, n in enumerate(names):
+            rays, b = per_cam[n]
+            r = rays[s]
+            keep = np.isfinite(b[s, :, 0])
+            parts.append((np.broadcast_to(r.origin, (keep.sum(), 2)), r.directions[keep], r.path_scale[keep],
+                          b[s, keep], np.full(keep.sum(), ci), r.pixels[keep]))
+        systems.append(SliceSystem(*(np.concatenate(p) for p in zip(*parts))))
+    return systems
+
+
+def _smooth_slices(b: np.ndarray, smooth: int) -> np.ndarray:
+    """b (S, q, C) averaged over 2*smooth+1 slices, weights [0.5, 1, 0.5] over the finite samples (Eq. 5.10)."""
+    n = len(b)
+    kernel = np.where(np.arange(-smooth, smooth + 1) == 0, 1.0, 0.5)
+    num = np.zeros_like(b)
+    den = np.zeros(b.shape[:2] + (1,))
+    index = np.arange(n)[:, None, None]
+    for off, kw in zip(range(-smooth, smooth + 1), kernel, strict=True):
+        src = np.roll(b, -off, axis=0)
+        ok = np.isfinite(src) & (index + off >= 0) & (index + off < n)
+        num += np.where(ok, kw * src, 0.0)
+        den += kw * ok[..., :1]
+    return np.where(np.isfinite(b), num / np.maximum(den, 1e-300), np.nan)

@@ -34,6 +34,7 @@ import scipy.sparse
 
 from . import imaging, render, slices
 from .geometry import Volume, camera_center
+from .imaging import default_eps, default_I_inf
 
 METHODS = ("multiplication", "sheet-a", "sheet-b")
 MIN_ANGLE_DEG = 5.0  # the smallest angle between the two rays through any point of the box
@@ -269,8 +270,6 @@ def reconstruct_two_view(images: dict, cameras: dict, volume: Volume, method: st
     recon.reconstruct. Each slice's two 1D images are rescaled to their mean total before solving (they
     differ by noise and discretization; SliceMarginals.imbalance records by how much).
     """
-    from .api import default_eps, default_I_inf
-
     t0 = time.perf_counter()
     names = sorted(images)
     if len(names) != 2:

@@ -28,54 +28,19 @@ Every timing ratio is of two figures measured in the same run.
 """
 from __future__ import annotations
 
-import csv
 import dataclasses
 import pathlib
 import time
 import warnings
-import zlib
 
 import numpy as np
 import scipy.sparse
 
+from .harness import SIM_RIG, Log, limit_blas_threads, pareto_front, read_csv, write_csv
+from .plots import recon_plots as plot
+from .scenes import (CAMERA_SETS, HELDOUT_AZ, SCENES, Projector, Scene, all_azimuths, cam_name, camera_models,
+                     make_scene, reference_row, score)
 
-def limit_blas_threads(n: int = 1) -> list[str]:
-    """Set every loaded OpenBLAS (numpy's and scipy's) to n threads; returns the libraries set.
-
-    On shared cores a multi-threaded BLAS under contention makes recon's Cholesky/NNLS calls 10-20x
-    slower and the timings meaningless, so the bench runs single-threaded BLAS, like recon's solver tests
-    (OPENBLAS_NUM_THREADS=1). Equivalent to that variable set before the process starts.
-    """
-    import ctypes
-
-    import scipy.linalg  # noqa: F401  (load scipy's own OpenBLAS before looking for it)
-    import scipy.optimize  # noqa: F401
-
-    done = []
-    try:
-        libs = {line.split()[-1] for line in open("/proc/self/maps") if "openblas" in line.lower() and ".so" in line}
-    except OSError:
-        return done
-    for path in sorted(libs):
-        try:
-            lib = ctypes.CDLL(path)
-        except OSError:
-            continue
-        for sym in ("scipy_openblas_set_num_threads64_", "scipy_openblas_set_num_threads", "openblas_set_num_threads64_",
-                    "openblas_set_num_threads"):
-            fn = getattr(lib, sym, None)
-            if fn is not None:
-                fn(ctypes.c_int(n))
-                done.append(pathlib.Path(path).name)
-                break
-    return done
-
-ROOT = pathlib.Path(__file__).resolve().parents[1]
-SIM_RIG = ROOT / "rigs" / "sim-5cam.toml"
-SCENES = ("plume", "torch")
-HELDOUT_AZ = (11.25, 33.75, 56.25, 78.75)
-CAMERA_SETS = {2: (0.0, 90.0), 3: (0.0, 45.0, 90.0), 5: (0.0, 22.5, 45.0, 67.5, 90.0),
-               10: tuple(float(a) for a in np.linspace(0.0, 90.0, 10))}
 PEER_ITERATIONS = 100  # recon.peers' default
 COLUMNS = ("scene", "study", "label", "method", "cameras", "blobs_per_ray", "resample_steps", "variance",
            "smooth_slices", "resample_neighbours", "n_slices", "solver", "refine_iterations", "resolution", "n_blobs",
@@ -85,168 +50,7 @@ SOLVER_COLUMNS = ("scene", "blobs_per_ray", "slices", "rays", "blobs", "solver",
                   "objective", "objective_gap_max", "objective_gap_total")
 
 
-def cam_name(az: float) -> str:
-    return f"az{az:06.2f}"
-
-
-# ----------------------------------------------------------------------------------------------- scenes
-
-@dataclasses.dataclass
-class Scene:
-    """A simulated flame and its noisy images from every camera the bench uses (name -> uint8 (H, W))."""
-
-    name: str
-    volume: object
-    truth: np.ndarray
-    sigma_t: float
-    I_inf: float
-    background: float
-    models: dict
-    images: dict
-    clean: dict  # the noise-free renders of the truth, name -> float (H, W)
-
-    def inputs(self, n_cameras: int, resolution: int = 1) -> tuple[dict, dict]:
-        """(images, models) of the n_cameras input set, binned `resolution` x `resolution` if > 1."""
-        names = [cam_name(a) for a in CAMERA_SETS[n_cameras]]
-        images = {n: self.images[n] for n in names}
-        models = {n: self.models[n] for n in names}
-        if resolution > 1:
-            images = {n: bin_image(im, resolution) for n, im in images.items()}
-            models = {n: binned_model(m, resolution) for n, m in models.items()}
-        return images, models
-
-
-def camera_models(rig, azimuths) -> dict:
-    """True models of copies of the rig's cam0 at the given azimuths (deg), by cam_name."""
-    from capture.rig import CameraSpec
-    from capture.simrig import sim_camera_model
-
-    base = rig.camera("cam0")
-    return {cam_name(a): sim_camera_model(CameraSpec(cam_name(a), base.backend, "input",
-                                                     {**base.options, "azimuth_deg": float(a)}))
-            for a in azimuths}
-
-
-def all_azimuths(camera_counts) -> list[float]:
-    return sorted({a for n in camera_counts for a in CAMERA_SETS[n]} | set(HELDOUT_AZ))
-
-
-def make_scene(preset: str, rig, azimuths, seed: int | None = None, models: dict | None = None, shape=None) -> Scene:
-    """The flame `preset` (capture.simflame, the rig's [scene] seed and shape unless given) seen by cameras at
-    `azimuths` (models: their camera_models, if already made)."""
-    from capture.sim import add_noise
-    from capture.simflame import FlameSimulation
-    from recon.geometry import Volume
-    from recon.render import render_image
-
-    sc = rig.scene
-    seed = int(sc.get("seed", 0)) if seed is None else seed
-    volume = Volume(tuple(rig.volume_min), tuple(rig.volume_max), tuple(shape or sc.get("shape", (96, 64, 64))))
-    truth = FlameSimulation(preset, volume.shape, seed).density
-    sigma_t, I_inf, bg = float(sc.get("sigma_t", 10.0)), float(sc.get("I_inf", 240.0)), float(sc.get("background", 0.0))
-    models = models if models is not None else camera_models(rig, azimuths)
-    o = rig.camera("cam0").options
-    images, clean = {}, {}
-    for n in (cam_name(a) for a in azimuths):
-        clean[n] = render_image(truth, volume, models[n], sigma_t, I_inf, bg)
-        rng = np.random.default_rng([seed, zlib.crc32(f"{preset}/{n}".encode())])
-        images[n] = add_noise(clean[n], np.uint8, float(o.get("full_well_e", 6000.0)), float(o.get("read_noise_dn", 1.0)), rng)
-    return Scene(preset, volume, truth, sigma_t, I_inf, bg, {n: models[n] for n in images}, images, clean)
-
-
-def bin_image(image, f: int = 2) -> np.ndarray:
-    """f x f binning (block mean, rounded) of an integer image; odd edges are cropped."""
-    a = np.asarray(image)
-    H, W = (a.shape[0] // f) * f, (a.shape[1] // f) * f
-    m = a[:H, :W].astype(float).reshape(H // f, f, W // f, f).mean(axis=(1, 3))
-    return np.rint(m).astype(a.dtype)
-
-
-def binned_model(model, f: int = 2):
-    """The mrcal model of an f x f binned image: focal lengths / f, centre to the binned pixel grid, same
-    distortion (it acts on normalized coordinates) and pose."""
-    import mrcal
-
-    lensmodel, intr = model.intrinsics()
-    intr = np.array(intr, float)
-    intr[:2] /= f
-    intr[2:4] = (intr[2:4] + 0.5) / f - 0.5
-    W, H = (int(v) for v in model.imagersize())
-    return mrcal.cameramodel(intrinsics=(lensmodel, intr), imagersize=np.array([W // f, H // f]),
-                             rt_cam_ref=model.rt_cam_ref())
-
-
-# -------------------------------------------------------------------------------------------- scoring
-
-class Projector:
-    """Per-camera sparse line-integral matrices P (H*W, Z*Y*X) (recon.render.ray_matrix: P @ rho.ravel()
-    equals recon.render.ray_line_integrals(rho, volume, model)), built once per camera and reused for every
-    render."""
-
-    def __init__(self, volume, models: dict):
-        self.volume, self.models = volume, models
-        self._P: dict = {}
-
-    def matrix(self, name: str) -> scipy.sparse.csr_matrix:
-        from recon.render import ray_matrix
-
-        if name not in self._P:
-            self._P[name] = ray_matrix(self.volume, self.models[name])
-        return self._P[name]
-
-    def line_integrals(self, rho, name: str) -> np.ndarray:
-        W, H = (int(v) for v in self.models[name].imagersize())
-        return (self.matrix(name) @ np.asarray(rho, np.float32).ravel()).astype(np.float64).reshape(H, W)
-
-    def render(self, rho, name: str, sigma_t: float, I_inf: float, background: float = 0.0) -> np.ndarray:
-        from recon.imaging import forward
-
-        return forward(sigma_t * self.line_integrals(rho, name), I_inf, background)
-
-
-def score(scene: Scene, projector: Projector, rho, input_names) -> dict:
-    """The thesis's error figures of density `rho` (Z, Y, X): see the module docstring."""
-    from recon.metrics import mse, nrmse, relative_rmse
-
-    def render(n):
-        return projector.render(rho, n, scene.sigma_t, scene.I_inf, scene.background)
-    held = [cam_name(a) for a in HELDOUT_AZ]
-    e_in = [mse(render(n), scene.images[n]) for n in input_names]
-    r_held = {n: render(n) for n in held}
-    e_held = [mse(r_held[n], scene.images[n]) for n in held]
-    return dict(mse_input=float(np.mean(e_in)), mse_heldout=float(np.mean(e_held)),
-                mse_all=float(np.mean(e_in + e_held)),
-                heldout_rel_rmse=float(np.mean([relative_rmse(r_held[n], scene.images[n]) for n in held])),
-                heldout_clean_rel_rmse=float(np.mean([relative_rmse(r_held[n], scene.clean[n]) for n in held])),
-                nrmse_3d=nrmse(rho, scene.truth))
-
-
-def reference_row(scene: Scene, projector: Projector) -> dict:
-    """The 'reference' study's row: the truth itself scored (the floor of the image errors)."""
-    return {"scene": scene.name, "study": "reference", "label": "truth", "method": "truth", "cameras": 5,
-            "seconds": 0.0, **score(scene, projector, scene.truth, list(scene.inputs(5)[0]))}
-
-
-def pareto_front(times, errors) -> np.ndarray:
-    """(n,) bool: True where no other point is at least as fast and as accurate and better in one of them."""
-    t, e = np.asarray(times, float), np.asarray(errors, float)
-    front = np.ones(len(t), bool)
-    for i in range(len(t)):
-        dominated = (t <= t[i]) & (e <= e[i]) & ((t < t[i]) | (e < e[i]))
-        front[i] = not dominated.any()
-    return front
-
-
 # ------------------------------------------------------------------------------------------------ runs
-
-def _reconstruct_defaults() -> dict:
-    import inspect
-
-    import recon
-
-    return {k: p.default for k, p in inspect.signature(recon.reconstruct).parameters.items()
-            if p.default is not inspect.Parameter.empty}
-
 
 class Runner:
     """Runs and scores configurations on one scene, each once (a configuration shared by several studies
@@ -259,7 +63,7 @@ class Runner:
     def blobs(self, study: str, label: str, options: dict, cameras: int = 5, resolution: int = 1) -> dict:
         import recon
 
-        key = ("blobs", cameras, resolution, tuple(sorted({**_reconstruct_defaults(), **options}.items())))
+        key = ("blobs", cameras, resolution, tuple(sorted(recon.ReconOptions.build(**options).to_dict().items())))
         if key not in self._memo:
             images, models = self.scene.inputs(cameras, resolution)
             with warnings.catch_warnings():
@@ -267,7 +71,7 @@ class Runner:
                 res = recon.reconstruct(images, models, self.scene.volume, I_inf=self.scene.I_inf,
                                         sigma_t=self.scene.sigma_t, background=self.scene.background, **options)
             o = res.options
-            row = dict(method="blobs", cameras=cameras, blobs_per_ray=options.get("blobs_per_ray", 0.5),
+            row = dict(method="blobs", cameras=cameras, blobs_per_ray=o["blobs_per_ray"],
                        resample_steps=o["resample_steps"], variance=o["variance"], smooth_slices=o["smooth_slices"],
                        resample_neighbours=o["resample_neighbours"], n_slices=o["n_slices"], solver=o["solver"],
                        refine_iterations=o.get("refine_iterations", 0),
@@ -302,33 +106,16 @@ class Runner:
 
 def slice_systems(scene: Scene, cameras: int, blobs_per_ray: float, z_index, k: float = 2.0):
     """(A, b) of the slices z_index as recon.reconstruct builds them (no smoothing, uniform tiling, one
-    blob set for every slice): A the scipy.sparse CSR (q, r) of Eq. 5.9 (blobs.line_matrix per camera,
-    stacked), b the rays' optical depths (Eq. 5.4)."""
-    from recon import blobs, imaging, slices
+    blob set for every slice): A the scipy.sparse CSR (q, r) of Eq. 5.9, b the rays' optical depths (Eq. 5.4).
+    The same builder (recon.slices.build_slice_systems) and tiling (recon.api.tile) as reconstruct."""
+    from recon import ReconOptions, api, imaging, slices
 
     images, models = scene.inputs(cameras)
     vol = scene.volume
-    names = sorted(images)
-    depth = {n: imaging.to_line_integral(images[n], scene.I_inf, scene.background, 1.0)[0] for n in names}
-    angles = {n: slices.fan_angles(models[n], vol) for n in names}
-    zs = vol.axis("z")
-    rays = {n: [slices.slice_rays(models[n], vol, zs[i], angles[n]) for i in z_index] for n in names}
-    q_mean = np.mean([sum(rays[n][j].valid.sum() for n in names) for j in range(len(z_index))])
-    lo, hi = np.asarray(vol.lo[:2]), np.asarray(vol.hi[:2])
-    spacing = float(np.sqrt(np.prod(hi - lo) / (max(blobs_per_ray * q_mean, 1.0) * np.sqrt(3) / 2)))
-    centres = blobs.triangular_tiling(lo, hi, spacing)
-    sigmas = np.full(len(centres), spacing / k)
-    out = []
-    for j in range(len(z_index)):
-        As, bs = [], []
-        for n in names:
-            r = rays[n][j]
-            v = r.valid
-            As.append(blobs.line_matrix(np.broadcast_to(r.origin, (v.sum(), 2)), r.directions[v], centres, sigmas,
-                                        r.path_scale[v]))
-            bs.append(slices.sample_image(depth[n], r.pixels[v]))
-        out.append((scipy.sparse.vstack(As, format="csr"), np.concatenate(bs)))
-    return out
+    depth = {n: imaging.to_line_integral(images[n], scene.I_inf, scene.background, 1.0)[0] for n in images}
+    systems = slices.build_slice_systems(depth, models, vol, vol.axis("z")[list(z_index)])
+    tiling = api.tile(systems, vol, models, ReconOptions(blobs_per_ray=blobs_per_ray, k=k))
+    return [(scipy.sparse.csr_matrix(s.matrix(tiling.centres, tiling.sigmas)), s.b[:, 0]) for s in systems]
 
 
 def solver_study(scene: Scene, blobs_per_ray: float, z_all, z_fista, log=print) -> list[dict]:
@@ -523,36 +310,6 @@ def finer_truth_study(rig, azimuths, models, projector, log=print) -> list[dict]
 
 # ------------------------------------------------------------------------------------------- reporting
 
-def write_csv(path, rows, columns) -> None:
-    with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=columns, extrasaction="ignore")
-        w.writeheader()
-        for r in rows:
-            w.writerow({c: _fmt(r.get(c, "")) for c in columns})
-
-
-def read_csv(path) -> list[dict]:
-    """Rows written by write_csv, with numbers, booleans and empty cells (None) parsed back."""
-    def parse(v):
-        if v == "":
-            return None
-        if v in ("True", "False"):
-            return v == "True"
-        for kind in (int, float):
-            try:
-                return kind(v)
-            except ValueError:
-                pass
-        return v
-    with open(path, newline="") as f:
-        return [{k: parse(v) for k, v in row.items()} for row in csv.DictReader(f)]
-
-
-def _fmt(v):
-    if isinstance(v, float):
-        return f"{v:.6g}"
-    return "" if v is None else v
-
 
 def _table(rows, log) -> None:
     log(f"    {'label':36s} {'cams':>4s} {'seconds':>8s} {'MSE in':>8s} {'MSE all':>8s} {'held-out':>8s} "
@@ -621,117 +378,6 @@ def summarize(rows, solver_rows, log=print) -> tuple[list[str], bool]:
     for v in verdicts:
         log(v)
     return verdicts, ok
-
-
-def plot(rows, solver_rows, out: pathlib.Path) -> list[pathlib.Path]:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    scenes = list(dict.fromkeys(r["scene"] for r in rows))
-    written = []
-
-    def sel(sc, study):
-        return [r for r in rows if r["scene"] == sc and r["study"] == study]
-
-    def panels(study, width=5.5, height=4.0):
-        """A figure with one panel per scene that has rows of `study`: (fig, [(axis, scene), ...])."""
-        have = [sc for sc in scenes if sel(sc, study)] or scenes[:1]
-        fig, axes = plt.subplots(1, len(have), figsize=(width * len(have), height), squeeze=False)
-        return fig, list(zip(axes[0], have))
-
-    def mse_axes(ax, xlabel, title, legend=8):
-        ax.set_xlabel(xlabel)
-        ax.set_ylabel("per-pixel MSE (DN$^2$)")
-        ax.set_title(title, fontsize=9)
-        ax.legend(fontsize=legend)
-
-    def save(fig, name):
-        path = out / name
-        fig.tight_layout()
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        written.append(path)
-
-    for study, title in (("table51", "Table 5.1: variance methods (1 resample)"),
-                         ("table52", "Table 5.2: coherence methods (1 resample)")):
-        fig, pairs = panels(study)
-        for ax, sc in pairs:
-            r = sel(sc, study)
-            x = np.arange(len(r))
-            ax.bar(x - 0.2, [v["mse_input"] for v in r], 0.4, label="MSE (input)")
-            ax.bar(x + 0.2, [v["mse_all"] for v in r], 0.4, label="MSE (all)")
-            ax.set_xticks(x, [v["label"] for v in r], rotation=15, fontsize=8)
-            mse_axes(ax, "", f"{sc}: {title}")
-        save(fig, f"{study}.png")
-
-    fig, pairs = panels("fig511")
-    for ax, sc in pairs:
-        r = sel(sc, "fig511")
-        steps = [v["resample_steps"] for v in r]
-        ax.plot(steps, [v["mse_input"] for v in r], "o-", label="MSE (input)")
-        ax.plot(steps, [v["mse_all"] for v in r], "s-", label="MSE (all)")
-        mse_axes(ax, "number of resamples", f"{sc}: Figure 5.11, 5 cameras")
-    save(fig, "fig511.png")
-
-    fig, pairs = panels("fig512")
-    for ax, sc in pairs:
-        for method, style in (("blobs", "o-"), ("astra_sart", "s--")):
-            r = [v for v in sel(sc, "fig512") if v["method"] == method]
-            if r:
-                ax.plot([v["cameras"] for v in r], [v["mse_all"] for v in r], style, label=f"{method}: MSE (all)")
-                ax.plot([v["cameras"] for v in r], [v["mse_input"] for v in r], style, alpha=0.5,
-                        label=f"{method}: MSE (input)")
-        ax.set_yscale("log")
-        mse_axes(ax, "number of input cameras", f"{sc}: Figure 5.12", legend=7)
-    save(fig, "fig512.png")
-
-    fig, pairs = panels("presets")
-    for ax, sc in pairs:
-        r = sel(sc, "presets") + sel(sc, "peers")
-        x = np.arange(len(r))
-        ax.bar(x, [v["heldout_rel_rmse"] for v in r], color=["C0"] * len(sel(sc, "presets")) + ["C1"] * len(sel(sc, "peers")))
-        floor = sel(sc, "reference")
-        if floor:
-            ax.axhline(floor[0]["heldout_rel_rmse"], color="k", lw=0.8, ls=":",
-                       label="truth on this grid" if sc.endswith("-2x") else "truth (noise floor)")
-            ax.legend(fontsize=8)
-        ax.set_xticks(x, [f"{v['label']}\n{v['seconds']:.1f} s" for v in r], fontsize=7, rotation=30)
-        ax.set_ylabel("held-out relative RMSE")
-        ax.set_title(f"{sc}: presets vs peers, 5 cameras", fontsize=9)
-    save(fig, "peers.png")
-
-    fig, pairs = panels("pareto", 6.5, 5.0)
-    for ax, sc in pairs:
-        r = sel(sc, "pareto")
-        t, e = np.array([v["seconds"] for v in r]), np.array([v["heldout_rel_rmse"] for v in r])
-        front = np.array([v["pareto"] for v in r], bool)
-        ax.scatter(t[~front], e[~front], c="0.6", s=18, label="configuration")
-        o = np.argsort(t[front])
-        ax.plot(t[front][o], e[front][o], "o-", c="C3", label="non-dominated front")
-        last = None
-        for v in np.array(r, dtype=object)[front][o]:  # label the front, skipping points crowding the last label
-            here = np.log10([v["seconds"], v["heldout_rel_rmse"]])
-            if last is None or np.abs((here - last) / [0.25, 0.03]).max() > 1:
-                ax.annotate(v["label"], (v["seconds"], v["heldout_rel_rmse"]), fontsize=6, xytext=(3, 3),
-                            textcoords="offset points")
-                last = here
-        for v in sel(sc, "peers"):
-            ax.scatter([v["seconds"]], [v["heldout_rel_rmse"]], marker="x", c="C1")
-            ax.annotate(v["label"], (v["seconds"], v["heldout_rel_rmse"]), fontsize=6, color="C1")
-        for v in sel(sc, "presets"):
-            ax.scatter([v["seconds"]], [v["heldout_rel_rmse"]], marker="*", s=90, c="C2")
-            ax.annotate(v["label"], (v["seconds"], v["heldout_rel_rmse"]), fontsize=7, color="C2", xytext=(3, -9),
-                        textcoords="offset points")
-        ax.set_xscale("log")
-        ax.set_yscale("log")
-        ax.set_xlabel("reconstruction time (s, this run)")
-        ax.set_ylabel("held-out relative RMSE")
-        ax.set_title(f"{sc}: time vs held-out error, 5 cameras", fontsize=9)
-        ax.legend(fontsize=7)
-    save(fig, "pareto.png")
-    return written
 
 
 # ------------------------------------------------------------------------------------------------- CLI
