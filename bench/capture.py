@@ -152,7 +152,7 @@ def _counts(counts) -> dict:
 
 
 def _recorder(sims, roi, rate, seconds, path, compress) -> dict:
-    from .record import record
+    from pipeline.record import record
 
     rig = os.path.join(os.path.dirname(path), "bench-rig.toml")
     with open(rig, "w") as f:

@@ -14,9 +14,10 @@ import pathlib
 import h5py
 import numpy as np
 
-from .process import run as process
+from pipeline.process import run as process
 
-SIM_RIG = pathlib.Path(__file__).resolve().parents[1] / "rigs" / "sim-5cam.toml"
+from .harness import SIM_RIG
+from .plots import pipeline_plot
 MODES = (("1 local worker", 1, None), ("2 local workers", 2, None), ("Dask, 2 workers", None, "local-dask:2"))
 
 
@@ -69,7 +70,7 @@ def _row(kind, label, take, n, runs: list[dict]) -> dict:
 
 
 def run(args) -> int:
-    from .cli import main
+    from pipeline.cli import main
 
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -104,27 +105,6 @@ def run(args) -> int:
     width = {c: max(len(c), *(len(str(r[c])) for r in rows)) for c in rows[0]}
     for r in [dict(zip(width, width))] + rows:
         print("  ".join(f"{str(r[c]):>{width[c]}}" for c in width))
-    _plot(rows, out / "bench.png")
+    pipeline_plot(rows, out / "bench.png")
     print(f"bench pipeline: preset {args.preset}; wrote {out / 'bench.csv'} and {out / 'bench.png'}")
     return 0
-
-
-def _plot(rows, png) -> None:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    scaling = [r for r in rows if r["kind"] == "scaling"]
-    growth = [r for r in rows if r["kind"] == "growth"]
-    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
-    a.bar([r["mode"] for r in scaling], [r["rate_per_s"] for r in scaling], color="tab:orange", label="workers up")
-    a.bar([r["mode"] for r in scaling], [r["end_to_end_per_s"] for r in scaling], color="tab:blue", label="end to end")
-    a.set_ylabel("timesteps per second")
-    a.legend()
-    b.plot([r["take_framesets"] for r in growth], [r["s_per_timestep"] for r in growth], "o-")
-    b.set_xlabel("take length, framesets")
-    b.set_ylabel("seconds per timestep (2 workers)")
-    b.set_ylim(bottom=0)
-    fig.tight_layout()
-    fig.savefig(png, dpi=90)
-    plt.close(fig)

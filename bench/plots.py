@@ -115,3 +115,26 @@ def recon_plots(rows, solver_rows, out: pathlib.Path) -> list[pathlib.Path]:
         ax.legend(fontsize=7)
     save(fig, "pareto.png")
     return written
+
+
+def pipeline_plot(rows, png) -> None:
+    """bench.pipeline's rows: timesteps/s per mode, and seconds per timestep as the take grows."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    scaling = [r for r in rows if r["kind"] == "scaling"]
+    growth = [r for r in rows if r["kind"] == "growth"]
+    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
+    a.bar([r["mode"] for r in scaling], [r["rate_per_s"] for r in scaling], color="tab:orange", label="workers up")
+    a.bar([r["mode"] for r in scaling], [r["end_to_end_per_s"] for r in scaling], color="tab:blue", label="end to end")
+    a.set_ylabel("timesteps per second")
+    a.legend()
+    b.plot([r["take_framesets"] for r in growth], [r["s_per_timestep"] for r in growth], "o-")
+    b.set_xlabel("take length, framesets")
+    b.set_ylabel("seconds per timestep (2 workers)")
+    b.set_ylim(bottom=0)
+    fig.tight_layout()
+    fig.savefig(png, dpi=90)
+    plt.close(fig)

@@ -46,8 +46,11 @@ COLUMNS = ("scene", "study", "label", "method", "cameras", "blobs_per_ray", "res
            "smooth_slices", "resample_neighbours", "n_slices", "solver", "refine_iterations", "resolution", "n_blobs",
            "seconds",
            "mse_input", "mse_heldout", "mse_all", "heldout_rel_rmse", "heldout_clean_rel_rmse", "nrmse_3d", "pareto")
-SOLVER_COLUMNS = ("scene", "blobs_per_ray", "slices", "rays", "blobs", "solver", "seconds", "time_ratio_vs_nnls",
-                  "objective", "objective_gap_max", "objective_gap_total")
+SOLVER_COLUMNS = ("scene", "blobs_per_ray", "slices", "rays", "blobs", "solver", "seconds", "ms_per_slice",
+                  "time_ratio_vs_nnls", "objective", "objective_gap_max", "objective_gap_total")
+TWOVIEW_COLUMNS = ("scene", "label", "method", "cameras", "heldout", "seconds", "clean_rel_rmse", "nrmse_3d")
+TWOVIEW_INPUTS, TWOVIEW_HELDOUT = (0.0, 45.0), 33.75  # azimuths (deg): two inputs 45 degrees apart, one held out
+STUDIES = ("all", "twoview", "solvers")
 
 
 # ------------------------------------------------------------------------------------------------ runs
@@ -119,8 +122,9 @@ def slice_systems(scene: Scene, cameras: int, blobs_per_ray: float, z_index, k: 
 
 
 def solver_study(scene: Scene, blobs_per_ray: float, z_all, z_fista, log=print) -> list[dict]:
-    """scipy nnls (dense, per slice, cold) vs nnls_ws (solve_many, warm-started) on slices z_all, and both
-    against fista on the subset z_fista (cold, as it is slow): time ratios and objective gaps vs nnls.
+    """scipy nnls (dense, per slice, cold) vs nnls_ws alone (per slice, cold) vs nnls_ws through solve_many
+    (warm-started, shared Gram matrix: reconstruct's path) on slices z_all, and nnls against fista on the subset
+    z_fista (cold, as it is slow): time ratios, ms per slice and objective gaps vs nnls.
 
     The reference times scipy.optimize.nnls on the dense matrices, converted before its clock starts; the
     other solvers are timed from the sparse CSR matrices as recon.api passes them, so their time includes
@@ -129,7 +133,7 @@ def solver_study(scene: Scene, blobs_per_ray: float, z_all, z_fista, log=print) 
 
     rows = []
     solve.solve_many([scipy.sparse.eye(2, format="csr")] * 2, [np.ones(2)] * 2)  # numba's compile or cache load: not timed
-    for solvers, zi in ((("nnls", "nnls_ws"), z_all), (("nnls", "fista"), z_fista)):
+    for solvers, zi in ((("nnls", "nnls_ws_alone", "nnls_ws"), z_all), (("nnls", "fista"), z_fista)):
         if not zi:
             continue
         systems = slice_systems(scene, 5, blobs_per_ray, zi)
@@ -139,7 +143,9 @@ def solver_study(scene: Scene, blobs_per_ray: float, z_all, z_fista, log=print) 
         for name in solvers:
             t = time.perf_counter()
             if name == "nnls":
-                xs = [solve.nnls(D, b) for D, b in zip(dense, bs)]
+                xs = [solve.nnls(D, b) for D, b in zip(dense, bs, strict=True)]
+            elif name == "nnls_ws_alone":  # one system at a time, cold, its own working-set Gram matrix
+                xs = [solve.nnls_ws(A, b) for A, b in zip(As, bs, strict=True)]
             else:
                 xs = solve.solve_many(As, bs, name, warm=(name == "nnls_ws"))
             sec = time.perf_counter() - t
@@ -149,11 +155,40 @@ def solver_study(scene: Scene, blobs_per_ray: float, z_all, z_fista, log=print) 
             gaps = (obj - ref_obj) / np.maximum(ref_obj, np.finfo(float).tiny)
             rows.append(dict(scene=scene.name, blobs_per_ray=blobs_per_ray, slices=len(zi),
                              rays=int(np.mean([A.shape[0] for A in As])), blobs=As[0].shape[1], solver=name,
-                             seconds=sec, time_ratio_vs_nnls=ref_t / sec, objective=float(obj.sum()),
+                             seconds=sec, ms_per_slice=1e3 * sec / len(zi), time_ratio_vs_nnls=ref_t / sec,
+                             objective=float(obj.sum()),
                              objective_gap_max=float(gaps.max()),
                              objective_gap_total=float(obj.sum() / ref_obj.sum() - 1)))
-            log(f"  {scene.name:5s} solver {name:8s} bpr {blobs_per_ray:.2f} {len(zi):3d} slices {sec:7.2f} s  "
+            log(f"  {scene.name:5s} solver {name:13s} bpr {blobs_per_ray:.2f} {len(zi):3d} slices {sec:7.2f} s  "
                 f"speed-up vs nnls {ref_t / sec:5.2f}x  objective gap max {gaps.max():+.2e}")
+    return rows
+
+
+def twoview_study(scene: Scene, projector: Projector, log=print) -> list[dict]:
+    """Two cameras (TWOVIEW_INPUTS, noise-free renders): recon.twoview's §5.2.2 solutions against the blob method
+    (balanced, and without the exact-ray refinement), scored on the noise-free render of the camera at
+    TWOVIEW_HELDOUT (relative RMSE) and on the 3D truth."""
+    import recon
+    from recon.metrics import nrmse, relative_rmse
+
+    names = [cam_name(a) for a in TWOVIEW_INPUTS]
+    held = cam_name(TWOVIEW_HELDOUT)
+    images = {n: scene.clean[n] for n in names}  # float: I_inf explicit, eps = I_inf / 256
+    models = {n: scene.models[n] for n in names}
+    rows = []
+    for label, opts in (("sheet solution (a)", {"method": "sheet-a"}), ("sheet solution (b)", {"method": "sheet-b"}),
+                        ("multiplication", {"method": "multiplication"}), ("blobs, balanced", {}),
+                        ("blobs, no refinement", {"refine_iterations": 0})):
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            res = recon.reconstruct(images, models, scene.volume, I_inf=scene.I_inf, sigma_t=scene.sigma_t,
+                                    background=scene.background, **opts)
+        rho = res.density()
+        err = relative_rmse(projector.render(rho, held, scene.sigma_t, scene.I_inf, scene.background), scene.clean[held])
+        rows.append(dict(scene=scene.name, label=label, method=opts.get("method", "blobs"), cameras=" ".join(names),
+                         heldout=held, seconds=res.seconds, clean_rel_rmse=err, nrmse_3d=nrmse(rho, scene.truth)))
+        log(f"  {scene.name:5s} two views {label:22s} {res.seconds:6.2f} s  held-out {held} vs noise-free {err:.4f}  "
+            f"3D {rows[-1]['nrmse_3d']:.4f}")
     return rows
 
 
@@ -268,16 +303,25 @@ def run_scene(scene: Scene, projector: Projector, mode: str = "full", log=print)
         r["pareto"] = bool(f)
     rows += pareto_rows
 
-    log(f"[{scene.name}] solvers on the same slice systems (5 cameras)")
-    mid = full // 2
-    z_all = [mid] if tiny else list(range(mid - 8, mid + 8)) if quick else list(range(full))
-    z_fista = [mid] if quick else list(range(mid - 2, mid + 2))
-    solver_rows = []
-    bprs = (0.15,) if tiny else sorted({PRESETS[p].get("blobs_per_ray", KNOB_DEFAULTS["blobs_per_ray"]) for p in PRESETS})
-    for bpr in bprs:
-        solver_rows += solver_study(scene, bpr, z_all, z_fista if bpr <= 0.25 else [], log)
+    solver_rows = solver_studies(scene, mode, log)
     log(f"[{scene.name}] done in {time.perf_counter() - t_scene:.0f} s")
     return rows, solver_rows
+
+
+def solver_studies(scene: Scene, mode: str, log=print) -> list[dict]:
+    """solver_study at each preset's blobs_per_ray: every slice (full), 16 around the middle (quick) or one (tiny)."""
+    from recon.presets import PRESETS
+
+    log(f"[{scene.name}] solvers on the same slice systems (5 cameras)")
+    full = scene.volume.shape[0]
+    mid = full // 2
+    quick, tiny = mode != "full", mode == "tiny"
+    z_all = [mid] if tiny else list(range(mid - 8, mid + 8)) if quick else list(range(full))
+    z_fista = [mid] if quick else list(range(mid - 2, mid + 2))
+    rows = []
+    for bpr in (0.15,) if tiny else sorted({float(p.blobs_per_ray) for p in PRESETS.values()}):
+        rows += solver_study(scene, bpr, z_all, z_fista if bpr <= 0.25 else [], log)
+    return rows
 
 
 def finer_truth_study(rig, azimuths, models, projector, log=print) -> list[dict]:
@@ -326,7 +370,7 @@ def summarize(rows, solver_rows, log=print) -> tuple[list[str], bool]:
               "peers": "peers (5 cameras, recon.peers, 100 iterations)", "table51": "Table 5.1 variance methods",
               "table52": "Table 5.2 coherence methods", "fig511": "Figure 5.11 number of resamples",
               "fig512": "Figure 5.12 number of cameras", "pareto": "Pareto sweep (5 cameras)"}
-    scenes = list(dict.fromkeys(r["scene"] for r in rows))
+    scenes = list(dict.fromkeys([r["scene"] for r in rows] + [r["scene"] for r in solver_rows]))
     for sc in scenes:
         for study, title in titles.items():
             sel = [r for r in rows if r["scene"] == sc and r["study"] == study]
@@ -337,7 +381,7 @@ def summarize(rows, solver_rows, log=print) -> tuple[list[str], bool]:
         log("solvers on the same slice systems (5 cameras; speed-up = scipy nnls dense time / solver time)")
         for r in solver_rows:
             log(f"    {r['scene']:5s} bpr {r['blobs_per_ray']:.2f} {r['slices']:3d} slices q~{r['rays']} r={r['blobs']} "
-                f"{r['solver']:8s} {r['seconds']:7.2f} s  speed-up {r['time_ratio_vs_nnls']:6.2f}x  "
+                f"{r['solver']:13s} {r['seconds']:7.2f} s ({r['ms_per_slice']:.3f} ms/slice)  speed-up {r['time_ratio_vs_nnls']:6.2f}x  "
                 f"objective gap max {r['objective_gap_max']:+.1e} total {r['objective_gap_total']:+.1e}")
     verdicts, ok = [], True
     for sc in scenes:
@@ -388,6 +432,8 @@ def add_arguments(p) -> None:
                    help="simulated scene(s) (default: both; --quick: plume)")
     p.add_argument("--quick", action="store_true", help="fewer configurations and one scene (about 1-2 minutes)")
     p.add_argument("--blas-threads", type=int, default=1, help="OpenBLAS threads during the bench (default 1)")
+    p.add_argument("--only", choices=STUDIES[1:], default=None,
+                   help="run one study alone: twoview (the two-camera solutions) or solvers (the solver timing)")
     p.add_argument("--replot", action="store_true",
                    help="only re-read --out's results.csv and solvers.csv: print the tables and verdicts, redraw the plots")
 
@@ -396,11 +442,7 @@ def run(args) -> int:
     from capture.rig import load_rig
 
     out = pathlib.Path(args.out)
-    lines: list[str] = []
-
-    def log(msg=""):
-        print(msg, flush=True)
-        lines.append(msg)
+    log = Log()
     t0 = time.perf_counter()
     if args.replot:
         missing = [p.name for p in (out / "results.csv", out / "solvers.csv") if not p.is_file()]
@@ -423,7 +465,8 @@ def run(args) -> int:
         f"OpenBLAS threads {args.blas_threads} ({len(set_libs)} libraries)")
     models = camera_models(rig, azimuths)
     projector = None
-    rows, solver_rows = [], []
+    only = getattr(args, "only", None)
+    rows, solver_rows, twoview_rows = [], [], []
     for name in scenes:
         t = time.perf_counter()
         scene = make_scene(name, rig, azimuths, models=models)
@@ -436,17 +479,32 @@ def run(args) -> int:
             log(f"exact-ray matrices of {len(models)} cameras (recon.render.ray_matrix, once per process and camera; "
                 f"not in the reconstruction times): {(time.perf_counter() - t) / len(models):.2f} s per camera")
         log(f"[{name}] scene and {len(models)} cameras' renders in {t_scene:.0f} s")
-        r, s = run_scene(scene, projector, mode, log)
-        rows += r
-        solver_rows += s
-    if mode == "full" and "plume" in scenes:
+        if only in (None, "twoview"):
+            log(f"[{name}] two views ({', '.join(f'{a:g}' for a in TWOVIEW_INPUTS)} deg, noise-free), held out at "
+                f"{TWOVIEW_HELDOUT:g} deg")
+            twoview_rows += twoview_study(scene, projector, log)
+        if only == "solvers":
+            solver_rows += solver_studies(scene, mode, log)
+        elif only is None:
+            r, s = run_scene(scene, projector, mode, log)
+            rows += r
+            solver_rows += s
+    if mode == "full" and "plume" in scenes and only is None:
         rows += finer_truth_study(rig, azimuths, models, projector, log)
-    write_csv(out / "results.csv", rows, COLUMNS)
-    write_csv(out / "solvers.csv", solver_rows, SOLVER_COLUMNS)
+    written = []
+    for name, table, columns in (("results.csv", rows, COLUMNS), ("solvers.csv", solver_rows, SOLVER_COLUMNS),
+                                 ("twoview.csv", twoview_rows, TWOVIEW_COLUMNS)):
+        if table or only is None:
+            write_csv(out / name, table, columns)
+            written.append(name)
+    if only == "twoview":
+        log(f"wrote {out / 'twoview.csv'} and summary.txt in {time.perf_counter() - t0:.0f} s")
+        log.write(out / "summary.txt")
+        return 0
     log()
     _, ok = summarize(rows, solver_rows, log)
-    pngs = plot(rows, solver_rows, out)
-    log(f"wrote {out / 'results.csv'}, {out / 'solvers.csv'}, {', '.join(p.name for p in pngs)}, summary.txt "
+    pngs = plot(rows, solver_rows, out) if rows else []
+    log(f"wrote {', '.join(str(out / n) for n in written)}, {', '.join(p.name for p in pngs)}, summary.txt "
         f"in {time.perf_counter() - t0:.0f} s")
-    (out / "summary.txt").write_text("\n".join(lines) + "\n")
+    log.write(out / "summary.txt")
     return 0

@@ -113,20 +113,17 @@ def binned_model(model, f: int = 2):
 # -------------------------------------------------------------------------------------------- scoring
 
 class Projector:
-    """Per-camera sparse line-integral matrices P (H*W, Z*Y*X) (recon.render.ray_matrix: P @ rho.ravel()
-    equals recon.render.ray_line_integrals(rho, volume, model)), built once per camera and reused for every
-    render."""
+    """Renders through per-camera sparse line-integral matrices P (H*W, Z*Y*X) (recon.render.ray_matrix: P @
+    rho.ravel() equals recon.render.ray_line_integrals(rho, volume, model)); ray_matrix's own per-process
+    cache builds each camera's once."""
 
     def __init__(self, volume, models: dict):
         self.volume, self.models = volume, models
-        self._P: dict = {}
 
     def matrix(self, name: str) -> scipy.sparse.csr_matrix:
         from recon.render import ray_matrix
 
-        if name not in self._P:
-            self._P[name] = ray_matrix(self.volume, self.models[name])
-        return self._P[name]
+        return ray_matrix(self.volume, self.models[name])
 
     def line_integrals(self, rho, name: str) -> np.ndarray:
         W, H = (int(v) for v in self.models[name].imagersize())

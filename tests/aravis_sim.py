@@ -1,6 +1,6 @@
 """Shared helpers for tests against arv-fake-gv-camera-0.8 simulators on loopback (skips without them).
 
-simulators(n, *args): a context manager yielding n running simulators (pipeline.bench_capture); the
+simulators(n, *args): a context manager yielding n running simulators (bench.capture); the
 module-scoped `sims` fixture holds three; streaming(sim, settings) yields a started AravisCamera.
 """
 from __future__ import annotations
@@ -12,7 +12,7 @@ import shutil
 import pytest
 
 from capture.base import CameraSettings, CaptureError
-from pipeline.bench_capture import FAKE_GV_CAMERA, fake_gige_cameras, fake_rig_text, port_free  # noqa: F401
+from bench.capture import FAKE_GV_CAMERA, fake_gige_cameras, fake_rig_text, port_free  # noqa: F401
 
 try:
     from capture.aravis import AravisCamera, _aravis, gige_frame_gap  # noqa: F401

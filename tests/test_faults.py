@@ -16,7 +16,7 @@ import h5py
 import numpy as np
 import pytest
 
-from pipeline.bench_capture import fake_rig_text
+from bench.capture import fake_rig_text
 from pipeline.cli import main
 from tests.aravis_sim import port_free, sims, simulators  # noqa: F401
 

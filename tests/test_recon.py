@@ -36,10 +36,10 @@ def scene():
     return rho, images
 
 
-def run(images, models=None, **kw):
+def run(images, options=None, models=None, **kw):
     models = models or MODELS
     return recon.reconstruct({n: images[n] for n in images if n != "val0"},
-                             {n: models[n] for n in images if n != "val0"}, VOLUME, **{**FAST, **kw})
+                             {n: models[n] for n in images if n != "val0"}, VOLUME, options, **{**FAST, **kw})
 
 
 def finite_nonneg(result, shape=VOLUME.shape):
@@ -211,13 +211,37 @@ def test_flame_leaving_the_volume():
     assert finite_nonneg(res).max() > 0
 
 
-@pytest.mark.parametrize("kw,msg", [(dict(solver="magic"), "unknown solver"), (dict(k=0), "must be > 0"),
-                                    (dict(refine_iterations=-1), "refine_iterations >= 0"),
+@pytest.mark.parametrize("kw,msg", [(dict(solver="magic"), "unknown solver 'magic'; choose from nnls, nnls_ws, fista"),
+                                    (dict(k=0), "option k must be > 0, got 0"),
+                                    (dict(refine_iterations=-1), "option refine_iterations must be >= 0"),
+                                    (dict(resample_steps=1.5), "option resample_steps must be an integer or 'auto'"),
+                                    (dict(blobs_per_ray="many"), "option blobs_per_ray must be a number or 'auto'"),
+                                    (dict(resample_neighbours="yes"), "option resample_neighbours must be true or false"),
+                                    (dict(bogus=1), "unknown option 'bogus'"),
                                     (dict(colour="rgb"), "unknown colour"), (dict(variance="far"), "unknown variance")])
 def test_invalid_options_are_clear_errors(scene, kw, msg):
     _, images = scene
     with pytest.raises(ValueError, match=msg):
         run(images, **kw)
+
+
+def test_options_round_trip_and_resolve(scene):
+    """ReconOptions: presets are instances, to_dict/from_dict round-trip, and a result's options are concrete."""
+    from recon import presets
+
+    _, images = scene
+    opts = presets.FAST.replace(n_slices=6, resample_steps=0)
+    assert recon.ReconOptions.from_dict(opts.to_dict()) == opts and dict(**opts) == opts.to_dict()
+    res = run(images, opts)
+    assert res.resolved.blob_spacing == pytest.approx(res.options["blob_spacing"]) and res.resolved.blobs_per_ray == 0.15
+    again = recon.reconstruct({n: images[n] for n in INPUTS}, MODELS, VOLUME, res.resolved, I_inf=240.0)
+    assert np.array_equal(again.density(), res.density())  # the resolved options reproduce the result
+    assert recon.ReconOptions.parse_set(["n_slices=24", "solver=fista", "I_inf=200"]) == \
+        {"n_slices": 24, "solver": "fista", "I_inf": 200}
+    with pytest.raises(ValueError, match="--set 'nope=1': expected KEY=VALUE"):
+        recon.ReconOptions.parse_set(["nope=1"])
+    with pytest.raises(ValueError, match="option n_slices must be >= 1"):
+        recon.ReconOptions.parse_set(["n_slices=0"])
 
 
 def test_float_images_need_I_inf(scene):
