@@ -1,9 +1,10 @@
 # The two commands: `make demo` and `make test`. Both set the machine up first (scripts/setup.sh).
+# `make test` runs `make lint` (ruff lint + format check, mypy; configured in pyproject.toml) before pytest.
 PY := .venv/bin/python
 OUT ?= out/demo
 FRAMES ?= 3
 
-.PHONY: setup demo test bench clean
+.PHONY: setup demo test lint bench clean
 
 setup:
 	@bash scripts/setup.sh
@@ -11,8 +12,13 @@ setup:
 demo: setup
 	@OUT=$(OUT) FRAMES=$(FRAMES) bash scripts/demo.sh
 
-test: setup
+lint: setup
+	@$(PY) -m ruff check .
+	@$(PY) -m ruff format --check .
+	@$(PY) -m mypy .
+
+test: setup lint
 	@$(PY) -m pytest -q
 
 clean:
-	rm -rf out .pytest_cache
+	rm -rf out .pytest_cache .ruff_cache .mypy_cache

@@ -7,6 +7,7 @@
 Each module has `add_arguments(parser)` and `run(args) -> int`; bench.harness is the shared CSV, log and
 BLAS-thread code; bench.plots draws from the rows alone.
 """
+
 TARGETS = ("recon", "capture", "pipeline")
 
 __all__ = ["TARGETS"]

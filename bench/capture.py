@@ -6,6 +6,7 @@ cameras for the same time with capture.recorder (what the recorder delivers and 
 phase 3 writes the same number of bytes sequentially with fsync (the disk). Ratios: recorder fps / bare
 fps (target >= 0.98, no complete buffer lost) and recorder MB/s / raw MB/s.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -52,7 +53,8 @@ def fake_gige_cameras(n: int, *args: str):
     exe = shutil.which(FAKE_GV_CAMERA)
     if exe is None:
         raise RuntimeError(f"{FAKE_GV_CAMERA} is not installed (Debian: aravis-tools)")
-    sims, added = [], []
+    sims: list[FakeCamera] = []
+    added: list[str] = []
     candidates = [f"127.0.0.{i}" for i in range(100, 200)]
     random.shuffle(candidates)  # several runs on one machine rarely pick the same
     try:
@@ -65,8 +67,9 @@ def fake_gige_cameras(n: int, *args: str):
                 subprocess.run(["ip", "addr", "add", f"{address}/32", "dev", "lo"], check=True)
                 added.append(address)
             serial = f"FR{os.getpid() % 10000:04d}{address.rsplit('.', 1)[1]}"
-            proc = subprocess.Popen([exe, "-i", address, "-s", serial, *args],
-                                    stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+            proc = subprocess.Popen(
+                [exe, "-i", address, "-s", serial, *args], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+            )
             sims.append(FakeCamera(address, serial, proc))
         deadline = time.monotonic() + 10
         for sim in sims:
@@ -85,14 +88,22 @@ def fake_gige_cameras(n: int, *args: str):
             subprocess.run(["ip", "addr", "del", f"{address}/32", "dev", "lo"], check=False)
 
 
-def fake_rig_text(sims, mode: str = "software", rate_hz: float = 20.0, roi=(0, 0, 128, 96),
-                  pixel_format: str = "Mono8", extra: str = "") -> str:
+def fake_rig_text(
+    sims,
+    mode: str = "software",
+    rate_hz: float = 20.0,
+    roi=(0, 0, 128, 96),
+    pixel_format: str = "Mono8",
+    extra: str = "",
+) -> str:
     """A rig file for the simulators (like rigs/aravis-fake-3cam.toml, at their addresses)."""
     cams = "".join(f'\n[[cameras]]\nname = "cam{i}"\naddress = "{s.address}"\n' for i, s in enumerate(sims))
-    return (f'name = "fake-{len(sims)}cam"\n[sync]\nmode = "{mode}"\nframe_rate_hz = {rate_hz}\n{extra}\n'
-            '[volume]\nmin = [-0.1, -0.1, 0.0]\nmax = [0.1, 0.1, 0.3]\n'
-            f'[camera_defaults]\nbackend = "aravis"\npixel_format = "{pixel_format}"\nroi = {list(roi)}\n'
-            f'n_buffers = 32\n{cams}')
+    return (
+        f'name = "fake-{len(sims)}cam"\n[sync]\nmode = "{mode}"\nframe_rate_hz = {rate_hz}\n{extra}\n'
+        "[volume]\nmin = [-0.1, -0.1, 0.0]\nmax = [0.1, 0.1, 0.3]\n"
+        f'[camera_defaults]\nbackend = "aravis"\npixel_format = "{pixel_format}"\nroi = {list(roi)}\n'
+        f"n_buffers = 32\n{cams}"
+    )
 
 
 def add_arguments(p) -> None:
@@ -147,8 +158,13 @@ def _bare(sims, settings, seconds: float) -> dict:
 def _counts(counts) -> dict:
     """frames, ok, incomplete, lost (complete buffers: frame-id gaps and queue drops), skipped (timestamps)."""
     frames, incomplete = sum(c.frames for c in counts), sum(c.incomplete for c in counts)
-    return {"frames": frames, "ok": frames - incomplete, "incomplete": incomplete,
-            "lost": sum(c.lost + c.queue_drops for c in counts), "skipped": sum(c.timestamp_gaps for c in counts)}
+    return {
+        "frames": frames,
+        "ok": frames - incomplete,
+        "incomplete": incomplete,
+        "lost": sum(c.lost + c.queue_drops for c in counts),
+        "skipped": sum(c.timestamp_gaps for c in counts),
+    }
 
 
 def _recorder(sims, roi, rate, seconds, path, compress) -> dict:
@@ -166,9 +182,16 @@ def _recorder(sims, roi, rate, seconds, path, compress) -> dict:
         os.close(fd)
     written = sum(r.written for r in s.cameras.values())
     incomplete = sum(r.counts.incomplete for r in s.cameras.values())
-    return {**_counts([r.counts for r in s.cameras.values()]), "ok": written - incomplete, "seconds": s.seconds,
-            "bytes": s.bytes_written, "write_seconds": s.seconds + time.monotonic() - t0,
-            "file_bytes": os.path.getsize(path), "framesets": s.framesets, "missing": s.missing_frames}
+    return {
+        **_counts([r.counts for r in s.cameras.values()]),
+        "ok": written - incomplete,
+        "seconds": s.seconds,
+        "bytes": s.bytes_written,
+        "write_seconds": s.seconds + time.monotonic() - t0,
+        "file_bytes": os.path.getsize(path),
+        "framesets": s.framesets,
+        "missing": s.missing_frames,
+    }
 
 
 def _raw_write(path, nbytes: int) -> dict:
@@ -204,22 +227,41 @@ def run(args) -> int:
         ("recorder", rec_fps, rec_mb_s, rec, f"{rec_fps / bare_fps:.3f} of bare fps"),
         ("raw write + fsync", float("nan"), raw_mb_s, {}, f"recorder {rec_mb_s / raw_mb_s:.3f} of raw MB/s"),
     ]
-    print(f"bench capture: {args.cameras} simulated GigE cameras, {w}x{h} Mono8 at {args.rate:g} Hz, "
-          f"{args.seconds:g} s per phase, compression {args.compress}")
+    print(
+        f"bench capture: {args.cameras} simulated GigE cameras, {w}x{h} Mono8 at {args.rate:g} Hz, "
+        f"{args.seconds:g} s per phase, compression {args.compress}"
+    )
     cols = ("incomplete", "lost", "skipped")
     print(f"{'phase':<20} {'fps (all cams)':>15} {'MB/s':>9} {'incomplete':>11} {'lost':>6} {'skipped':>8}  ratio")
     for name, fps, mb_s, c, ratio in rows:
-        print(f"{name:<20} {fps:>15.1f} {mb_s:>9.1f} " + " ".join(f"{c.get(k, 0):>{len(k) if k != 'lost' else 6}d}"
-                                                              for k in cols) + f"  {ratio}")
+        print(
+            f"{name:<20} {fps:>15.1f} {mb_s:>9.1f} "
+            + " ".join(f"{c.get(k, 0):>{len(k) if k != 'lost' else 6}d}" for k in cols)
+            + f"  {ratio}"
+        )
     ok = rec_fps >= 0.98 * bare_fps and rec["lost"] == 0
-    print(f"recorder/bare fps {rec_fps / bare_fps:.3f} (target >= 0.98), complete buffers lost {rec['lost']} "
-          f"(skipped: slots the simulators' own timestamps skip), framesets {rec['framesets']} "
-          f"({rec['missing']} frames missing): {'PASS' if ok else 'FAIL'}")
+    print(
+        f"recorder/bare fps {rec_fps / bare_fps:.3f} (target >= 0.98), complete buffers lost {rec['lost']} "
+        f"(skipped: slots the simulators' own timestamps skip), framesets {rec['framesets']} "
+        f"({rec['missing']} frames missing): {'PASS' if ok else 'FAIL'}"
+    )
     if args.out:
         with open(args.out, "w", newline="") as f:
             wr = csv.writer(f)
             wr.writerow(["phase", "cameras", "width", "height", "rate_hz", "seconds", "fps", "mb_s", *cols, "ratio"])
             for (name, fps, mb_s, c, _), ratio in zip(rows, (1.0, rec_fps / bare_fps, rec_mb_s / raw_mb_s)):
-                wr.writerow([name, args.cameras, w, h, args.rate, args.seconds, f"{fps:.2f}", f"{mb_s:.2f}",
-                             *(c.get(k, 0) for k in cols), f"{ratio:.4f}"])
+                wr.writerow(
+                    [
+                        name,
+                        args.cameras,
+                        w,
+                        h,
+                        args.rate,
+                        args.seconds,
+                        f"{fps:.2f}",
+                        f"{mb_s:.2f}",
+                        *(c.get(k, 0) for k in cols),
+                        f"{ratio:.4f}",
+                    ]
+                )
     return 0 if ok else 1

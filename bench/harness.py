@@ -3,6 +3,7 @@
 Each bench (bench.recon, bench.capture, bench.pipeline) measures and writes CSV; bench.plots draws from the
 rows alone (so `--replot` redraws from a run's CSV without measuring again).
 """
+
 from __future__ import annotations
 
 import csv
@@ -26,7 +27,7 @@ def limit_blas_threads(n: int = 1) -> list[str]:
     import scipy.linalg  # noqa: F401  (load scipy's own OpenBLAS before looking for it)
     import scipy.optimize  # noqa: F401
 
-    done = []
+    done: list[str] = []
     try:
         libs = {line.split()[-1] for line in open("/proc/self/maps") if "openblas" in line.lower() and ".so" in line}
     except OSError:
@@ -36,8 +37,12 @@ def limit_blas_threads(n: int = 1) -> list[str]:
             lib = ctypes.CDLL(path)
         except OSError:
             continue
-        for sym in ("scipy_openblas_set_num_threads64_", "scipy_openblas_set_num_threads", "openblas_set_num_threads64_",
-                    "openblas_set_num_threads"):
+        for sym in (
+            "scipy_openblas_set_num_threads64_",
+            "scipy_openblas_set_num_threads",
+            "openblas_set_num_threads64_",
+            "openblas_set_num_threads",
+        ):
             fn = getattr(lib, sym, None)
             if fn is not None:
                 fn(ctypes.c_int(n))
@@ -80,6 +85,7 @@ def write_csv(path, rows, columns) -> None:
 
 def read_csv(path) -> list[dict]:
     """Rows written by write_csv, with numbers, booleans and empty cells (None) parsed back."""
+
     def parse(v):
         if v == "":
             return None
@@ -91,6 +97,7 @@ def read_csv(path) -> list[dict]:
             except ValueError:
                 pass
         return v
+
     with open(path, newline="") as f:
         return [{k: parse(v) for k, v in row.items()} for row in csv.DictReader(f)]
 

@@ -6,6 +6,7 @@ runs --repeat times, interleaved, and the table keeps the fastest (the cores are
 slowed by someone else) beside the median. Takes longer than the recorded one repeat its framesets
 (grow_take), so their files really grow.
 """
+
 from __future__ import annotations
 
 import csv
@@ -18,6 +19,7 @@ from pipeline.process import run as process
 
 from .harness import SIM_RIG
 from .plots import pipeline_plot
+
 MODES = (("1 local worker", 1, None), ("2 local workers", 2, None), ("Dask, 2 workers", None, "local-dask:2"))
 
 
@@ -53,20 +55,35 @@ def grow_take(src, dst, reps: int) -> None:
                 elif name == "framesets/index":
                     frames = np.array([a[f"cameras/{c}/frames"].shape[0] for c in a["framesets"].attrs["cameras"]])
                     data = np.where(data >= 0, data + k * frames, -1)
-            ds = b.create_dataset(name, data=data, chunks=obj.chunks, compression=obj.compression,
-                                  maxshape=(None, *data.shape[1:]) if obj.chunks else None)
+            ds = b.create_dataset(
+                name,
+                data=data,
+                chunks=obj.chunks,
+                compression=obj.compression,
+                maxshape=(None, *data.shape[1:]) if obj.chunks else None,
+            )
             ds.attrs.update(obj.attrs)
+
         a.visititems(copy)
 
 
 def _row(kind, label, take, n, runs: list[dict]) -> dict:
     rates = [r["computed"] / (r["wall_s"] - r["startup_s"]) for r in runs]
     best = runs[int(np.argmax(rates))]
-    return {"kind": kind, "mode": label, "take_framesets": n, "take_mb": round(pathlib.Path(take).stat().st_size / 1e6, 1),
-            "timesteps": best["computed"], "runs": len(runs), "startup_s": round(best["startup_s"], 2),
-            "wall_s": round(best["wall_s"], 2), "rate_per_s": round(max(rates), 3),
-            "median_rate_per_s": round(float(np.median(rates)), 3),
-            "end_to_end_per_s": round(best["computed"] / best["wall_s"], 3), "s_per_timestep": round(1 / max(rates), 3)}
+    return {
+        "kind": kind,
+        "mode": label,
+        "take_framesets": n,
+        "take_mb": round(pathlib.Path(take).stat().st_size / 1e6, 1),
+        "timesteps": best["computed"],
+        "runs": len(runs),
+        "startup_s": round(best["startup_s"], 2),
+        "wall_s": round(best["wall_s"], 2),
+        "rate_per_s": round(max(rates), 3),
+        "median_rate_per_s": round(float(np.median(rates)), 3),
+        "end_to_end_per_s": round(best["computed"] / best["wall_s"], 3),
+        "s_per_timestep": round(1 / max(rates), 3),
+    }
 
 
 def run(args) -> int:
@@ -76,7 +93,8 @@ def run(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     base, cams = out / "take2.h5", out / "cameras"
     for argv in ([] if base.exists() else [["record", str(SIM_RIG), "--frames", "2", "-o", str(base)]]) + [
-            ["sim-models", str(SIM_RIG), "-o", str(cams)]]:
+        ["sim-models", str(SIM_RIG), "-o", str(cams)]
+    ]:
         if main(argv):
             raise RuntimeError(f"firerig {' '.join(argv)} failed")
     lengths = sorted({args.timesteps, *(int(v) for v in args.lengths.split(","))})
@@ -88,12 +106,22 @@ def run(args) -> int:
         grow_take(base, takes[n], n // 2)
     configs = [("scaling", label, args.timesteps, workers, scheduler) for label, workers, scheduler in MODES]
     configs += [("growth", "2 local workers", n, 2, None) for n in lengths]
-    runs = {c: [] for c in configs}
+    runs: dict[tuple, list[dict]] = {c: [] for c in configs}
     for _ in range(args.repeat):
         for c in configs:
             kind, _, n, workers, scheduler = c
-            runs[c].append(process(takes[n], cams, out / f"{kind}{n}.h5", preset=args.preset, workers=workers,
-                                   scheduler=scheduler, force=True, progress=False))
+            runs[c].append(
+                process(
+                    takes[n],
+                    cams,
+                    out / f"{kind}{n}.h5",
+                    preset=args.preset,
+                    workers=workers,
+                    scheduler=scheduler,
+                    force=True,
+                    progress=False,
+                )
+            )
     rows = [_row(kind, label, takes[n], n, runs[(kind, label, n, w, s)]) for kind, label, n, w, s in configs]
     base_rate = rows[0]["rate_per_s"]
     for r in rows:

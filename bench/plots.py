@@ -1,4 +1,5 @@
 """Plots of the benches' rows (read back from their CSV files): no measuring here."""
+
 from __future__ import annotations
 
 import pathlib
@@ -37,8 +38,10 @@ def recon_plots(rows, solver_rows, out: pathlib.Path) -> list[pathlib.Path]:
         plt.close(fig)
         written.append(path)
 
-    for study, title in (("table51", "Table 5.1: variance methods (1 resample)"),
-                         ("table52", "Table 5.2: coherence methods (1 resample)")):
+    for study, title in (
+        ("table51", "Table 5.1: variance methods (1 resample)"),
+        ("table52", "Table 5.2: coherence methods (1 resample)"),
+    ):
         fig, pairs = panels(study)
         for ax, sc in pairs:
             r = sel(sc, study)
@@ -64,8 +67,13 @@ def recon_plots(rows, solver_rows, out: pathlib.Path) -> list[pathlib.Path]:
             r = [v for v in sel(sc, "fig512") if v["method"] == method]
             if r:
                 ax.plot([v["cameras"] for v in r], [v["mse_all"] for v in r], style, label=f"{method}: MSE (all)")
-                ax.plot([v["cameras"] for v in r], [v["mse_input"] for v in r], style, alpha=0.5,
-                        label=f"{method}: MSE (input)")
+                ax.plot(
+                    [v["cameras"] for v in r],
+                    [v["mse_input"] for v in r],
+                    style,
+                    alpha=0.5,
+                    label=f"{method}: MSE (input)",
+                )
         ax.set_yscale("log")
         mse_axes(ax, "number of input cameras", f"{sc}: Figure 5.12", legend=7)
     save(fig, "fig512.png")
@@ -74,11 +82,20 @@ def recon_plots(rows, solver_rows, out: pathlib.Path) -> list[pathlib.Path]:
     for ax, sc in pairs:
         r = sel(sc, "presets") + sel(sc, "peers")
         x = np.arange(len(r))
-        ax.bar(x, [v["heldout_rel_rmse"] for v in r], color=["C0"] * len(sel(sc, "presets")) + ["C1"] * len(sel(sc, "peers")))
+        ax.bar(
+            x,
+            [v["heldout_rel_rmse"] for v in r],
+            color=["C0"] * len(sel(sc, "presets")) + ["C1"] * len(sel(sc, "peers")),
+        )
         floor = sel(sc, "reference")
         if floor:
-            ax.axhline(floor[0]["heldout_rel_rmse"], color="k", lw=0.8, ls=":",
-                       label="truth on this grid" if sc.endswith("-2x") else "truth (noise floor)")
+            ax.axhline(
+                floor[0]["heldout_rel_rmse"],
+                color="k",
+                lw=0.8,
+                ls=":",
+                label="truth on this grid" if sc.endswith("-2x") else "truth (noise floor)",
+            )
             ax.legend(fontsize=8)
         ax.set_xticks(x, [f"{v['label']}\n{v['seconds']:.1f} s" for v in r], fontsize=7, rotation=30)
         ax.set_ylabel("held-out relative RMSE")
@@ -97,16 +114,27 @@ def recon_plots(rows, solver_rows, out: pathlib.Path) -> list[pathlib.Path]:
         for v in np.array(r, dtype=object)[front][o]:  # label the front, skipping points crowding the last label
             here = np.log10([v["seconds"], v["heldout_rel_rmse"]])
             if last is None or np.abs((here - last) / [0.25, 0.03]).max() > 1:
-                ax.annotate(v["label"], (v["seconds"], v["heldout_rel_rmse"]), fontsize=6, xytext=(3, 3),
-                            textcoords="offset points")
+                ax.annotate(
+                    v["label"],
+                    (v["seconds"], v["heldout_rel_rmse"]),
+                    fontsize=6,
+                    xytext=(3, 3),
+                    textcoords="offset points",
+                )
                 last = here
         for v in sel(sc, "peers"):
             ax.scatter([v["seconds"]], [v["heldout_rel_rmse"]], marker="x", c="C1")
             ax.annotate(v["label"], (v["seconds"], v["heldout_rel_rmse"]), fontsize=6, color="C1")
         for v in sel(sc, "presets"):
             ax.scatter([v["seconds"]], [v["heldout_rel_rmse"]], marker="*", s=90, c="C2")
-            ax.annotate(v["label"], (v["seconds"], v["heldout_rel_rmse"]), fontsize=7, color="C2", xytext=(3, -9),
-                        textcoords="offset points")
+            ax.annotate(
+                v["label"],
+                (v["seconds"], v["heldout_rel_rmse"]),
+                fontsize=7,
+                color="C2",
+                xytext=(3, -9),
+                textcoords="offset points",
+            )
         ax.set_xscale("log")
         ax.set_yscale("log")
         ax.set_xlabel("reconstruction time (s, this run)")

@@ -26,6 +26,7 @@ cameras), solvers (scipy nnls on dense matrices vs nnls_ws vs fista on the same 
 vs held-out error over blobs_per_ray, resample_steps, smooth_slices, n_slices, image resolution, solver).
 Every timing ratio is of two figures measured in the same run.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -38,22 +39,67 @@ import scipy.sparse
 
 from .harness import SIM_RIG, Log, limit_blas_threads, pareto_front, read_csv, write_csv
 from .plots import recon_plots as plot
-from .scenes import (CAMERA_SETS, HELDOUT_AZ, SCENES, Projector, Scene, all_azimuths, cam_name, camera_models,
-                     make_scene, reference_row, score)
+from .scenes import (
+    CAMERA_SETS,
+    HELDOUT_AZ,
+    SCENES,
+    Projector,
+    Scene,
+    all_azimuths,
+    cam_name,
+    camera_models,
+    make_scene,
+    reference_row,
+    score,
+)
 
 PEER_ITERATIONS = 100  # recon.peers' default
-COLUMNS = ("scene", "study", "label", "method", "cameras", "blobs_per_ray", "resample_steps", "variance",
-           "smooth_slices", "resample_neighbours", "n_slices", "solver", "refine_iterations", "resolution", "n_blobs",
-           "seconds",
-           "mse_input", "mse_heldout", "mse_all", "heldout_rel_rmse", "heldout_clean_rel_rmse", "nrmse_3d", "pareto")
-SOLVER_COLUMNS = ("scene", "blobs_per_ray", "slices", "rays", "blobs", "solver", "seconds", "ms_per_slice",
-                  "time_ratio_vs_nnls", "objective", "objective_gap_max", "objective_gap_total")
+COLUMNS = (
+    "scene",
+    "study",
+    "label",
+    "method",
+    "cameras",
+    "blobs_per_ray",
+    "resample_steps",
+    "variance",
+    "smooth_slices",
+    "resample_neighbours",
+    "n_slices",
+    "solver",
+    "refine_iterations",
+    "resolution",
+    "n_blobs",
+    "seconds",
+    "mse_input",
+    "mse_heldout",
+    "mse_all",
+    "heldout_rel_rmse",
+    "heldout_clean_rel_rmse",
+    "nrmse_3d",
+    "pareto",
+)
+SOLVER_COLUMNS = (
+    "scene",
+    "blobs_per_ray",
+    "slices",
+    "rays",
+    "blobs",
+    "solver",
+    "seconds",
+    "ms_per_slice",
+    "time_ratio_vs_nnls",
+    "objective",
+    "objective_gap_max",
+    "objective_gap_total",
+)
 TWOVIEW_COLUMNS = ("scene", "label", "method", "cameras", "heldout", "seconds", "clean_rel_rmse", "nrmse_3d")
 TWOVIEW_INPUTS, TWOVIEW_HELDOUT = (0.0, 45.0), 33.75  # azimuths (deg): two inputs 45 degrees apart, one held out
 STUDIES = ("all", "twoview", "solvers")
 
 
 # ------------------------------------------------------------------------------------------------ runs
+
 
 class Runner:
     """Runs and scores configurations on one scene, each once (a configuration shared by several studies
@@ -71,15 +117,33 @@ class Runner:
             images, models = self.scene.inputs(cameras, resolution)
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                res = recon.reconstruct(images, models, self.scene.volume, I_inf=self.scene.I_inf,
-                                        sigma_t=self.scene.sigma_t, background=self.scene.background, **options)
+                res = recon.reconstruct(
+                    images,
+                    models,
+                    self.scene.volume,
+                    I_inf=self.scene.I_inf,
+                    sigma_t=self.scene.sigma_t,
+                    background=self.scene.background,
+                    **options,
+                )
+            assert isinstance(res, recon.Reconstruction)  # the blob method
             o = res.options
-            row = dict(method="blobs", cameras=cameras, blobs_per_ray=o["blobs_per_ray"],
-                       resample_steps=o["resample_steps"], variance=o["variance"], smooth_slices=o["smooth_slices"],
-                       resample_neighbours=o["resample_neighbours"], n_slices=o["n_slices"], solver=o["solver"],
-                       refine_iterations=o.get("refine_iterations", 0),
-                       resolution=resolution, n_blobs=res.n_blobs, seconds=res.seconds,
-                       **score(self.scene, self.projector, res.density(), list(self.scene.inputs(cameras)[0])))
+            row = dict(
+                method="blobs",
+                cameras=cameras,
+                blobs_per_ray=o["blobs_per_ray"],
+                resample_steps=o["resample_steps"],
+                variance=o["variance"],
+                smooth_slices=o["smooth_slices"],
+                resample_neighbours=o["resample_neighbours"],
+                n_slices=o["n_slices"],
+                solver=o["solver"],
+                refine_iterations=o.get("refine_iterations", 0),
+                resolution=resolution,
+                n_blobs=res.n_blobs,
+                seconds=res.seconds,
+                **score(self.scene, self.projector, res.density(), list(self.scene.inputs(cameras)[0])),
+            )
             self._memo[key] = row
             self._report(label, row)
         return {"scene": self.scene.name, "study": study, "label": label, **self._memo[key]}
@@ -91,20 +155,35 @@ class Runner:
         if key not in self._memo:
             images, models = self.scene.inputs(cameras)
             t = time.perf_counter()
-            rho = peers.peer_reconstruct(images, models, self.scene.volume, method=method, I_inf=self.scene.I_inf,
-                                         sigma_t=self.scene.sigma_t, background=self.scene.background,
-                                         iterations=iterations)
+            rho = peers.peer_reconstruct(
+                images,
+                models,
+                self.scene.volume,
+                method=method,
+                I_inf=self.scene.I_inf,
+                sigma_t=self.scene.sigma_t,
+                background=self.scene.background,
+                iterations=iterations,
+            )
             seconds = time.perf_counter() - t
-            row = dict(method=method, cameras=cameras, n_slices=self.scene.volume.shape[0], resolution=1,
-                       seconds=seconds, **score(self.scene, self.projector, rho, list(images)))
+            row = dict(
+                method=method,
+                cameras=cameras,
+                n_slices=self.scene.volume.shape[0],
+                resolution=1,
+                seconds=seconds,
+                **score(self.scene, self.projector, rho, list(images)),
+            )
             self._memo[key] = row
             self._report(method, row)
         return {"scene": self.scene.name, "study": study, "label": method, **self._memo[key]}
 
     def _report(self, label, row):
-        self.log(f"  {self.scene.name:5s} {label:34s} {row['cameras']:2d} cams {row['seconds']:7.2f} s  "
-                 f"held-out {row['heldout_rel_rmse']:.4f}  MSE in {row['mse_input']:7.2f} all {row['mse_all']:7.2f}"
-                 f"  3D {row['nrmse_3d']:.4f}")
+        self.log(
+            f"  {self.scene.name:5s} {label:34s} {row['cameras']:2d} cams {row['seconds']:7.2f} s  "
+            f"held-out {row['heldout_rel_rmse']:.4f}  MSE in {row['mse_input']:7.2f} all {row['mse_all']:7.2f}"
+            f"  3D {row['nrmse_3d']:.4f}"
+        )
 
 
 def slice_systems(scene: Scene, cameras: int, blobs_per_ray: float, z_index, k: float = 2.0):
@@ -132,7 +211,9 @@ def solver_study(scene: Scene, blobs_per_ray: float, z_all, z_fista, log=print) 
     from recon import solve
 
     rows = []
-    solve.solve_many([scipy.sparse.eye(2, format="csr")] * 2, [np.ones(2)] * 2)  # numba's compile or cache load: not timed
+    solve.solve_many(
+        [scipy.sparse.eye(2, format="csr")] * 2, [np.ones(2)] * 2
+    )  # numba's compile or cache load: not timed
     for solvers, zi in ((("nnls", "nnls_ws_alone", "nnls_ws"), z_all), (("nnls", "fista"), z_fista)):
         if not zi:
             continue
@@ -150,17 +231,29 @@ def solver_study(scene: Scene, blobs_per_ray: float, z_all, z_fista, log=print) 
                 xs = solve.solve_many(As, bs, name, warm=(name == "nnls_ws"))
             sec = time.perf_counter() - t
             obj = np.array([solve.objective(A, b, x) for A, b, x in zip(As, bs, xs)])
-            if ref_obj is None:
+            if ref_t is None or ref_obj is None:
                 ref_t, ref_obj = sec, obj
             gaps = (obj - ref_obj) / np.maximum(ref_obj, np.finfo(float).tiny)
-            rows.append(dict(scene=scene.name, blobs_per_ray=blobs_per_ray, slices=len(zi),
-                             rays=int(np.mean([A.shape[0] for A in As])), blobs=As[0].shape[1], solver=name,
-                             seconds=sec, ms_per_slice=1e3 * sec / len(zi), time_ratio_vs_nnls=ref_t / sec,
-                             objective=float(obj.sum()),
-                             objective_gap_max=float(gaps.max()),
-                             objective_gap_total=float(obj.sum() / ref_obj.sum() - 1)))
-            log(f"  {scene.name:5s} solver {name:13s} bpr {blobs_per_ray:.2f} {len(zi):3d} slices {sec:7.2f} s  "
-                f"speed-up vs nnls {ref_t / sec:5.2f}x  objective gap max {gaps.max():+.2e}")
+            rows.append(
+                dict(
+                    scene=scene.name,
+                    blobs_per_ray=blobs_per_ray,
+                    slices=len(zi),
+                    rays=int(np.mean([A.shape[0] for A in As])),
+                    blobs=As[0].shape[1],
+                    solver=name,
+                    seconds=sec,
+                    ms_per_slice=1e3 * sec / len(zi),
+                    time_ratio_vs_nnls=ref_t / sec,
+                    objective=float(obj.sum()),
+                    objective_gap_max=float(gaps.max()),
+                    objective_gap_total=float(obj.sum() / ref_obj.sum() - 1),
+                )
+            )
+            log(
+                f"  {scene.name:5s} solver {name:13s} bpr {blobs_per_ray:.2f} {len(zi):3d} slices {sec:7.2f} s  "
+                f"speed-up vs nnls {ref_t / sec:5.2f}x  objective gap max {gaps.max():+.2e}"
+            )
     return rows
 
 
@@ -176,19 +269,44 @@ def twoview_study(scene: Scene, projector: Projector, log=print) -> list[dict]:
     images = {n: scene.clean[n] for n in names}  # float: I_inf explicit, eps = I_inf / 256
     models = {n: scene.models[n] for n in names}
     rows = []
-    for label, opts in (("sheet solution (a)", {"method": "sheet-a"}), ("sheet solution (b)", {"method": "sheet-b"}),
-                        ("multiplication", {"method": "multiplication"}), ("blobs, balanced", {}),
-                        ("blobs, no refinement", {"refine_iterations": 0})):
+    for label, opts in (
+        ("sheet solution (a)", {"method": "sheet-a"}),
+        ("sheet solution (b)", {"method": "sheet-b"}),
+        ("multiplication", {"method": "multiplication"}),
+        ("blobs, balanced", {}),
+        ("blobs, no refinement", {"refine_iterations": 0}),
+    ):
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
-            res = recon.reconstruct(images, models, scene.volume, I_inf=scene.I_inf, sigma_t=scene.sigma_t,
-                                    background=scene.background, **opts)
+            res = recon.reconstruct(
+                images,
+                models,
+                scene.volume,
+                I_inf=scene.I_inf,
+                sigma_t=scene.sigma_t,
+                background=scene.background,
+                **opts,
+            )
         rho = res.density()
-        err = relative_rmse(projector.render(rho, held, scene.sigma_t, scene.I_inf, scene.background), scene.clean[held])
-        rows.append(dict(scene=scene.name, label=label, method=opts.get("method", "blobs"), cameras=" ".join(names),
-                         heldout=held, seconds=res.seconds, clean_rel_rmse=err, nrmse_3d=nrmse(rho, scene.truth)))
-        log(f"  {scene.name:5s} two views {label:22s} {res.seconds:6.2f} s  held-out {held} vs noise-free {err:.4f}  "
-            f"3D {rows[-1]['nrmse_3d']:.4f}")
+        err = relative_rmse(
+            projector.render(rho, held, scene.sigma_t, scene.I_inf, scene.background), scene.clean[held]
+        )
+        rows.append(
+            dict(
+                scene=scene.name,
+                label=label,
+                method=opts.get("method", "blobs"),
+                cameras=" ".join(names),
+                heldout=held,
+                seconds=res.seconds,
+                clean_rel_rmse=err,
+                nrmse_3d=nrmse(rho, scene.truth),
+            )
+        )
+        log(
+            f"  {scene.name:5s} two views {label:22s} {res.seconds:6.2f} s  held-out {held} vs noise-free {err:.4f}  "
+            f"3D {rows[-1]['nrmse_3d']:.4f}"
+        )
     return rows
 
 
@@ -206,41 +324,69 @@ def pareto_grid(mode: str, full_slices: int) -> list[tuple[dict, int]]:
     exact-ray refinement iterations."""
     half = max(full_slices // 2, 1)
     if mode == "tiny":
-        return [({"blobs_per_ray": 0.15}, 1), ({"blobs_per_ray": 0.25, "n_slices": half}, 1), ({"blobs_per_ray": 0.25}, 2)]
+        return [
+            ({"blobs_per_ray": 0.15}, 1),
+            ({"blobs_per_ray": 0.25, "n_slices": half}, 1),
+            ({"blobs_per_ray": 0.25}, 2),
+        ]
+    grid: list[tuple[dict, int]]
     if mode == "quick":
         grid = [({"blobs_per_ray": b, "resample_steps": r}, 1) for b in (0.15, 0.25, 0.5) for r in (0, 1)]
         grid += [({"blobs_per_ray": b, "resample_steps": 1, "resample_neighbours": True}, 1) for b in (0.15, 0.25, 0.5)]
         grid += [({"blobs_per_ray": b, "n_slices": half}, 1) for b in (0.25, 0.5)]
         grid += [({"blobs_per_ray": b}, 2) for b in (0.25, 0.5)]
-        grid += [({"blobs_per_ray": b, "resample_steps": 1, "resample_neighbours": True, "refine_iterations": i}, 1)
-                 for b in (0.15, 0.25, 0.5) for i in (5, 15)]
+        grid += [
+            ({"blobs_per_ray": b, "resample_steps": 1, "resample_neighbours": True, "refine_iterations": i}, 1)
+            for b in (0.15, 0.25, 0.5)
+            for i in (5, 15)
+        ]
         return grid
     bprs = (0.15, 0.25, 0.5, 0.8)
-    grid = [({"blobs_per_ray": b, "resample_steps": r, "smooth_slices": s}, 1) for b in bprs for r in (0, 1) for s in (0, 1)]
+    grid = [
+        ({"blobs_per_ray": b, "resample_steps": r, "smooth_slices": s}, 1) for b in bprs for r in (0, 1) for s in (0, 1)
+    ]
     grid += [({"blobs_per_ray": b, "resample_steps": r, "n_slices": half}, 1) for b in bprs for r in (0, 1)]
     grid += [({"blobs_per_ray": b, "resample_steps": r}, 2) for b in bprs for r in (0, 1)]
     grid += [({"blobs_per_ray": b, "n_slices": half}, 2) for b in bprs]
     grid += [({"blobs_per_ray": b, "resample_steps": 1, "resample_neighbours": True}, 1) for b in (0.15, 0.25, 0.5)]
-    grid += [({"blobs_per_ray": b, "resample_steps": 1, "smooth_slices": 1, "resample_neighbours": True}, 1)
-             for b in (0.25, 0.5)]
+    grid += [
+        ({"blobs_per_ray": b, "resample_steps": 1, "smooth_slices": 1, "resample_neighbours": True}, 1)
+        for b in (0.25, 0.5)
+    ]
     grid += [({"blobs_per_ray": b, "solver": "nnls"}, 1) for b in (0.25, 0.5)]
-    grid += [({"blobs_per_ray": b, "resample_steps": 1, "resample_neighbours": True, "refine_iterations": i}, 1)
-             for b in (0.15, 0.25, 0.5) for i in (5, 15, 30)]
-    grid += [({"blobs_per_ray": b, "resample_steps": 1, "resample_neighbours": True, "refine_iterations": 15}, 2)
-             for b in (0.25, 0.5)]
+    grid += [
+        ({"blobs_per_ray": b, "resample_steps": 1, "resample_neighbours": True, "refine_iterations": i}, 1)
+        for b in (0.15, 0.25, 0.5)
+        for i in (5, 15, 30)
+    ]
+    grid += [
+        ({"blobs_per_ray": b, "resample_steps": 1, "resample_neighbours": True, "refine_iterations": 15}, 2)
+        for b in (0.25, 0.5)
+    ]
     grid += [({"blobs_per_ray": b, "refine_iterations": 15}, 1) for b in (0.25, 0.5)]
     return grid
 
 
-KNOB_DEFAULTS = {"blobs_per_ray": 0.5, "resample_steps": 0, "smooth_slices": 0, "resample_neighbours": False,
-                 "n_slices": None, "solver": "nnls_ws", "refine_iterations": 0}
+KNOB_DEFAULTS: dict[str, object] = {
+    "blobs_per_ray": 0.5,
+    "resample_steps": 0,
+    "smooth_slices": 0,
+    "resample_neighbours": False,
+    "n_slices": None,
+    "solver": "nnls_ws",
+    "refine_iterations": 0,
+}
 
 
 def knob_label(options: dict, resolution: int, full_slices: int) -> str:
     o = options
-    parts = [f"bpr {o.get('blobs_per_ray', 0.5):g}", f"rs {o.get('resample_steps', 0)}",
-             f"sm {o.get('smooth_slices', 0)}" + ("+nb" if o.get("resample_neighbours") else ""),
-             f"z {o.get('n_slices') or full_slices}", f"res 1/{resolution}"]
+    parts = [
+        f"bpr {o.get('blobs_per_ray', 0.5):g}",
+        f"rs {o.get('resample_steps', 0)}",
+        f"sm {o.get('smooth_slices', 0)}" + ("+nb" if o.get("resample_neighbours") else ""),
+        f"z {o.get('n_slices') or full_slices}",
+        f"res 1/{resolution}",
+    ]
     if o.get("refine_iterations"):
         parts.append(f"ref {o['refine_iterations']}")
     if o.get("solver", "nnls_ws") != "nnls_ws":
@@ -251,7 +397,8 @@ def knob_label(options: dict, resolution: int, full_slices: int) -> str:
 def run_scene(scene: Scene, projector: Projector, mode: str = "full", log=print) -> tuple[list[dict], list[dict]]:
     """Every study on one scene: (rows with COLUMNS, solver rows with SOLVER_COLUMNS)."""
     from recon import peers
-    from recon.presets import PRESETS, options as preset_options
+    from recon.presets import PRESETS
+    from recon.presets import options as preset_options
 
     quick, tiny = mode != "full", mode == "tiny"
     R = Runner(scene, projector, log)
@@ -274,19 +421,25 @@ def run_scene(scene: Scene, projector: Projector, mode: str = "full", log=print)
         rows.append(R.peer("peers", m, iterations=10 if tiny else PEER_ITERATIONS))
 
     log(f"[{scene.name}] Table 5.1: variance methods (balanced, 1 resample, 5 cameras)")
-    for v, label in (("nn", "nearest neighbour"), ("nn-min", "nearest neighbour with minimum"),
-                     ("delaunay", "Delaunay triangulation"))[(2 if tiny else 0):]:
+    for v, label in (
+        ("nn", "nearest neighbour"),
+        ("nn-min", "nearest neighbour with minimum"),
+        ("delaunay", "Delaunay triangulation"),
+    )[(2 if tiny else 0) :]:
         rows.append(R.blobs("table51", label, {**base, "resample_steps": 1, "variance": v}))
 
     log(f"[{scene.name}] Table 5.2: coherence methods (balanced, 1 resample, 5 cameras)")
-    for label, extra in (("none", {}), ("sampling", {"resample_neighbours": True}),
-                         ("image smoothing", {"smooth_slices": 1}),
-                         ("both", {"resample_neighbours": True, "smooth_slices": 1}))[:(1 if tiny else 4)]:
+    for label, extra in (
+        ("none", {}),
+        ("sampling", {"resample_neighbours": True}),
+        ("image smoothing", {"smooth_slices": 1}),
+        ("both", {"resample_neighbours": True, "smooth_slices": 1}),
+    )[: (1 if tiny else 4)]:
         opts = {**base, "resample_steps": 1, "smooth_slices": 0, "resample_neighbours": False, **extra}
         rows.append(R.blobs("table52", label, opts))
 
     log(f"[{scene.name}] Figure 5.11: number of resamples (balanced, 5 cameras)")
-    for steps in ((0, 1) if tiny else (0, 1, 2) if quick else (0, 1, 2, 3)):
+    for steps in (0, 1) if tiny else (0, 1, 2) if quick else (0, 1, 2, 3):
         rows.append(R.blobs("fig511", f"{steps} resamples", {**base, "resample_steps": steps}))
 
     log(f"[{scene.name}] Figure 5.12: number of cameras (balanced, and astra_sart)")
@@ -296,8 +449,10 @@ def run_scene(scene: Scene, projector: Projector, mode: str = "full", log=print)
             rows.append(R.peer("fig512", "astra_sart", cameras=n, iterations=10 if tiny else PEER_ITERATIONS))
 
     log(f"[{scene.name}] Pareto sweep (5 cameras)")
-    pareto_rows = [R.blobs("pareto", knob_label(o, res, full), {**base, **KNOB_DEFAULTS, **o}, resolution=res)
-                   for o, res in pareto_grid(mode, full)]
+    pareto_rows = [
+        R.blobs("pareto", knob_label(o, res, full), {**base, **KNOB_DEFAULTS, **o}, resolution=res)
+        for o, res in pareto_grid(mode, full)
+    ]
     front = pareto_front([r["seconds"] for r in pareto_rows], [r["heldout_rel_rmse"] for r in pareto_rows])
     for r, f in zip(pareto_rows, front):
         r["pareto"] = bool(f)
@@ -339,10 +494,13 @@ def finer_truth_study(rig, azimuths, models, projector, log=print) -> list[dict]
     Z, Y, X = coarse.shape
     truth = fine.truth.reshape(Z, 2, Y, 2, X, 2).mean(axis=(1, 3, 5))
     scene = dataclasses.replace(fine, name="plume-2x", volume=coarse, truth=truth)
-    log(f"[plume-2x] the plume at {fine.truth.shape} rendered on its own grid ({time.perf_counter() - t:.0f} s); "
-        f"reconstructed on {coarse.shape}")
+    log(
+        f"[plume-2x] the plume at {fine.truth.shape} rendered on its own grid ({time.perf_counter() - t:.0f} s); "
+        f"reconstructed on {coarse.shape}"
+    )
     from recon import peers
-    from recon.presets import PRESETS, options as preset_options
+    from recon.presets import PRESETS
+    from recon.presets import options as preset_options
 
     R = Runner(scene, projector, log)
     rows = [reference_row(scene, projector)]
@@ -356,20 +514,31 @@ def finer_truth_study(rig, azimuths, models, projector, log=print) -> list[dict]
 
 
 def _table(rows, log) -> None:
-    log(f"    {'label':36s} {'cams':>4s} {'seconds':>8s} {'MSE in':>8s} {'MSE all':>8s} {'held-out':>8s} "
-        f"{'clean':>7s} {'3D':>7s}")
+    log(
+        f"    {'label':36s} {'cams':>4s} {'seconds':>8s} {'MSE in':>8s} {'MSE all':>8s} {'held-out':>8s} "
+        f"{'clean':>7s} {'3D':>7s}"
+    )
     for r in rows:
-        log(f"    {r['label'][:36]:36s} {r['cameras']:4d} {r['seconds']:8.2f} {r['mse_input']:8.2f} {r['mse_all']:8.2f} "
+        log(
+            f"    {r['label'][:36]:36s} {r['cameras']:4d} {r['seconds']:8.2f} {r['mse_input']:8.2f} "
+            f"{r['mse_all']:8.2f} "
             f"{r['heldout_rel_rmse']:8.4f} {r['heldout_clean_rel_rmse']:7.4f} {r['nrmse_3d']:7.4f}"
-            + ("  *front*" if r.get("pareto") is True else ""))
+            + ("  *front*" if r.get("pareto") is True else "")
+        )
 
 
 def summarize(rows, solver_rows, log=print) -> tuple[list[str], bool]:
     """Print the tables, the ratio lines and the target verdicts; returns (verdict lines, all passed)."""
-    titles = {"reference": "reference (truth rendered: the noise floor)", "presets": "presets (5 cameras)",
-              "peers": "peers (5 cameras, recon.peers, 100 iterations)", "table51": "Table 5.1 variance methods",
-              "table52": "Table 5.2 coherence methods", "fig511": "Figure 5.11 number of resamples",
-              "fig512": "Figure 5.12 number of cameras", "pareto": "Pareto sweep (5 cameras)"}
+    titles = {
+        "reference": "reference (truth rendered: the noise floor)",
+        "presets": "presets (5 cameras)",
+        "peers": "peers (5 cameras, recon.peers, 100 iterations)",
+        "table51": "Table 5.1 variance methods",
+        "table52": "Table 5.2 coherence methods",
+        "fig511": "Figure 5.11 number of resamples",
+        "fig512": "Figure 5.12 number of cameras",
+        "pareto": "Pareto sweep (5 cameras)",
+    }
     scenes = list(dict.fromkeys([r["scene"] for r in rows] + [r["scene"] for r in solver_rows]))
     for sc in scenes:
         for study, title in titles.items():
@@ -380,32 +549,48 @@ def summarize(rows, solver_rows, log=print) -> tuple[list[str], bool]:
     if solver_rows:
         log("solvers on the same slice systems (5 cameras; speed-up = scipy nnls dense time / solver time)")
         for r in solver_rows:
-            log(f"    {r['scene']:5s} bpr {r['blobs_per_ray']:.2f} {r['slices']:3d} slices q~{r['rays']} r={r['blobs']} "
-                f"{r['solver']:13s} {r['seconds']:7.2f} s ({r['ms_per_slice']:.3f} ms/slice)  speed-up {r['time_ratio_vs_nnls']:6.2f}x  "
-                f"objective gap max {r['objective_gap_max']:+.1e} total {r['objective_gap_total']:+.1e}")
+            log(
+                f"    {r['scene']:5s} bpr {r['blobs_per_ray']:.2f} {r['slices']:3d} slices q~{r['rays']} "
+                f"r={r['blobs']} {r['solver']:13s} {r['seconds']:7.2f} s ({r['ms_per_slice']:.3f} ms/slice)  "
+                f"speed-up {r['time_ratio_vs_nnls']:6.2f}x  "
+                f"objective gap max {r['objective_gap_max']:+.1e} total {r['objective_gap_total']:+.1e}"
+            )
     verdicts, ok = [], True
     for sc in scenes:
-        sart = next((r for r in rows if r["scene"] == sc and r["study"] == "peers" and r["label"] == "astra_sart"), None)
+        sart = next(
+            (r for r in rows if r["scene"] == sc and r["study"] == "peers" and r["label"] == "astra_sart"), None
+        )
         if sart is None:
             continue
-        peers_ = [(lab, r) for lab, key in (("non-negative SART", "astra_sart"), ("exact-ray SIRT (sirt3d)", "sirt3d"))
-                  for r in rows if r["scene"] == sc and r["study"] == "peers" and r["label"] == key]
+        peers_ = [
+            (lab, r)
+            for lab, key in (("non-negative SART", "astra_sart"), ("exact-ray SIRT (sirt3d)", "sirt3d"))
+            for r in rows
+            if r["scene"] == sc and r["study"] == "peers" and r["label"] == key
+        ]
         for name in ("fast", "balanced", "accurate"):
             p = next((r for r in rows if r["scene"] == sc and r["study"] == "presets" and r["label"] == name), None)
-            for lab, q in peers_ if p else ():
-                log(f"ratio [{sc}] {name} / {lab} (5 cameras, same run): time {p['seconds'] / q['seconds']:.3f}x "
-                    f"({p['seconds']:.2f} s vs {q['seconds']:.2f} s), held-out {p['heldout_rel_rmse'] / q['heldout_rel_rmse']:.3f}x "
+            if p is None:
+                continue
+            for lab, q in peers_:
+                log(
+                    f"ratio [{sc}] {name} / {lab} (5 cameras, same run): time {p['seconds'] / q['seconds']:.3f}x "
+                    f"({p['seconds']:.2f} s vs {q['seconds']:.2f} s), "
+                    f"held-out {p['heldout_rel_rmse'] / q['heldout_rel_rmse']:.3f}x "
                     f"({p['heldout_rel_rmse']:.4f} vs {q['heldout_rel_rmse']:.4f}), held-out vs clean "
                     f"{p['heldout_clean_rel_rmse'] / q['heldout_clean_rel_rmse']:.3f}x, 3D "
-                    f"{p['nrmse_3d'] / q['nrmse_3d']:.3f}x")
+                    f"{p['nrmse_3d'] / q['nrmse_3d']:.3f}x"
+                )
         if sc == "plume":
             b = next(r for r in rows if r["scene"] == sc and r["study"] == "presets" and r["label"] == "balanced")
             ratio = b["heldout_rel_rmse"] / sart["heldout_rel_rmse"]
             passed = ratio <= 0.8
             ok &= passed
-            verdicts.append(f"target {'PASS' if passed else 'FAIL'}: plume, 5 cameras: balanced held-out relative RMSE "
-                            f"{b['heldout_rel_rmse']:.4f} = {ratio:.3f} x non-negative SART's {sart['heldout_rel_rmse']:.4f} "
-                            f"(target <= 0.8 x)")
+            verdicts.append(
+                f"target {'PASS' if passed else 'FAIL'}: plume, 5 cameras: balanced held-out relative RMSE "
+                f"{b['heldout_rel_rmse']:.4f} = {ratio:.3f} x non-negative SART's {sart['heldout_rel_rmse']:.4f} "
+                f"(target <= 0.8 x)"
+            )
     for bpr in sorted({r["blobs_per_ray"] for r in solver_rows}):
         for sc in scenes:
             cand = [r for r in solver_rows if r["scene"] == sc and r["blobs_per_ray"] == bpr and r["solver"] != "nnls"]
@@ -415,10 +600,12 @@ def summarize(rows, solver_rows, log=print) -> tuple[list[str], bool]:
             best = max(good or cand, key=lambda r: r["time_ratio_vs_nnls"])
             passed = bool(good) and best["time_ratio_vs_nnls"] >= 10
             ok &= passed
-            verdicts.append(f"target {'PASS' if passed else 'FAIL'}: {sc}, blobs_per_ray {bpr:g}: fastest solver within 0.1 % "
-                            f"of scipy nnls's objective: {best['solver']} {best['time_ratio_vs_nnls']:.2f}x faster than per-slice "
-                            f"scipy.optimize.nnls on dense matrices over {best['slices']} slices (objective gap max "
-                            f"{best['objective_gap_max']:+.1e}; target >= 10x)")
+            verdicts.append(
+                f"target {'PASS' if passed else 'FAIL'}: {sc}, blobs_per_ray {bpr:g}: fastest solver within 0.1 % "
+                f"of scipy nnls's objective: {best['solver']} {best['time_ratio_vs_nnls']:.2f}x faster than per-slice "
+                f"scipy.optimize.nnls on dense matrices over {best['slices']} slices (objective gap max "
+                f"{best['objective_gap_max']:+.1e}; target >= 10x)"
+            )
     for v in verdicts:
         log(v)
     return verdicts, ok
@@ -426,16 +613,28 @@ def summarize(rows, solver_rows, log=print) -> tuple[list[str], bool]:
 
 # ------------------------------------------------------------------------------------------------- CLI
 
+
 def add_arguments(p) -> None:
     p.add_argument("--out", default="out/bench-recon", help="folder for results.csv, solvers.csv, *.png, summary.txt")
-    p.add_argument("--scene", choices=("plume", "torch", "both"), default=None,
-                   help="simulated scene(s) (default: both; --quick: plume)")
+    p.add_argument(
+        "--scene",
+        choices=("plume", "torch", "both"),
+        default=None,
+        help="simulated scene(s) (default: both; --quick: plume)",
+    )
     p.add_argument("--quick", action="store_true", help="fewer configurations and one scene (about 1-2 minutes)")
     p.add_argument("--blas-threads", type=int, default=1, help="OpenBLAS threads during the bench (default 1)")
-    p.add_argument("--only", choices=STUDIES[1:], default=None,
-                   help="run one study alone: twoview (the two-camera solutions) or solvers (the solver timing)")
-    p.add_argument("--replot", action="store_true",
-                   help="only re-read --out's results.csv and solvers.csv: print the tables and verdicts, redraw the plots")
+    p.add_argument(
+        "--only",
+        choices=STUDIES[1:],
+        default=None,
+        help="run one study alone: twoview (the two-camera solutions) or solvers (the solver timing)",
+    )
+    p.add_argument(
+        "--replot",
+        action="store_true",
+        help="only re-read --out's results.csv and solvers.csv: print the tables and verdicts, redraw the plots",
+    )
 
 
 def run(args) -> int:
@@ -447,7 +646,9 @@ def run(args) -> int:
     if args.replot:
         missing = [p.name for p in (out / "results.csv", out / "solvers.csv") if not p.is_file()]
         if missing:
-            raise ValueError(f"{out}: no {' or '.join(missing)} to replot (run `firerig bench recon --out {out}` first)")
+            raise ValueError(
+                f"{out}: no {' or '.join(missing)} to replot (run `firerig bench recon --out {out}` first)"
+            )
         rows, solver_rows = read_csv(out / "results.csv"), read_csv(out / "solvers.csv")
         summarize(rows, solver_rows, log)
         log(f"redrew {', '.join(p.name for p in plot(rows, solver_rows, out))} in {out}")
@@ -460,9 +661,11 @@ def run(args) -> int:
     mode = "quick" if args.quick else "full"
     counts = camera_counts(mode)
     azimuths = all_azimuths(counts)
-    log(f"bench recon: scenes {', '.join(scenes)}; cameras {counts} on the 90-degree arc, held out at "
+    log(
+        f"bench recon: scenes {', '.join(scenes)}; cameras {counts} on the 90-degree arc, held out at "
         f"{', '.join(f'{a:g}' for a in HELDOUT_AZ)} deg; {'quick' if args.quick else 'full'} run; "
-        f"OpenBLAS threads {args.blas_threads} ({len(set_libs)} libraries)")
+        f"OpenBLAS threads {args.blas_threads} ({len(set_libs)} libraries)"
+    )
     models = camera_models(rig, azimuths)
     projector = None
     only = getattr(args, "only", None)
@@ -476,12 +679,16 @@ def run(args) -> int:
             projector = Projector(scene.volume, models)
             for n in models:
                 projector.matrix(n)
-            log(f"exact-ray matrices of {len(models)} cameras (recon.render.ray_matrix, once per process and camera; "
-                f"not in the reconstruction times): {(time.perf_counter() - t) / len(models):.2f} s per camera")
+            log(
+                f"exact-ray matrices of {len(models)} cameras (recon.render.ray_matrix, once per process and camera; "
+                f"not in the reconstruction times): {(time.perf_counter() - t) / len(models):.2f} s per camera"
+            )
         log(f"[{name}] scene and {len(models)} cameras' renders in {t_scene:.0f} s")
         if only in (None, "twoview"):
-            log(f"[{name}] two views ({', '.join(f'{a:g}' for a in TWOVIEW_INPUTS)} deg, noise-free), held out at "
-                f"{TWOVIEW_HELDOUT:g} deg")
+            log(
+                f"[{name}] two views ({', '.join(f'{a:g}' for a in TWOVIEW_INPUTS)} deg, noise-free), held out at "
+                f"{TWOVIEW_HELDOUT:g} deg"
+            )
             twoview_rows += twoview_study(scene, projector, log)
         if only == "solvers":
             solver_rows += solver_studies(scene, mode, log)
@@ -492,8 +699,11 @@ def run(args) -> int:
     if mode == "full" and "plume" in scenes and only is None:
         rows += finer_truth_study(rig, azimuths, models, projector, log)
     written = []
-    for name, table, columns in (("results.csv", rows, COLUMNS), ("solvers.csv", solver_rows, SOLVER_COLUMNS),
-                                 ("twoview.csv", twoview_rows, TWOVIEW_COLUMNS)):
+    for name, table, columns in (
+        ("results.csv", rows, COLUMNS),
+        ("solvers.csv", solver_rows, SOLVER_COLUMNS),
+        ("twoview.csv", twoview_rows, TWOVIEW_COLUMNS),
+    ):
         if table or only is None:
             write_csv(out / name, table, columns)
             written.append(name)
@@ -504,7 +714,9 @@ def run(args) -> int:
     log()
     _, ok = summarize(rows, solver_rows, log)
     pngs = plot(rows, solver_rows, out) if rows else []
-    log(f"wrote {', '.join(str(out / n) for n in written)}, {', '.join(p.name for p in pngs)}, summary.txt "
-        f"in {time.perf_counter() - t0:.0f} s")
+    log(
+        f"wrote {', '.join(str(out / n) for n in written)}, {', '.join(p.name for p in pngs)}, summary.txt "
+        f"in {time.perf_counter() - t0:.0f} s"
+    )
     log.write(out / "summary.txt")
     return 0

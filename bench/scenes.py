@@ -5,6 +5,7 @@ volume (rigs/sim-5cam.toml), rendered through the true camera models (recon.rend
 capture.sim's sensor noise (add_noise). Cameras are copies of the rig's cam0 at other azimuths on its
 90-degree arc (CAMERA_SETS inputs, HELDOUT_AZ held out, in no input set).
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -13,10 +14,16 @@ import zlib
 import numpy as np
 import scipy.sparse
 
+from recon.geometry import Volume
+
 SCENES = ("plume", "torch")
 HELDOUT_AZ = (11.25, 33.75, 56.25, 78.75)
-CAMERA_SETS = {2: (0.0, 90.0), 3: (0.0, 45.0, 90.0), 5: (0.0, 22.5, 45.0, 67.5, 90.0),
-               10: tuple(float(a) for a in np.linspace(0.0, 90.0, 10))}
+CAMERA_SETS = {
+    2: (0.0, 90.0),
+    3: (0.0, 45.0, 90.0),
+    5: (0.0, 22.5, 45.0, 67.5, 90.0),
+    10: tuple(float(a) for a in np.linspace(0.0, 90.0, 10)),
+}
 
 
 def cam_name(az: float) -> str:
@@ -25,12 +32,13 @@ def cam_name(az: float) -> str:
 
 # ----------------------------------------------------------------------------------------------- scenes
 
+
 @dataclasses.dataclass
 class Scene:
     """A simulated flame and its noisy images from every camera the bench uses (name -> uint8 (H, W))."""
 
     name: str
-    volume: object
+    volume: Volume
     truth: np.ndarray
     sigma_t: float
     I_inf: float
@@ -56,9 +64,12 @@ def camera_models(rig, azimuths) -> dict:
     from capture.simrig import sim_camera_model
 
     base = rig.camera("cam0")
-    return {cam_name(a): sim_camera_model(CameraSpec(cam_name(a), base.backend, "input",
-                                                     {**base.options, "azimuth_deg": float(a)}))
-            for a in azimuths}
+    return {
+        cam_name(a): sim_camera_model(
+            CameraSpec(cam_name(a), base.backend, "input", {**base.options, "azimuth_deg": float(a)})
+        )
+        for a in azimuths
+    }
 
 
 def all_azimuths(camera_counts) -> list[float]:
@@ -84,7 +95,9 @@ def make_scene(preset: str, rig, azimuths, seed: int | None = None, models: dict
     for n in (cam_name(a) for a in azimuths):
         clean[n] = render_image(truth, volume, models[n], sigma_t, I_inf, bg)
         rng = np.random.default_rng([seed, zlib.crc32(f"{preset}/{n}".encode())])
-        images[n] = add_noise(clean[n], np.uint8, float(o.get("full_well_e", 6000.0)), float(o.get("read_noise_dn", 1.0)), rng)
+        images[n] = add_noise(
+            clean[n], np.uint8, float(o.get("full_well_e", 6000.0)), float(o.get("read_noise_dn", 1.0)), rng
+        )
     return Scene(preset, volume, truth, sigma_t, I_inf, bg, {n: models[n] for n in images}, images, clean)
 
 
@@ -106,11 +119,13 @@ def binned_model(model, f: int = 2):
     intr[:2] /= f
     intr[2:4] = (intr[2:4] + 0.5) / f - 0.5
     W, H = (int(v) for v in model.imagersize())
-    return mrcal.cameramodel(intrinsics=(lensmodel, intr), imagersize=np.array([W // f, H // f]),
-                             rt_cam_ref=model.rt_cam_ref())
+    return mrcal.cameramodel(
+        intrinsics=(lensmodel, intr), imagersize=np.array([W // f, H // f]), rt_cam_ref=model.rt_cam_ref()
+    )
 
 
 # -------------------------------------------------------------------------------------------- scoring
+
 
 class Projector:
     """Renders through per-camera sparse line-integral matrices P (H*W, Z*Y*X) (recon.render.ray_matrix: P @
@@ -141,18 +156,29 @@ def score(scene: Scene, projector: Projector, rho, input_names) -> dict:
 
     def render(n):
         return projector.render(rho, n, scene.sigma_t, scene.I_inf, scene.background)
+
     held = [cam_name(a) for a in HELDOUT_AZ]
     e_in = [mse(render(n), scene.images[n]) for n in input_names]
     r_held = {n: render(n) for n in held}
     e_held = [mse(r_held[n], scene.images[n]) for n in held]
-    return dict(mse_input=float(np.mean(e_in)), mse_heldout=float(np.mean(e_held)),
-                mse_all=float(np.mean(e_in + e_held)),
-                heldout_rel_rmse=float(np.mean([relative_rmse(r_held[n], scene.images[n]) for n in held])),
-                heldout_clean_rel_rmse=float(np.mean([relative_rmse(r_held[n], scene.clean[n]) for n in held])),
-                nrmse_3d=nrmse(rho, scene.truth))
+    return dict(
+        mse_input=float(np.mean(e_in)),
+        mse_heldout=float(np.mean(e_held)),
+        mse_all=float(np.mean(e_in + e_held)),
+        heldout_rel_rmse=float(np.mean([relative_rmse(r_held[n], scene.images[n]) for n in held])),
+        heldout_clean_rel_rmse=float(np.mean([relative_rmse(r_held[n], scene.clean[n]) for n in held])),
+        nrmse_3d=nrmse(rho, scene.truth),
+    )
 
 
 def reference_row(scene: Scene, projector: Projector) -> dict:
     """The 'reference' study's row: the truth itself scored (the floor of the image errors)."""
-    return {"scene": scene.name, "study": "reference", "label": "truth", "method": "truth", "cameras": 5,
-            "seconds": 0.0, **score(scene, projector, scene.truth, list(scene.inputs(5)[0]))}
+    return {
+        "scene": scene.name,
+        "study": "reference",
+        "label": "truth",
+        "method": "truth",
+        "cameras": 5,
+        "seconds": 0.0,
+        **score(scene, projector, scene.truth, list(scene.inputs(5)[0])),
+    }

@@ -13,6 +13,7 @@
 With no ``world_from_board`` the world frame is the reference board's own frame turned z up
 (origin at corner 0, x along the rows, z = -y).
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -40,11 +41,13 @@ class BoardSpec:
         if self.nx < 3 or self.ny < 3 or self.spacing <= 0:
             raise CalibError(f"board: need at least 3x3 inner corners and spacing > 0, got {self}")
         if (self.nx + self.ny) % 2 == 0:
-            raise CalibError(f"board {self.nx}x{self.ny}: use an odd+even corner count (e.g. 9x6) so that "
-                             "its orientation is unambiguous")
+            raise CalibError(
+                f"board {self.nx}x{self.ny}: use an odd+even corner count (e.g. 9x6) so that "
+                "its orientation is unambiguous"
+            )
 
     @classmethod
-    def from_dict(cls, d: dict, where: str = "board") -> "BoardSpec":
+    def from_dict(cls, d: dict, where: str = "board") -> BoardSpec:
         try:
             (nx, ny), s = d["corners"], d["spacing_m"]
             return cls(int(nx), int(ny), float(s))
@@ -94,5 +97,6 @@ def calib_config(rig: Rig) -> CalibConfig:
             raise RigError(f"{where} world_from_board: x_axis and y_axis are not perpendicular")
         Rt = frame_from_axes(o, x, y)
     f = table.get("focal_estimate_px")
-    return CalibConfig(board, int(table.get("views", 60)), int(table.get("reference_view", 0)),
-                       None if f is None else float(f), Rt)
+    return CalibConfig(
+        board, int(table.get("views", 60)), int(table.get("reference_view", 0)), None if f is None else float(f), Rt
+    )

@@ -4,10 +4,12 @@ Corners come back in mrcal's board order (ny, nx): row i along the board's y, co
 square between corners (0,0) and (1,1) black. OpenCV's own ordering may be mirrored or turned by 180°;
 :func:`canonical_order` fixes it from the image (handedness, then the colour of the first square).
 """
+
 from __future__ import annotations
 
 import dataclasses
 import pathlib
+from typing import Any
 
 import cv2
 import h5py
@@ -69,10 +71,9 @@ class Corners:
         return {n: np.flatnonzero(~self.found(n)).tolist() for n in self.corners}
 
 
-
-
-def detect_take(h5file, board: BoardSpec, take_sha256: str = "", cache: pathlib.Path | None = None,
-                names=None) -> Corners:
+def detect_take(
+    h5file, board: BoardSpec, take_sha256: str = "", cache: pathlib.Path | None = None, names=None
+) -> Corners:
     """Detect the board in /calibration/<camera>/frames of an open h5py.File, for cameras `names` (default all).
 
     cache: an .npz path; reused when it was made from the same take (sha256) and board, else rewritten.
@@ -84,6 +85,7 @@ def detect_take(h5file, board: BoardSpec, take_sha256: str = "", cache: pathlib.
     def frames_of(n):  # calib.simboard writes <camera>/frames; `firerig record --part calibration` <camera>
         item = g[n]
         return item["frames"] if isinstance(item, type(g)) and "frames" in item else item
+
     names = list(names or [n for n in g if isinstance(frames_of(n), h5py.Dataset) and frames_of(n).ndim == 3])
     if not names:
         raise CalibError(f"{h5file.filename}: /calibration holds no <camera>/frames")
@@ -91,8 +93,9 @@ def detect_take(h5file, board: BoardSpec, take_sha256: str = "", cache: pathlib.
     if cache is not None and cache.exists():
         z = np.load(cache, allow_pickle=False)
         if str(z["key"]) == key and set(names) <= set(z["names"]):
-            return Corners(board, {n: z[f"corners_{n}"] for n in names},
-                           {n: tuple(z[f"size_{n}"]) for n in names}, take_sha256)
+            return Corners(
+                board, {n: z[f"corners_{n}"] for n in names}, {n: tuple(z[f"size_{n}"]) for n in names}, take_sha256
+            )
     out, sizes = {}, {}
     for n in names:
         frames = frames_of(n)
@@ -109,6 +112,6 @@ def detect_take(h5file, board: BoardSpec, take_sha256: str = "", cache: pathlib.
         out[n], sizes[n] = c, (frames.shape[2], frames.shape[1])
     if cache is not None:
         cache.parent.mkdir(parents=True, exist_ok=True)
-        np.savez_compressed(cache, key=key, names=names, **{f"corners_{n}": out[n] for n in names},
-                            **{f"size_{n}": sizes[n] for n in names})
+        arrays: dict[str, Any] = {f"corners_{n}": out[n] for n in names} | {f"size_{n}": sizes[n] for n in names}
+        np.savez_compressed(cache, key=key, names=names, **arrays)
     return Corners(board, out, sizes, take_sha256)

@@ -5,6 +5,7 @@ Coverage: the volume box is sampled on a grid and projected; the fraction of tho
 that hold at least one observed board corner. Uncertainty: mrcal.projection_uncertainty (default method,
 'worstdirection-stdev', pixel noise inferred from the residuals) at the volume's grid points.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -53,10 +54,17 @@ def camera_quality(name: str, model: mrcal.cameramodel, stats: dict, volume) -> 
     p_cam = mrcal.transform_point_Rt(model.Rt_cam_ref(), P)
     q_vol = mrcal.project(p_cam, *model.intrinsics())
     W, H = model.imagersize()
-    inside = lambda q: (q[:, 0] >= 0) & (q[:, 1] >= 0) & (q[:, 0] < W) & (q[:, 1] < H)
-    cells = lambda q: set(map(tuple, np.floor(q[inside(q)] / CELL_PX).astype(int)))
-    dense = mrcal.project(mrcal.transform_point_Rt(model.Rt_cam_ref(), volume_grid(*volume, n=(16, 16, 24))),
-                          *model.intrinsics())
+
+    def inside(q):
+        return (q[:, 0] >= 0) & (q[:, 1] >= 0) & (q[:, 0] < W) & (q[:, 1] < H)
+
+    def cells(q):
+        return set(map(tuple, np.floor(q[inside(q)] / CELL_PX).astype(int)))
+
+    dense = mrcal.project(
+        mrcal.transform_point_Rt(model.Rt_cam_ref(), volume_grid(volume[0], volume[1], n=(16, 16, 24))),
+        *model.intrinsics(),
+    )
     vol_cells = cells(dense)
     coverage = len(vol_cells & cells(obs)) / max(len(vol_cells), 1)
     in_view = inside(dense).mean()
@@ -70,8 +78,17 @@ def camera_quality(name: str, model: mrcal.cameramodel, stats: dict, volume) -> 
         warn.append(f"projection uncertainty reaches {unc.max():.2f} px in the volume")
     if in_view < 0.99:
         warn.append(f"{1 - in_view:.0%} of the volume projects outside the image")
-    q = CameraQuality(name, stats["rms_px"], stats["worst_px"], stats["views_used"], stats["views_not_found"],
-                      stats["outliers"], coverage, unc, warn)
+    q = CameraQuality(
+        name,
+        stats["rms_px"],
+        stats["worst_px"],
+        stats["views_used"],
+        stats["views_not_found"],
+        stats["outliers"],
+        coverage,
+        unc,
+        warn,
+    )
     return q, dict(obs=obs, res=res, q_vol=q_vol, size=(W, H))
 
 
@@ -82,17 +99,31 @@ def plot_camera(q: CameraQuality, d: dict, path: pathlib.Path) -> None:
     W, H = d["size"]
     mag = np.linalg.norm(d["res"], axis=-1)
     scale = 0.1 * W / max(np.percentile(mag, 99), 1e-9)
-    a.quiver(d["obs"][:, 0], d["obs"][:, 1], d["res"][:, 0] * scale, -d["res"][:, 1] * scale, mag,
-             angles="xy", scale_units="xy", scale=1, width=0.002, cmap="viridis")
+    a.quiver(
+        d["obs"][:, 0],
+        d["obs"][:, 1],
+        d["res"][:, 0] * scale,
+        -d["res"][:, 1] * scale,
+        mag,
+        angles="xy",
+        scale_units="xy",
+        scale=1,
+        width=0.002,
+        cmap="viridis",
+    )
     a.set(xlim=(0, W), ylim=(H, 0), aspect="equal", title=f"{q.name}: residuals x{scale:.0f}, RMS {q.rms_px:.3f} px")
     b.hist(mag, bins=50)
     b.set(xlabel="residual, px", ylabel="corners", title=f"worst {q.worst_px:.3f} px, {q.outliers} outliers")
     s = c.scatter(d["q_vol"][:, 0], d["q_vol"][:, 1], c=q.uncertainty_px, s=12, cmap="magma")
     c.plot(d["obs"][:, 0], d["obs"][:, 1], ",", color="0.7")
     fig.colorbar(s, ax=c, label="projection uncertainty, px (1 sigma, worst direction)")
-    c.set(xlim=(0, W), ylim=(H, 0), aspect="equal",
-          title=f"uncertainty over the volume: median {np.median(q.uncertainty_px):.3f}, "
-                f"max {q.uncertainty_px.max():.3f} px\nboard coverage {q.coverage:.0%}", )
+    c.set(
+        xlim=(0, W),
+        ylim=(H, 0),
+        aspect="equal",
+        title=f"uncertainty over the volume: median {np.median(q.uncertainty_px):.3f}, "
+        f"max {q.uncertainty_px.max():.3f} px\nboard coverage {q.coverage:.0%}",
+    )
     fig.savefig(path, dpi=90)
 
 
@@ -101,19 +132,23 @@ def quality_report(directory, png: bool = True) -> tuple[str, list[CameraQuality
     d = pathlib.Path(directory)
     man, models = load_manifest(d), load_models(d)
     volume = (man["volume"]["min"], man["volume"]["max"])
-    lines = [f"calibration of rig {man['rig']} ({man['lensmodel']}) from {man['source_take']['path']}",
-             f"world frame: {man['world_frame']['description']}; reference seen by "
-             f"{', '.join(man['world_frame']['reference_seen_by'])}",
-             f"volume: min {volume[0].tolist()} max {volume[1].tolist()} m; overall RMS {man['rms_px']:.3f} px",
-             f"{'camera':8} {'views':>5} {'missed':>6} {'RMS px':>7} {'worst':>6} {'outl':>4} {'cover':>5} "
-             f"{'unc med':>7} {'unc max':>7}"]
+    lines = [
+        f"calibration of rig {man['rig']} ({man['lensmodel']}) from {man['source_take']['path']}",
+        f"world frame: {man['world_frame']['description']}; reference seen by "
+        f"{', '.join(man['world_frame']['reference_seen_by'])}",
+        f"volume: min {volume[0].tolist()} max {volume[1].tolist()} m; overall RMS {man['rms_px']:.3f} px",
+        f"{'camera':8} {'views':>5} {'missed':>6} {'RMS px':>7} {'worst':>6} {'outl':>4} {'cover':>5} "
+        f"{'unc med':>7} {'unc max':>7}",
+    ]
     quality, warnings = [], []
     for name, m in models.items():
         q, data = camera_quality(name, m, man["cameras"][name], volume)
         quality.append(q)
-        lines.append(f"{name:8} {q.views_used:5d} {len(q.views_not_found):6d} {q.rms_px:7.3f} {q.worst_px:6.3f} "
-                     f"{q.outliers:4d} {q.coverage:5.0%} {np.median(q.uncertainty_px):7.3f} "
-                     f"{q.uncertainty_px.max():7.3f}")
+        lines.append(
+            f"{name:8} {q.views_used:5d} {len(q.views_not_found):6d} {q.rms_px:7.3f} {q.worst_px:6.3f} "
+            f"{q.outliers:4d} {q.coverage:5.0%} {np.median(q.uncertainty_px):7.3f} "
+            f"{q.uncertainty_px.max():7.3f}"
+        )
         warnings += [f"warning: {name}: {w}" for w in q.warnings]
         if q.views_not_found:
             lines_nf = q.views_not_found if len(q.views_not_found) <= 12 else q.views_not_found[:12] + ["..."]

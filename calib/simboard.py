@@ -6,6 +6,7 @@ so a camera behind the board never sees a (mirrored) pattern. View 0 is the refe
 world frame: by default a levelled, vertical board at the volume's centre facing the cameras' mean
 direction (see calib.config for how the rig file states it).
 """
+
 from __future__ import annotations
 
 import cv2
@@ -32,8 +33,17 @@ def reference_pose(models: dict[str, mrcal.cameramodel], board: BoardSpec, volum
     return frame_from_axes(centre - half[0] * x_axis - half[1] * y_axis, x_axis, y_axis)
 
 
-def board_poses(models, board: BoardSpec, n_views: int, seed: int, volume, reference=None,
-                yaw_deg=30.0, pitch_deg=25.0, roll_deg=15.0) -> np.ndarray:
+def board_poses(
+    models,
+    board: BoardSpec,
+    n_views: int,
+    seed: int,
+    volume,
+    reference=None,
+    yaw_deg=30.0,
+    pitch_deg=25.0,
+    roll_deg=15.0,
+) -> np.ndarray:
     """Rt_world_board (n_views, 4, 3): view 0 = reference, then random centres in the volume, random tilts."""
     rng = np.random.default_rng(seed)
     ref = reference_pose(models, board, volume) if reference is None else np.asarray(reference, float)
@@ -41,8 +51,12 @@ def board_poses(models, board: BoardSpec, n_views: int, seed: int, volume, refer
     half = np.array([(board.nx - 1) * board.spacing / 2, (board.ny - 1) * board.spacing / 2, 0.0])
     poses = [ref]
     for _ in range(n_views - 1):
-        R = _rot([0, 0, 1], rng.uniform(-yaw_deg, yaw_deg)) @ ref[:3] @ _rot([1, 0, 0], rng.uniform(-pitch_deg, pitch_deg)) \
+        R = (
+            _rot([0, 0, 1], rng.uniform(-yaw_deg, yaw_deg))
+            @ ref[:3]
+            @ _rot([1, 0, 0], rng.uniform(-pitch_deg, pitch_deg))
             @ _rot([0, 0, 1], rng.uniform(-roll_deg, roll_deg))
+        )
         centre = rng.uniform(lo + [0, 0, half[1]], hi - [0, 0, half[1]])  # keep the board in view
         poses.append(np.vstack([R, centre - R @ half]))
     return np.array(poses)
@@ -75,10 +89,13 @@ def _bbox(model: mrcal.cameramodel, board: BoardSpec, Rt_world_board, margin=3):
     """Pixel bounding box (x0, y0, x1, y1) of the board outline in the image, clipped; None if not in view."""
     (u0, v0), (u1, v1) = _board_extent(board)
     e = np.linspace(0, 1, 16)[:, None]
-    outline = np.vstack([np.hstack([u0 + (u1 - u0) * e, np.full_like(e, v)]) for v in (v0, v1)]
-                        + [np.hstack([np.full_like(e, u), v0 + (v1 - v0) * e]) for u in (u0, u1)])
-    p = mrcal.transform_point_Rt(mrcal.compose_Rt(model.Rt_cam_ref(), Rt_world_board),
-                                 np.hstack([outline, np.zeros((len(outline), 1))]))
+    outline = np.vstack(
+        [np.hstack([u0 + (u1 - u0) * e, np.full_like(e, v)]) for v in (v0, v1)]
+        + [np.hstack([np.full_like(e, u), v0 + (v1 - v0) * e]) for u in (u0, u1)]
+    )
+    p = mrcal.transform_point_Rt(
+        mrcal.compose_Rt(model.Rt_cam_ref(), Rt_world_board), np.hstack([outline, np.zeros((len(outline), 1))])
+    )
     W, H = model.imagersize()
     if np.any(p[:, 2] <= 0):
         return 0, 0, W, H
@@ -102,13 +119,24 @@ def _sample_rays(model: mrcal.cameramodel, offs: np.ndarray) -> np.ndarray:
     cx = np.arange(W)[None, :, None] + 1 + dx
     cy = np.arange(H)[:, None, None] + 1 + dy
     cx, cy = np.broadcast_arrays(cx, cy)
-    rays = np.stack([scipy.ndimage.map_coordinates(xy[..., k], [cy, cx], order=1) for k in range(2)]
-                    + [np.ones(cx.shape)], axis=-1)
+    rays = np.stack(
+        [scipy.ndimage.map_coordinates(xy[..., k], [cy, cx], order=1) for k in range(2)] + [np.ones(cx.shape)], axis=-1
+    )
     return rays.astype(np.float32)
 
 
-def render_board_views(models: dict[str, mrcal.cameramodel], board: BoardSpec, n_views: int, seed: int, *,
-                       volume, reference=None, supersample=3, blur_px=0.5, noise_dn=2.0):
+def render_board_views(
+    models: dict[str, mrcal.cameramodel],
+    board: BoardSpec,
+    n_views: int,
+    seed: int,
+    *,
+    volume,
+    reference=None,
+    supersample=3,
+    blur_px=0.5,
+    noise_dn=2.0,
+):
     """Render the board in n_views poses through every model (world = the models' reference frame).
 
     volume: (min, max) 3-vectors (m) where the board centres are drawn. reference: Rt_world_board (4, 3) of
@@ -164,8 +192,14 @@ def write_take(path, rig, models: dict[str, mrcal.cameramodel], n_views: int | N
     cfg = calib_config(rig)
     if cfg.board is None:
         raise CalibError(f"{rig.path}: [calibration] has no board")
-    images, poses = render_board_views(models, cfg.board, n_views or cfg.views, seed,
-                                       volume=(rig.volume_min, rig.volume_max), reference=cfg.Rt_world_board)
+    images, poses = render_board_views(
+        models,
+        cfg.board,
+        n_views or cfg.views,
+        seed,
+        volume=(rig.volume_min, rig.volume_max),
+        reference=cfg.Rt_world_board,
+    )
     with h5py.File(path, "w") as f:
         f.attrs["rig"] = rig.text
         write_board_views(f, images, cfg.board, poses)

@@ -4,6 +4,7 @@ Stages (after mrcal-calibrate-cameras): seed_stereographic; geometry only; + the
 requested lens model with outlier rejection; finally + board warp. The reference frame is camera 0's; the
 world frame comes from the optimized pose of the reference board view (calib.config).
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -43,8 +44,10 @@ def lensmodel_name(name: str) -> str:
     try:
         mrcal.lensmodel_num_params(name)
     except Exception:
-        raise CalibError(f"unknown mrcal lens model {name!r} (e.g. LENSMODEL_OPENCV8, "
-                         "LENSMODEL_SPLINED_STEREOGRAPHIC_order=3_Nx=16_Ny=12_fov_x_deg=60)") from None
+        raise CalibError(
+            f"unknown mrcal lens model {name!r} (e.g. LENSMODEL_OPENCV8, "
+            "LENSMODEL_SPLINED_STEREOGRAPHIC_order=3_Nx=16_Ny=12_fov_x_deg=60)"
+        ) from None
     return name
 
 
@@ -53,26 +56,30 @@ def _observations(corners: Corners, names: list[str], reference_view: int):
     found = np.stack([corners.found(n) for n in names])  # (Ncam, N)
     board = corners.board
     if not found.any():
-        raise CalibError(f"the {board.nx}x{board.ny} board was not found in any frame of any camera: "
-                         "check the board size in the rig's [calibration] table")
+        raise CalibError(
+            f"the {board.nx}x{board.ny} board was not found in any frame of any camera: "
+            "check the board size in the rig's [calibration] table"
+        )
     for n, f in zip(names, found):
         if f.sum() < MIN_VIEWS:
-            raise CalibError(f"camera {n!r} saw the board in {f.sum()} of {f.size} views "
-                             f"(at least {MIN_VIEWS} needed)")
+            raise CalibError(f"camera {n!r} saw the board in {f.sum()} of {f.size} views (at least {MIN_VIEWS} needed)")
     if not 0 <= reference_view < found.shape[1] or not found[:, reference_view].any():
-        raise CalibError(f"the reference board view {reference_view} (it defines the world frame) "
-                         "was not found by any camera")
+        raise CalibError(
+            f"the reference board view {reference_view} (it defines the world frame) was not found by any camera"
+        )
     # cameras must be linked through shared views
     linked, frontier = {0}, [0]
     while frontier:
         c = frontier.pop()
         for d in np.flatnonzero((found[:, found[c]]).any(axis=1)):
             if d not in linked:
-                linked.add(d)
-                frontier.append(d)
+                linked.add(int(d))
+                frontier.append(int(d))
     if len(linked) < len(names):
-        raise CalibError(f"cameras {', '.join(names[i] for i in range(len(names)) if i not in linked)} share "
-                         f"no board view with {names[0]!r}: they cannot be placed in one frame")
+        raise CalibError(
+            f"cameras {', '.join(names[i] for i in range(len(names)) if i not in linked)} share "
+            f"no board view with {names[0]!r}: they cannot be placed in one frame"
+        )
     views = np.flatnonzero(found.any(axis=0))
     obs, idx = [], []
     for iframe, v in enumerate(views):
@@ -91,8 +98,14 @@ def _expand_intrinsics(lensmodel: str, intrinsics: np.ndarray, rng) -> np.ndarra
     return np.hstack([intrinsics, extra])
 
 
-def solve(corners: Corners, names: list[str], cfg: CalibConfig, lensmodel: str = DEFAULT_LENSMODEL,
-          focal_estimate_px=None, warp: bool = True) -> Solution:
+def solve(
+    corners: Corners,
+    names: list[str],
+    cfg: CalibConfig,
+    lensmodel: str = DEFAULT_LENSMODEL,
+    focal_estimate_px=None,
+    warp: bool = True,
+) -> Solution:
     """Calibrate cameras `names` jointly from their corners; models in the world frame.
 
     focal_estimate_px: scalar or per-camera seed focal lengths (px), default cfg's, else the image width.
@@ -105,31 +118,55 @@ def solve(corners: Corners, names: list[str], cfg: CalibConfig, lensmodel: str =
     spacing = corners.board.spacing
     try:
         intrinsics, rt_cam_ref, rt_ref_frame = mrcal.seed_stereographic(
-            imagersizes=imagersizes, focal_estimate=focal, indices_frame_camera=idx, observations=obs,
-            object_spacing=spacing)
+            imagersizes=imagersizes,
+            focal_estimate=focal,
+            indices_frame_camera=idx,
+            observations=obs,
+            object_spacing=spacing,
+        )
     except Exception as e:  # mrcal raises bare Exceptions on degenerate geometry
         raise CalibError(f"mrcal could not seed the calibration: {str(e).splitlines()[0]}") from None
-    oi = dict(intrinsics=intrinsics, rt_cam_ref=rt_cam_ref, rt_ref_frame=rt_ref_frame, points=None,
-              observations_board=obs, indices_frame_camintrinsics_camextrinsics=np.hstack([idx, idx[:, 1:] - 1]),
-              observations_point=None, indices_point_camintrinsics_camextrinsics=None,
-              lensmodel="LENSMODEL_STEREOGRAPHIC", imagersizes=imagersizes, calobject_warp=None,
-              do_optimize_intrinsics_core=False, do_optimize_intrinsics_distortions=False,
-              do_optimize_extrinsics=True, do_optimize_frames=True, do_optimize_calobject_warp=False,
-              calibration_object_spacing=spacing, do_apply_outlier_rejection=False,
-              do_apply_regularization=False, verbose=False)
+    oi = dict(
+        intrinsics=intrinsics,
+        rt_cam_ref=rt_cam_ref,
+        rt_ref_frame=rt_ref_frame,
+        points=None,
+        observations_board=obs,
+        indices_frame_camintrinsics_camextrinsics=np.hstack([idx, idx[:, 1:] - 1]),
+        observations_point=None,
+        indices_point_camintrinsics_camextrinsics=None,
+        lensmodel="LENSMODEL_STEREOGRAPHIC",
+        imagersizes=imagersizes,
+        calobject_warp=None,
+        do_optimize_intrinsics_core=False,
+        do_optimize_intrinsics_distortions=False,
+        do_optimize_extrinsics=True,
+        do_optimize_frames=True,
+        do_optimize_calobject_warp=False,
+        calibration_object_spacing=spacing,
+        do_apply_outlier_rejection=False,
+        do_apply_regularization=False,
+        verbose=False,
+    )
     mrcal.optimize(**oi)  # geometry only
     mrcal.optimize(**{**oi, "do_optimize_intrinsics_core": True})
-    oi.update(lensmodel=lensmodel, intrinsics=_expand_intrinsics(lensmodel, oi["intrinsics"], np.random.default_rng(0)),
-              do_optimize_intrinsics_core=not lensmodel.startswith("LENSMODEL_SPLINED"),
-              do_optimize_intrinsics_distortions=True, do_apply_outlier_rejection=True, do_apply_regularization=True)
+    oi.update(
+        lensmodel=lensmodel,
+        intrinsics=_expand_intrinsics(lensmodel, oi["intrinsics"], np.random.default_rng(0)),
+        do_optimize_intrinsics_core=not lensmodel.startswith("LENSMODEL_SPLINED"),
+        do_optimize_intrinsics_distortions=True,
+        do_apply_outlier_rejection=True,
+        do_apply_regularization=True,
+    )
     mrcal.optimize(**oi)
     if warp:
         oi.update(calobject_warp=np.zeros(2), do_optimize_calobject_warp=True)
     result = mrcal.optimize(**oi)
 
     # world frame from the reference board view
-    Rt_world_board = cfg.Rt_world_board if cfg.Rt_world_board is not None else \
-        frame_from_axes([0, 0, 0], [1, 0, 0], [0, 0, -1])
+    Rt_world_board = (
+        cfg.Rt_world_board if cfg.Rt_world_board is not None else frame_from_axes([0, 0, 0], [1, 0, 0], [0, 0, -1])
+    )
     iframe_ref = int(np.searchsorted(views, cfg.reference_view))
     Rt_ref_board = mrcal.Rt_from_rt(oi["rt_ref_frame"][iframe_ref])
     Rt_world_ref = mrcal.compose_Rt(Rt_world_board, mrcal.invert_Rt(Rt_ref_board))
@@ -143,13 +180,24 @@ def solve(corners: Corners, names: list[str], cfg: CalibConfig, lensmodel: str =
         models[n] = m
         r = np.linalg.norm(mrcal.measurements_board(oi, icam_intrinsics=icam, x=result["x"]), axis=-1)
         mine = idx[:, 1] == icam
-        stats[n] = dict(views_used=int(mine.sum()), views_not_found=corners.missing()[n],
-                        rms_px=float(np.sqrt(np.mean(r**2))), worst_px=float(r.max()),
-                        outliers=int((w[mine] < 0).sum()))
+        stats[n] = dict(
+            views_used=int(mine.sum()),
+            views_not_found=corners.missing()[n],
+            rms_px=float(np.sqrt(np.mean(r**2))),
+            worst_px=float(r.max()),
+            outliers=int((w[mine] < 0).sum()),
+        )
     seen = [names[c] for f, c in idx if f == iframe_ref]
     rms = float(np.sqrt(np.mean(np.sum(mrcal.measurements_board(oi, x=result["x"]) ** 2, axis=-1))))
-    return Solution(models, stats, rms, Rt_world_ref, seen,
-                    np.array(oi["calobject_warp"] if warp else np.zeros(2)), time.perf_counter() - t0)
+    return Solution(
+        models,
+        stats,
+        rms,
+        Rt_world_ref,
+        seen,
+        np.array(oi["calobject_warp"] if warp else np.zeros(2)),
+        time.perf_counter() - t0,
+    )
 
 
 def _rig_of_take(f: h5py.File, rig) -> Rig:
@@ -164,20 +212,36 @@ def _rig_of_take(f: h5py.File, rig) -> Rig:
 def _board_of(cfg: CalibConfig, f: h5py.File, override: BoardSpec | None) -> BoardSpec:
     """The board: override, else the rig's, else the one recorded in /calibration attrs; they must agree."""
     a = f["calibration"].attrs if "calibration" in f else {}
-    recorded = BoardSpec.from_dict({"corners": list(a["board_corners"]), "spacing_m": float(a["board_spacing_m"])},
-                                   f"{f.filename}:/calibration attrs") if "board_corners" in a else None
+    recorded = (
+        BoardSpec.from_dict(
+            {"corners": list(a["board_corners"]), "spacing_m": float(a["board_spacing_m"])},
+            f"{f.filename}:/calibration attrs",
+        )
+        if "board_corners" in a
+        else None
+    )
     board = override or cfg.board or recorded
     if board is None:
-        raise CalibError("no board given: add board = { corners = [nx, ny], spacing_m = ... } to the rig's "
-                         "[calibration]")
+        raise CalibError(
+            "no board given: add board = { corners = [nx, ny], spacing_m = ... } to the rig's [calibration]"
+        )
     if recorded is not None and recorded != board:
-        raise CalibError(f"the take records a {recorded.nx}x{recorded.ny} board with {recorded.spacing} m squares, "
-                         f"but the rig says {board.nx}x{board.ny} with {board.spacing} m")
+        raise CalibError(
+            f"the take records a {recorded.nx}x{recorded.ny} board with {recorded.spacing} m squares, "
+            f"but the rig says {board.nx}x{board.ny} with {board.spacing} m"
+        )
     return board
 
 
-def calibrate_take(path, out_dir, *, rig=None, lensmodel: str = DEFAULT_LENSMODEL, board: BoardSpec | None = None,
-                   use_cache: bool = True) -> dict:
+def calibrate_take(
+    path,
+    out_dir,
+    *,
+    rig=None,
+    lensmodel: str = DEFAULT_LENSMODEL,
+    board: BoardSpec | None = None,
+    use_cache: bool = True,
+) -> dict:
     """Calibrate the rig from a take's /calibration frames; write <camera>.cameramodel files and the manifest.
 
     rig: a Rig or rig-file path overriding the take's root attr 'rig'. board: overrides the rig's.
@@ -206,22 +270,37 @@ def calibrate_take(path, out_dir, *, rig=None, lensmodel: str = DEFAULT_LENSMODE
 def write_solution(sol: Solution, out: pathlib.Path, rig: Rig, board: BoardSpec, cfg: CalibConfig, source) -> dict:
     """Write the models and manifest.json into `out`; returns the manifest."""
     out.mkdir(parents=True, exist_ok=True)
-    ref = "the reference board (view %d)" % cfg.reference_view
-    world = (f"{ref} at the pose given by the rig's [calibration.world_from_board]" if cfg.Rt_world_board is not None
-             else f"{ref}'s frame turned z up: origin at its corner 0, x along its rows, z = -y")
+    ref = f"the reference board (view {cfg.reference_view:d})"
+    world = (
+        f"{ref} at the pose given by the rig's [calibration.world_from_board]"
+        if cfg.Rt_world_board is not None
+        else f"{ref}'s frame turned z up: origin at its corner 0, x along its rows, z = -y"
+    )
     vol = {"min": rig.volume_min.tolist(), "max": rig.volume_max.tolist()}
     manifest = {
-        "format": "firerig-cameras/1", "rig": rig.name, "lensmodel": next(iter(sol.models.values())).intrinsics()[0],
-        "board": board.as_dict(), "volume": vol,
-        "world_frame": {"description": f"metres, z up; {world}", "reference_view": cfg.reference_view,
-                        "reference_seen_by": sol.reference_seen_by, "Rt_world_ref": sol.Rt_world_ref.tolist()},
+        "format": "firerig-cameras/1",
+        "rig": rig.name,
+        "lensmodel": next(iter(sol.models.values())).intrinsics()[0],
+        "board": board.as_dict(),
+        "volume": vol,
+        "world_frame": {
+            "description": f"metres, z up; {world}",
+            "reference_view": cfg.reference_view,
+            "reference_seen_by": sol.reference_seen_by,
+            "Rt_world_ref": sol.Rt_world_ref.tolist(),
+        },
         "source_take": {"path": str(pathlib.Path(source[0]).resolve()), "sha256": source[1]},
-        "rms_px": sol.rms_px, "calobject_warp_m": sol.calobject_warp.tolist(), "solve_seconds": sol.seconds,
+        "rms_px": sol.rms_px,
+        "calobject_warp_m": sol.calobject_warp.tolist(),
+        "solve_seconds": sol.seconds,
         "cameras": {n: {"file": f"{n}.cameramodel", "role": rig.camera(n).role, **sol.stats[n]} for n in sol.models},
     }
     for n, m in sol.models.items():
-        m.write(str(out / f"{n}.cameramodel"),
-                note=f"firerig calib: {n} of rig {rig.name}, world frame metres z up; volume min {vol['min']} max {vol['max']}")
+        m.write(
+            str(out / f"{n}.cameramodel"),
+            note=f"firerig calib: {n} of rig {rig.name}, world frame metres z up; "
+            f"volume min {vol['min']} max {vol['max']}",
+        )
     (out / MANIFEST).write_text(json.dumps(manifest, indent=1))
     return manifest
 

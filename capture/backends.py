@@ -3,19 +3,21 @@
 Each backend module is imported only when used, so a machine without Aravis, linuxpy or libcamera can
 still run the others (and the simulator).
 """
+
 from __future__ import annotations
 
 import glob
+from typing import Any
 
 from .base import Camera, CameraSettings, CaptureError
 from .rig import CameraSpec, Rig
 
 BACKENDS = ("aravis", "v4l2", "libcamera", "sim")
-_TRIGGER_OF_SYNC = {"hardware": "hardware", "software": "software", "free-run": "free-run"}
 
 
 def open_camera(spec: CameraSpec, rig: Rig | None = None) -> Camera:
     """The backend's Camera for ``spec`` (not yet opened: call open() or use it as a context manager)."""
+    cls: Any  # the backend's Camera subclass (each has a from_spec classmethod)
     if spec.backend == "aravis":
         from .aravis import AravisCamera as cls
     elif spec.backend == "v4l2":
@@ -41,12 +43,12 @@ def settings_from_spec(spec: CameraSpec, rig: Rig | None = None) -> CameraSettin
     sync = rig.sync if rig is not None else {}
     rate = o.get("frame_rate_hz", sync.get("frame_rate_hz"))
     return CameraSettings(
-        roi=tuple(int(v) for v in roi) if roi is not None else None,
+        roi=(int(roi[0]), int(roi[1]), int(roi[2]), int(roi[3])) if roi is not None else None,
         pixel_format=o.get("pixel_format"),
         exposure_us=o.get("exposure_us"),
         gain_db=o.get("gain_db"),
         frame_rate_hz=float(rate) if rate is not None else None,
-        trigger=o.get("trigger", _TRIGGER_OF_SYNC.get(sync.get("mode", "free-run"), "free-run")),
+        trigger=o.get("trigger", sync.get("mode", "free-run")),  # capture.rig checks the mode is a trigger mode
         trigger_line=o.get("trigger_line"),
         trigger_activation=o.get("trigger_activation"),
     )
@@ -55,14 +57,18 @@ def settings_from_spec(spec: CameraSpec, rig: Rig | None = None) -> CameraSettin
 def _v4l2_devices() -> list[dict]:
     out = []
     for path in sorted(glob.glob("/dev/video*"), key=lambda p: (len(p), p)):
-        row = {"backend": "v4l2", "id": path, "address": path}
+        row: dict[str, object] = {"backend": "v4l2", "id": path, "address": path}
         try:
             from linuxpy.video.device import Capability, Device
 
             with Device(path) as dev:
                 info = dev.info
-                row.update(vendor=info.driver, model=info.card, serial=info.bus_info,
-                           capture=Capability.VIDEO_CAPTURE in info.device_capabilities)
+                row.update(
+                    vendor=info.driver,
+                    model=info.card,
+                    serial=info.bus_info,
+                    capture=Capability.VIDEO_CAPTURE in info.device_capabilities,
+                )
         except ImportError:
             row["error"] = "linuxpy is not installed"
         except OSError as e:

@@ -2,6 +2,7 @@
 
 Each target is the module bench.<target> with `add_arguments(parser)` and `run(args) -> int`.
 """
+
 from __future__ import annotations
 
 import importlib

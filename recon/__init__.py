@@ -1,8 +1,8 @@
 """recon: physics and mathematics of fire reconstruction (thesis ch. 5). Knows nothing of files or drivers."""
+
 from .api import Reconstruction, reconstruct
 from .geometry import Volume
 from .options import ReconOptions
 from .twoview import TwoViewReconstruction, reconstruct_two_view
 
-__all__ = ["reconstruct", "Reconstruction", "ReconOptions", "Volume", "reconstruct_two_view",
-           "TwoViewReconstruction"]
+__all__ = ["reconstruct", "Reconstruction", "ReconOptions", "Volume", "reconstruct_two_view", "TwoViewReconstruction"]

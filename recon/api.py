@@ -18,12 +18,13 @@ of its inputs and outputs:
                  from adjacent slices too) and their sigmas; then solve_slices again, `resample_steps` times
   refine_stage   beyond the thesis: every weight re-fitted against the exact, tilted rays (recon.refine)
 """
+
 from __future__ import annotations
 
 import dataclasses
 import time
 import warnings
-from typing import Any
+from typing import Any, cast
 
 import mrcal
 import numpy as np
@@ -34,9 +35,23 @@ from .imaging import default_eps, default_I_inf
 from .options import COLOUR_MODES, ReconOptions
 from .slices import SliceSystem
 
-__all__ = ["reconstruct", "Reconstruction", "SliceSolution", "ReconOptions", "COLOUR_MODES", "default_I_inf",
-           "default_eps", "pixel_footprint", "check_images", "transform", "tile", "Tiling", "solve_slices",
-           "resample_blobs", "refine_stage"]
+__all__ = [
+    "reconstruct",
+    "Reconstruction",
+    "SliceSolution",
+    "ReconOptions",
+    "COLOUR_MODES",
+    "default_I_inf",
+    "default_eps",
+    "pixel_footprint",
+    "check_images",
+    "transform",
+    "tile",
+    "Tiling",
+    "solve_slices",
+    "resample_blobs",
+    "refine_stage",
+]
 
 
 @dataclasses.dataclass
@@ -111,8 +126,12 @@ class Reconstruction:
         out = slices.interpolate_planes(planes, [s.z for s in self.slices], zs)
         return np.clip(out / self.sigma_t, 0, None).astype(np.float32)
 
-    def render(self, model: mrcal.cameramodel, shape: tuple[int, int, int] | None = None,
-               background: float | np.ndarray | None = None) -> np.ndarray:
+    def render(
+        self,
+        model: mrcal.cameramodel,
+        shape: tuple[int, int, int] | None = None,
+        background: float | np.ndarray | None = None,
+    ) -> np.ndarray:
         """Ray-trace the reconstruction into a camera (recon.render.render_image per channel).
 
         Parameters
@@ -135,8 +154,10 @@ class Reconstruction:
         if rho.ndim == 3:
             return render.render_image(rho, vol, model, self.sigma_t, float(self.I_inf), bg)
         I_inf = np.broadcast_to(self.I_inf, (rho.shape[-1],))
-        return np.stack([render.render_image(rho[..., c], vol, model, self.sigma_t, I_inf[c], bg)
-                         for c in range(rho.shape[-1])], axis=-1)
+        return np.stack(
+            [render.render_image(rho[..., c], vol, model, self.sigma_t, I_inf[c], bg) for c in range(rho.shape[-1])],
+            axis=-1,
+        )
 
     @property
     def n_blobs(self) -> int:
@@ -147,8 +168,9 @@ class Reconstruction:
 def _slice_grid(s: SliceSolution, xs, ys) -> np.ndarray:
     if s.weights.ndim == 1:
         return blobs.evaluate_2d(s.centres, s.sigmas, s.weights, xs, ys)
-    return np.stack([blobs.evaluate_2d(s.centres, s.sigmas, s.weights[:, c], xs, ys)
-                     for c in range(s.weights.shape[1])], axis=-1)
+    return np.stack(
+        [blobs.evaluate_2d(s.centres, s.sigmas, s.weights[:, c], xs, ys) for c in range(s.weights.shape[1])], axis=-1
+    )
 
 
 def pixel_footprint(cameras: dict, volume: Volume) -> float:
@@ -172,9 +194,20 @@ def _check_views(cameras: dict, volume: Volume) -> None:
 
 # ----------------------------------------------------------------------------------------- the entry
 
-def reconstruct(images: dict, cameras: dict, volume: Volume, options: ReconOptions | dict | None = None, *,
-                I_inf: float | np.ndarray | None = None, background: Any = 0.0, sigma_t: float = 1.0,
-                eps: float | None = None, validation: dict | None = None, **overrides: Any) -> Reconstruction:
+
+def reconstruct(
+    images: dict,
+    cameras: dict,
+    volume: Volume,
+    options: ReconOptions | dict | None = None,
+    *,
+    I_inf: float | np.ndarray | None = None,
+    background: Any = 0.0,
+    sigma_t: float = 1.0,
+    eps: float | None = None,
+    validation: dict | None = None,
+    **overrides: Any,
+) -> Reconstruction | twoview.TwoViewReconstruction:
     """Reconstruct a density from synchronized images (one timestep) by thesis Algorithm 2.
 
     Parameters
@@ -240,11 +273,14 @@ def reconstruct(images: dict, cameras: dict, volume: Volume, options: ReconOptio
         return _reconstruct_per_channel(images, cams, volume, opts, scene, n_channels, t_start)
     I_c = np.broadcast_to(np.asarray(default_I_inf(first) if I_inf is None else I_inf, float), (n_channels,))
     eps = default_eps(first, float(I_c.min())) if eps is None else eps
-    return _reconstruct_blobs(check_images(images, cams), cams, volume, opts, I_c, background, float(sigma_t),
-                              eps, t_start)
+    return _reconstruct_blobs(
+        check_images(images, cams), cams, volume, opts, I_c, background, float(sigma_t), eps, t_start
+    )
 
 
-def _reconstruct_auto(images, cameras, volume, opts, scene, validation, t_start) -> Reconstruction:
+def _reconstruct_auto(
+    images, cameras, volume, opts, scene, validation, t_start
+) -> Reconstruction | twoview.TwoViewReconstruction:
     """'auto' options: score recon.select's candidates on held-out cameras (coarse: at most 16 slices),
     reconstruct with the best one written back, and record the table in options['auto']."""
     candidates = select.candidate_grid(opts.to_dict(), n_cameras=len(images))
@@ -252,6 +288,7 @@ def _reconstruct_auto(images, cameras, volume, opts, scene, validation, t_start)
 
     def fit(imgs, cams, **cand):
         return reconstruct(imgs, cams, volume, quick.replace(**cand), **scene)
+
     table = select.cross_validate(fit, images, cameras, volume, candidates, validation)
     best = min(table, key=lambda row: row[1])[0]
     result = reconstruct(images, cameras, volume, opts.replace(**best), **scene)
@@ -267,24 +304,44 @@ def _reconstruct_per_channel(images, cams, volume, opts, scene, n_channels, t_st
     I_inf = scene["I_inf"]
     I_c = np.broadcast_to(default_I_inf(first) if I_inf is None else np.asarray(I_inf, float), (n_channels,))
     one = opts.replace(colour="shared")
-    parts = [reconstruct({n: np.asarray(images[n])[..., c] for n in names}, cams, volume, one,
-                         **{**scene, "I_inf": float(I_c[c]), "background": _channel(scene["background"], c)})
-             for c in range(n_channels)]
+    parts = [
+        cast(  # colour 'shared' with method 'blobs': always a blob Reconstruction
+            Reconstruction,
+            reconstruct(
+                {n: np.asarray(images[n])[..., c] for n in names},
+                cams,
+                volume,
+                one,
+                **{**scene, "I_inf": float(I_c[c]), "background": _channel(scene["background"], c)},
+            ),
+        )
+        for c in range(n_channels)
+    ]
     return _merge_channels(parts, time.perf_counter() - t_start)
 
 
-def _reconstruct_blobs(images: dict, cams: dict, volume: Volume, opts: ReconOptions, I_c: np.ndarray,
-                       background, sigma_t: float, eps: float, t_start: float) -> Reconstruction:
+def _reconstruct_blobs(
+    images: dict,
+    cams: dict,
+    volume: Volume,
+    opts: ReconOptions,
+    I_c: np.ndarray,
+    background,
+    sigma_t: float,
+    eps: float,
+    t_start: float,
+) -> Reconstruction:
     """Algorithm 2 on checked (H, W, C) images with concrete I_inf (C,) and eps: the stages in order."""
     zs = slice_heights(volume, opts.n_slices)
     depth, sat = transform(images, I_c, background, eps)
-    systems = slices.build_slice_systems(depth, cams, volume, zs, opts.smooth_slices,
-                                         dropped=sat if opts.saturated == "drop" else None)
+    systems = slices.build_slice_systems(
+        depth, cams, volume, zs, opts.smooth_slices, dropped=sat if opts.saturated == "drop" else None
+    )
     tiling = tile(systems, volume, cams, opts)
     n_channels = len(I_c)
     solution, mats = solve_slices(systems, [(tiling.centres, tiling.sigmas)] * len(zs), zs, opts.solver, n_channels)
     rng = np.random.default_rng(opts.seed)
-    for _ in range(opts.resample_steps):  # steps 5-6
+    for _ in range(int(opts.resample_steps)):  # steps 5-6
         config = resample_blobs(solution, volume, opts, rng, len(tiling.centres), tiling.min_sigma)
         solution, mats = solve_slices(systems, config, zs, opts.solver, n_channels)
     refined = refine_stage(solution, mats, systems, depth, sat, cams, volume, opts)
@@ -292,15 +349,23 @@ def _reconstruct_blobs(images: dict, cams: dict, volume: Volume, opts: ReconOpti
         for s in solution:
             s.weights = s.weights[:, 0]
     resolved = opts.replace(blob_spacing=tiling.spacing)
-    report = dict(resolved.to_dict(), method="blobs", blobs_per_slice=len(tiling.centres), n_slices=len(zs),
-                  eps=eps, cameras=sorted(cams), saturated_pixels=sum(int(s.sum()) for s in sat.values()), **refined)
+    report = dict(
+        resolved.to_dict(),
+        method="blobs",
+        blobs_per_slice=len(tiling.centres),
+        n_slices=len(zs),
+        eps=eps,
+        cameras=sorted(cams),
+        saturated_pixels=sum(int(s.sum()) for s in sat.values()),
+        **refined,
+    )
     bg_scalar = 0.0 if isinstance(background, dict) or np.ndim(background) else float(background)
     I_out = float(I_c[0]) if n_channels == 1 else I_c.copy()
-    return Reconstruction(volume, solution, sigma_t, I_out, bg_scalar, time.perf_counter() - t_start, report,
-                          resolved)
+    return Reconstruction(volume, solution, sigma_t, I_out, bg_scalar, time.perf_counter() - t_start, report, resolved)
 
 
 # ---------------------------------------------------------------------------------------------- stages
+
 
 def slice_heights(volume: Volume, n_slices: int | None) -> np.ndarray:
     """(S,) slice heights z (m): the volume's z voxel centres, or n_slices evenly inside the box."""
@@ -322,8 +387,10 @@ def check_images(images: dict, cameras: dict) -> dict[str, np.ndarray]:
         img = np.asarray(images[n])
         W, H = (int(v) for v in cameras[n].imagersize())
         if img.shape[:2] != (H, W) or img.ndim != first.ndim or img.shape[2:] != first.shape[2:]:
-            raise ValueError(f"camera {n}: image shape {img.shape} does not match its model ({W}x{H}) "
-                             f"or the other images {first.shape}")
+            raise ValueError(
+                f"camera {n}: image shape {img.shape} does not match its model ({W}x{H}) "
+                f"or the other images {first.shape}"
+            )
         out[n] = img.reshape(H, W, -1)
     return out
 
@@ -352,8 +419,10 @@ def transform(images: dict, I_inf: np.ndarray, background, eps: float) -> tuple[
     depth, sat = {}, {}
     for n, img in images.items():
         bg = np.asarray(background[n] if isinstance(background, dict) else background, float)
-        chans = [imaging.to_line_integral(img[..., c], I_inf[c], bg[..., c] if bg.ndim == 3 else bg, eps)
-                 for c in range(img.shape[2])]
+        chans = [
+            imaging.to_line_integral(img[..., c], I_inf[c], bg[..., c] if bg.ndim == 3 else bg, eps)
+            for c in range(img.shape[2])
+        ]
         depth[n] = np.stack([d for d, _ in chans], axis=-1)
         sat[n] = np.any([s for _, s in chans], axis=0)
     if all(np.all(s) for s in sat.values()):
@@ -389,13 +458,17 @@ def tile(systems: list[SliceSystem], volume: Volume, cameras: dict, opts: ReconO
     centres = blobs.triangular_tiling(lo, hi, spacing)
     min_sigma = 0.5 * pixel_footprint(cameras, volume)
     if opts.variance != "nn" and spacing / opts.k < min_sigma:
-        warnings.warn(f"blobs of sigma {spacing / opts.k:.2e} m project below half a pixel "
-                      f"({min_sigma:.2e} m): they will overfit single rays", stacklevel=3)
+        warnings.warn(
+            f"blobs of sigma {spacing / opts.k:.2e} m project below half a pixel "
+            f"({min_sigma:.2e} m): they will overfit single rays",
+            stacklevel=3,
+        )
     return Tiling(centres, np.full(len(centres), spacing / opts.k), spacing, min_sigma)
 
 
-def solve_slices(systems: list[SliceSystem], config: list[tuple[np.ndarray, np.ndarray]], zs, solver: str,
-                 n_channels: int) -> tuple[list[SliceSolution], dict]:
+def solve_slices(
+    systems: list[SliceSystem], config: list[tuple[np.ndarray, np.ndarray]], zs, solver: str, n_channels: int
+) -> tuple[list[SliceSolution], dict]:
     """Steps 3-4 for every slice: build slice i's matrix (Eq. 5.9) for config[i] = (centres, sigmas), solve x >= 0.
 
     The coarse pass shares one blob set, so solve.solve_many warm-starts each slice from the one below and
@@ -420,25 +493,39 @@ def solve_slices(systems: list[SliceSystem], config: list[tuple[np.ndarray, np.n
         fn = solve.SOLVERS[solver]
         for i in live:
             X[i] = np.stack([fn(mats[i], systems[i].b[:, c]) for c in range(n_channels)], axis=1)
-    return [SliceSolution(float(z), c, s, X[i], _rms(mats[i] @ X[i] - systems[i].b)) if i in X
-            else SliceSolution(float(z), c, s, np.zeros((len(c), n_channels)), 0.0)
-            for i, (z, (c, s)) in enumerate(zip(zs, config, strict=True))], mats
+    return [
+        SliceSolution(float(z), c, s, X[i], _rms(mats[i] @ X[i] - systems[i].b))
+        if i in X
+        else SliceSolution(float(z), c, s, np.zeros((len(c), n_channels)), 0.0)
+        for i, (z, (c, s)) in enumerate(zip(zs, config, strict=True))
+    ], mats
 
 
-def resample_blobs(solution: list[SliceSolution], volume: Volume, opts: ReconOptions, rng: np.random.Generator,
-                   n_blobs: int, min_sigma: float) -> list[tuple[np.ndarray, np.ndarray]]:
+def resample_blobs(
+    solution: list[SliceSolution],
+    volume: Volume,
+    opts: ReconOptions,
+    rng: np.random.Generator,
+    n_blobs: int,
+    min_sigma: float,
+) -> list[tuple[np.ndarray, np.ndarray]]:
     """Steps 5-6: per slice, n_blobs new centres drawn from the solution's probability map (§5.3.3-5.3.4)
     and their sigmas (Table 5.1); a slice whose map is empty keeps its blobs. Returns [(centres, sigmas)]."""
     lo, hi = np.asarray(volume.lo[:2]), np.asarray(volume.hi[:2])
     xs, ys = np.linspace(lo[0], hi[0], 96), np.linspace(lo[1], hi[1], 96)
-    maps = [resample.probability_map(_slice_grid(s, xs, ys).sum(axis=-1) if s.weights.ndim > 1
-                                     else _slice_grid(s, xs, ys), opts.resample_by) for s in solution]
+    maps = [
+        resample.probability_map(
+            _slice_grid(s, xs, ys).sum(axis=-1) if s.weights.ndim > 1 else _slice_grid(s, xs, ys), opts.resample_by
+        )
+        for s in solution
+    ]
     config = []
     for i, s in enumerate(solution):
         pm = maps[i]
         if opts.resample_neighbours:
-            pm = np.mean([maps[j] for j in (i - 1, i, i + 1) if 0 <= j < len(maps) and maps[j].sum() > 0]
-                         or [pm], axis=0)
+            pm = np.mean(
+                [maps[j] for j in (i - 1, i, i + 1) if 0 <= j < len(maps) and maps[j].sum() > 0] or [pm], axis=0
+            )
         c = resample.draw_positions(rng, pm, xs, ys, n_blobs)
         if len(c) == 0:
             config.append((s.centres, s.sigmas))
@@ -447,22 +534,31 @@ def resample_blobs(solution: list[SliceSolution], volume: Volume, opts: ReconOpt
     return config
 
 
-def refine_stage(solution: list[SliceSolution], mats: dict, systems: list[SliceSystem], depth: dict, sat: dict,
-                 cameras: dict, volume: Volume, opts: ReconOptions) -> dict:
+def refine_stage(
+    solution: list[SliceSolution],
+    mats: dict,
+    systems: list[SliceSystem],
+    depth: dict,
+    sat: dict,
+    cameras: dict,
+    volume: Volume,
+    opts: ReconOptions,
+) -> dict:
     """Beyond the thesis: all weights re-fitted in place against the exact, tilted rays (recon.refine), then
     each slice's residual recomputed on its slice system. Returns refine's report ({} when
     refine_iterations is 0)."""
     if not opts.refine_iterations:
         return {}
-    refined = refine.refine_weights(solution, depth, cameras, volume, opts.refine_iterations,
-                                    dropped=sat if opts.saturated == "drop" else None)
+    refined = refine.refine_weights(
+        solution, depth, cameras, volume, opts.refine_iterations, dropped=sat if opts.saturated == "drop" else None
+    )
     for i, A in mats.items():
         solution[i].residual_rms = _rms(A @ solution[i].weights - systems[i].b)
     return refined
 
 
 def _rms(r: np.ndarray) -> float:
-    return float(np.sqrt(np.mean(r ** 2)))
+    return float(np.sqrt(np.mean(r**2)))
 
 
 def _channel(background, c):
@@ -480,11 +576,25 @@ def _merge_channels(parts: list[Reconstruction], seconds: float) -> Reconstructi
         w = np.zeros((sum(sizes), C))
         offs = np.concatenate([[0], np.cumsum(sizes)])
         for c, s in enumerate(layer):
-            w[offs[c]:offs[c + 1], c] = s.weights
-        merged.append(SliceSolution(layer[0].z, np.concatenate([s.centres for s in layer]),
-                                    np.concatenate([s.sigmas for s in layer]), w,
-                                    float(np.sqrt(np.mean([s.residual_rms ** 2 for s in layer])))))
+            w[offs[c] : offs[c + 1], c] = s.weights
+        merged.append(
+            SliceSolution(
+                layer[0].z,
+                np.concatenate([s.centres for s in layer]),
+                np.concatenate([s.sigmas for s in layer]),
+                w,
+                float(np.sqrt(np.mean([s.residual_rms**2 for s in layer]))),
+            )
+        )
     p0 = parts[0]
     resolved = p0.resolved.replace(colour="per-channel") if p0.resolved is not None else None
-    return Reconstruction(p0.volume, merged, p0.sigma_t, np.array([float(p.I_inf) for p in parts]), p0.background,
-                          seconds, {**p0.options, "colour": "per-channel"}, resolved)
+    return Reconstruction(
+        p0.volume,
+        merged,
+        p0.sigma_t,
+        np.array([float(p.I_inf) for p in parts]),
+        p0.background,
+        seconds,
+        {**p0.options, "colour": "per-channel"},
+        resolved,
+    )

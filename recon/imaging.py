@@ -12,6 +12,7 @@ The rule for pixels outside the model's range (so that no inf or NaN reaches a s
 - below background (noise on an empty ray, I < I_bg): clamped to I_bg, i.e. L = 0.
 - non-finite input is an error (ValueError), never silently mapped.
 """
+
 from __future__ import annotations
 
 import numpy as np

@@ -10,6 +10,7 @@ and the validation cameras are separate keywords of recon.reconstruct, as they d
 'auto' (blobs_per_ray, resample_steps, method) is resolved by recon.select's cross-validation and written
 back with `replace`, so a result's options are always concrete.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -101,8 +102,14 @@ class ReconOptions:
         _integer(self, "seed", minimum=0)
         if not isinstance(self.resample_neighbours, bool):
             raise ValueError(f"option resample_neighbours must be true or false, got {self.resample_neighbours!r}")
-        for name, allowed in (("solver", tuple(SOLVERS)), ("resample_by", RESAMPLE_METHODS), ("variance", VARIANCE_METHODS),
-                              ("colour", COLOUR_MODES), ("saturated", SATURATED_RULES), ("method", (*METHODS, AUTO))):
+        for name, allowed in (
+            ("solver", tuple(SOLVERS)),
+            ("resample_by", RESAMPLE_METHODS),
+            ("variance", VARIANCE_METHODS),
+            ("colour", COLOUR_MODES),
+            ("saturated", SATURATED_RULES),
+            ("method", (*METHODS, AUTO)),
+        ):
             value = getattr(self, name)
             if value not in allowed:
                 raise ValueError(f"unknown {name} {value!r}; choose from {', '.join(allowed)}")
@@ -111,7 +118,7 @@ class ReconOptions:
     @classmethod
     def build(cls, options: ReconOptions | dict | None = None, **overrides: Any) -> ReconOptions:
         """`options` (an instance, a dict of fields or None for the defaults) with `overrides` applied."""
-        base = options if isinstance(options, cls) else cls.from_dict(options or {})
+        base = options if isinstance(options, ReconOptions) else cls.from_dict(dict(options or {}))
         return base.replace(**overrides) if overrides else base
 
     def replace(self, **changes: Any) -> ReconOptions:
@@ -177,7 +184,7 @@ def _number(o: ReconOptions, name: str, positive: bool = False, optional: bool =
     if isinstance(v, bool) or not isinstance(v, numbers.Real) or v != v:
         kinds = "a number" + (" or None" if optional else "") + (" or 'auto'" if auto else "")
         raise ValueError(f"option {name} must be {kinds}, got {v!r}")
-    if positive and not v > 0:
+    if positive and not float(v) > 0:
         raise ValueError(f"option {name} must be > 0, got {v!r}")
     object.__setattr__(o, name, float(v))
 
@@ -189,6 +196,6 @@ def _integer(o: ReconOptions, name: str, minimum: int, optional: bool = False, a
     if isinstance(v, bool) or not (isinstance(v, numbers.Integral) or isinstance(v, float) and v.is_integer()):
         kinds = "an integer" + (" or None" if optional else "") + (" or 'auto'" if auto else "")
         raise ValueError(f"option {name} must be {kinds}, got {v!r}")
-    if v < minimum:
+    if int(v) < minimum:
         raise ValueError(f"option {name} must be >= {minimum}, got {v!r}")
     object.__setattr__(o, name, int(v))

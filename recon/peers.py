@@ -22,14 +22,15 @@ the inscribed circle. That approximation is part of what the benchmark measures 
 
 astra is imported lazily; `astra_available()` says whether it is installed.
 """
+
 from __future__ import annotations
 
 import numpy as np
 import scipy.sparse
 
 from . import imaging, render, slices
-from .imaging import default_I_inf
 from .geometry import Volume
+from .imaging import default_I_inf
 
 PEER_METHODS = ("astra_sart", "astra_sirt", "astra_cgls", "skimage_sart", "fbp", "sirt3d")
 
@@ -71,7 +72,9 @@ def ray_matrix(origins, directions, scales, xs, ys, step: float = 0.5) -> scipy.
     ax, ay = fx - ix, fy - iy
     w = seg[ray] * s[ray]
     rows = np.tile(ray, 4)
-    cols = np.concatenate([iy * len(xs) + ix, iy * len(xs) + ix + 1, (iy + 1) * len(xs) + ix, (iy + 1) * len(xs) + ix + 1])
+    cols = np.concatenate(
+        [iy * len(xs) + ix, iy * len(xs) + ix + 1, (iy + 1) * len(xs) + ix, (iy + 1) * len(xs) + ix + 1]
+    )
     vals = np.concatenate([w * (1 - ax) * (1 - ay), w * ax * (1 - ay), w * (1 - ax) * ay, w * ax * ay])
     return scipy.sparse.csr_matrix((vals, (rows, cols)), shape=(len(u), len(xs) * len(ys)))
 
@@ -132,7 +135,8 @@ def peer_reconstruct_slice(method: str, rays, b_blocks, xs, ys, *, iterations: i
     """One slice by a classical method: (len(ys), len(xs)) of sigma_t * rho (1/m), >= 0 except CGLS/FBP.
 
     rays: per camera, a recon.slices.SliceRays (only its valid rays are used); b_blocks: per camera,
-    the valid rays' optical depths (q_j,), the same b as recon.reconstruct's (recon.slices.build_slice_systems); xs, ys: the grid's pixel centres, m.
+    the valid rays' optical depths (q_j,), the same b as recon.reconstruct's (recon.slices.build_slice_systems);
+    xs, ys: the grid's pixel centres, m.
     iterations: SIRT/CGLS iterations, or SART sweeps over all cameras (skimage_sart: sweeps too).
     """
     if method not in PEER_METHODS:
@@ -166,9 +170,18 @@ def _valid(r):
     return slices.SliceRays(r.origin, r.directions[v], r.pixels[v], r.path_scale[v], np.ones(v.sum(), bool))
 
 
-def peer_reconstruct(images: dict, cameras: dict, volume: Volume, *, method: str = "astra_sart",
-                     I_inf: float | None = None, background=0.0, sigma_t: float = 1.0, eps: float = 1.0,
-                     iterations: int = 100) -> np.ndarray:
+def peer_reconstruct(
+    images: dict,
+    cameras: dict,
+    volume: Volume,
+    *,
+    method: str = "astra_sart",
+    I_inf: float | None = None,
+    background=0.0,
+    sigma_t: float = 1.0,
+    eps: float = 1.0,
+    iterations: int = 100,
+) -> np.ndarray:
     """Full volume by a classical method from the same inputs as recon.reconstruct: (Z, Y, X) float32 rho.
 
     Same steps as recon.reconstruct: Eq. 5.4/5.6 optical depths and recon.slices.build_slice_systems' rays of
@@ -192,8 +205,12 @@ def peer_reconstruct(images: dict, cameras: dict, volume: Volume, *, method: str
     for k, system in enumerate(systems):
         blocks = [system.camera_rays(ci) for ci in range(len(names)) if np.any(system.camera == ci)]
         if blocks:
-            out[k] = peer_reconstruct_slice(method, [r for r, _ in blocks], [b[:, 0] for _, b in blocks], xs, ys,
-                                            iterations=iterations) / sigma_t
+            out[k] = (
+                peer_reconstruct_slice(
+                    method, [r for r, _ in blocks], [b[:, 0] for _, b in blocks], xs, ys, iterations=iterations
+                )
+                / sigma_t
+            )
     return out
 
 
@@ -204,8 +221,10 @@ def sirt_3d(Ps, bs, iterations: int) -> np.ndarray:
     inverse row and column sums of the stacked system (0 where a sum is 0), x starts at 0.
     """
     bs = [np.asarray(b, np.float32) for b in bs]
-    R = [np.where(rs > 0, 1.0 / np.maximum(rs, 1e-30), 0.0).astype(np.float32)
-         for rs in (np.asarray(P.sum(axis=1)).ravel() for P in Ps)]
+    R = [
+        np.where(rs > 0, 1.0 / np.maximum(rs, 1e-30), 0.0).astype(np.float32)
+        for rs in (np.asarray(P.sum(axis=1)).ravel() for P in Ps)
+    ]
     cs = sum(np.asarray(P.sum(axis=0)).ravel() for P in Ps)
     C = np.where(cs > 0, 1.0 / np.maximum(cs, 1e-30), 0.0).astype(np.float32)
     x = np.zeros(Ps[0].shape[1], np.float32)

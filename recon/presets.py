@@ -24,6 +24,7 @@ blobs_per_ray 0.5 with 5 refinement iterations ties balanced (4.50 s / 0.0877) b
 worse (0.444 against 0.357), so balanced keeps 0.25 and 15. Two or three resamples, image smoothing and
 refinement without a resample are dominated (Figures 5.11, Table 5.2; 0.1463 at 2.85 s).
 """
+
 from __future__ import annotations
 
 from .options import ReconOptions

@@ -8,6 +8,7 @@ modelled by its 2D line c->P in the slice; its tilt out of the plane lengthens t
 by |P - C| / |P_xy - c|, which scales its row of the system matrix. Exact for rays in the plane (camera
 at the slice's height); an approximation for tilted rays (density varying in z along the ray).
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -41,8 +42,10 @@ def fan_angles(model: mrcal.cameramodel, volume: Volume, pixel_step: float = 1.0
     C = camera_center(model)
     lo, hi = np.asarray(volume.lo), np.asarray(volume.hi)
     if lo[0] <= C[0] <= hi[0] and lo[1] <= C[1] <= hi[1]:
-        raise ValueError("slice mode needs every camera outside the volume's footprint in x, y "
-                         "(this one looks down or up through the slices)")
+        raise ValueError(
+            "slice mode needs every camera outside the volume's footprint in x, y "
+            "(this one looks down or up through the slices)"
+        )
     centre = 0.5 * (lo + hi)
     corners = np.array([[x, y] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])])
     ref = np.arctan2(*(centre[1::-1] - C[1::-1]))
@@ -118,12 +121,14 @@ class SliceSystem:
         rows = self.camera == index
         n = int(rows.sum())
         origin = self.origins[rows][0] if n else np.zeros(2)
-        return SliceRays(origin, self.directions[rows], self.pixels[rows], self.scale[rows], np.ones(n, bool)), \
-            self.b[rows]
+        return SliceRays(origin, self.directions[rows], self.pixels[rows], self.scale[rows], np.ones(n, bool)), self.b[
+            rows
+        ]
 
 
-def build_slice_systems(depth: dict, cameras: dict, volume: Volume, zs, smooth: int = 0,
-                        dropped: dict | None = None) -> list[SliceSystem]:
+def build_slice_systems(
+    depth: dict, cameras: dict, volume: Volume, zs, smooth: int = 0, dropped: dict | None = None
+) -> list[SliceSystem]:
     """Per-slice systems at heights zs (m) from optical-depth images: the one builder of Eq. 5.9's rows.
 
     Parameters
@@ -169,8 +174,16 @@ def build_slice_systems(depth: dict, cameras: dict, volume: Volume, zs, smooth: 
             rays, b = per_cam[n]
             r = rays[s]
             keep = np.isfinite(b[s, :, 0])
-            parts.append((np.broadcast_to(r.origin, (keep.sum(), 2)), r.directions[keep], r.path_scale[keep],
-                          b[s, keep], np.full(keep.sum(), ci), r.pixels[keep]))
+            parts.append(
+                (
+                    np.broadcast_to(r.origin, (keep.sum(), 2)),
+                    r.directions[keep],
+                    r.path_scale[keep],
+                    b[s, keep],
+                    np.full(keep.sum(), ci),
+                    r.pixels[keep],
+                )
+            )
         systems.append(SliceSystem(*(np.concatenate(p) for p in zip(*parts))))
     return systems
 

@@ -23,6 +23,7 @@ sin gamma its x-y mass is F_ij * r_A r_B sin gamma / |AB|, which we splat (cloud
 sub-samples per cell) onto the box's voxel centres. The warp is singular where gamma -> 0 or pi: views
 that are nearly collinear at any point of the box (or a baseline through the box) are refused.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -85,9 +86,11 @@ def sheet_solution(X, Y, orientation: str = "a") -> np.ndarray:
     return S
 
 
-SOLUTIONS = {"multiplication": multiplication_solution,
-             "sheet-a": lambda X, Y: sheet_solution(X, Y, "a"),
-             "sheet-b": lambda X, Y: sheet_solution(X, Y, "b")}
+SOLUTIONS = {
+    "multiplication": multiplication_solution,
+    "sheet-a": lambda X, Y: sheet_solution(X, Y, "a"),
+    "sheet-b": lambda X, Y: sheet_solution(X, Y, "b"),
+}
 
 
 def _cross(a, b):
@@ -109,17 +112,28 @@ class FanWarp:
     beta: np.ndarray
 
     @classmethod
-    def from_cameras(cls, model_a: mrcal.cameramodel, model_b: mrcal.cameramodel, volume: Volume,
-                     min_angle_deg: float = MIN_ANGLE_DEG) -> "FanWarp":
-        warp = cls(camera_center(model_a)[:2], camera_center(model_b)[:2],
-                   slices.fan_angles(model_a, volume), slices.fan_angles(model_b, volume))
+    def from_cameras(
+        cls,
+        model_a: mrcal.cameramodel,
+        model_b: mrcal.cameramodel,
+        volume: Volume,
+        min_angle_deg: float = MIN_ANGLE_DEG,
+    ) -> FanWarp:
+        warp = cls(
+            camera_center(model_a)[:2],
+            camera_center(model_b)[:2],
+            slices.fan_angles(model_a, volume),
+            slices.fan_angles(model_b, volume),
+        )
         xs, ys = (np.linspace(volume.lo[k], volume.hi[k], 65) for k in (0, 1))
         p = np.stack(np.meshgrid(xs, ys), axis=-1).reshape(-1, 2)
         va, vb = warp.a - p, warp.b - p
         s = _cross(va, vb) / (np.linalg.norm(va, axis=1) * np.linalg.norm(vb, axis=1) + 1e-300)
         if not (np.all(s > 0) or np.all(s < 0)) or np.abs(s).min() < np.sin(np.radians(min_angle_deg)):
-            raise ValueError(f"the two views are nearly collinear (their rays meet at under {min_angle_deg:g} "
-                             "degrees somewhere in the box): the two-view warp is singular")
+            raise ValueError(
+                f"the two views are nearly collinear (their rays meet at under {min_angle_deg:g} "
+                "degrees somewhere in the box): the two-view warp is singular"
+            )
         return warp
 
     @property
@@ -184,14 +198,14 @@ class FanWarp:
         fx, fy = (np.nan_to_num(p[..., 0], nan=-9.0) - xs[0]) / dx, (np.nan_to_num(p[..., 1], nan=-9.0) - ys[0]) / dy
         ix, iy = np.floor(fx).astype(int), np.floor(fy).astype(int)
         tx, ty = fx - ix, fy - iy
-        rows, cols, vals = [], [], []
+        row_parts, col_parts, val_parts = [], [], []
         for ox, oy, wt in ((0, 0, (1 - tx) * (1 - ty)), (1, 0, tx * (1 - ty)), (0, 1, (1 - tx) * ty), (1, 1, tx * ty)):
             jx, jy = ix + ox, iy + oy
             ok = (jx >= 0) & (jx < len(xs)) & (jy >= 0) & (jy < len(ys)) & (w > 0)
-            rows.append((jy * len(xs) + jx)[ok])
-            cols.append(cell[ok])
-            vals.append((w * wt)[ok])
-        rows, cols, vals = (np.concatenate(v) for v in (rows, cols, vals))
+            row_parts.append((jy * len(xs) + jx)[ok])
+            col_parts.append(cell[ok])
+            val_parts.append((w * wt)[ok])
+        rows, cols, vals = (np.concatenate(v) for v in (row_parts, col_parts, val_parts))
         M = scipy.sparse.csr_matrix((vals / (dx * dy), (rows, cols)), shape=(len(ys) * len(xs), qa * qb))
         full = np.bincount(cell.ravel(), w.ravel(), qa * qb)
         kept = np.bincount(cols, vals, qa * qb)
@@ -259,9 +273,17 @@ def slice_line_integrals(depth, model: mrcal.cameramodel, volume: Volume, z: flo
     return np.where(rays.valid, L, 0.0)
 
 
-def reconstruct_two_view(images: dict, cameras: dict, volume: Volume, method: str = "multiplication", *,
-                         I_inf: float | None = None, background=0.0, sigma_t: float = 1.0,
-                         eps: float | None = None) -> TwoViewReconstruction:
+def reconstruct_two_view(
+    images: dict,
+    cameras: dict,
+    volume: Volume,
+    method: str = "multiplication",
+    *,
+    I_inf: float | None = None,
+    background=0.0,
+    sigma_t: float = 1.0,
+    eps: float | None = None,
+) -> TwoViewReconstruction:
     """Reconstruct from exactly two synchronized images by a §5.2.2 solution in every slice z of the box.
 
     images: name -> (H, W) intensities; cameras: name -> mrcal.cameramodel (world frame, m, z up);
@@ -293,8 +315,10 @@ def reconstruct_two_view(images: dict, cameras: dict, volume: Volume, method: st
     _, kept, full = warp.splat_matrix(volume)
     out = []
     for z in volume.axis("z"):
-        X, Y = warp.to_marginals(slice_line_integrals(depth[names[0]], cameras[names[0]], volume, z, warp.alpha),
-                                 slice_line_integrals(depth[names[1]], cameras[names[1]], volume, z, warp.beta))
+        X, Y = warp.to_marginals(
+            slice_line_integrals(depth[names[0]], cameras[names[0]], volume, z, warp.alpha),
+            slice_line_integrals(depth[names[1]], cameras[names[1]], volume, z, warp.beta),
+        )
         tx, ty = X.sum(), Y.sum()
         if tx <= 0 or ty <= 0:  # one view sees nothing: no non-negative density explains the other
             out.append(SliceMarginals(float(z), 0 * X, 0 * Y, 0.0 if tx == ty else 2.0))
@@ -305,5 +329,6 @@ def reconstruct_two_view(images: dict, cameras: dict, volume: Volume, method: st
         s.outside = float(1 - (F @ (kept * full)) / max(F @ full, 1e-300))
         out.append(s)
     bg_scalar = 0.0 if isinstance(background, dict) else float(background)
-    return TwoViewReconstruction(volume, warp, method, out, float(sigma_t), I_inf, bg_scalar,
-                                 time.perf_counter() - t0, (names[0], names[1]))
+    return TwoViewReconstruction(
+        volume, warp, method, out, float(sigma_t), I_inf, bg_scalar, time.perf_counter() - t0, (names[0], names[1])
+    )

@@ -53,7 +53,7 @@ if [[ ! -x "$VENV/bin/python" ]]; then
   "$PY" -m venv "$VENV"
 fi
 
-# 3. Pinned packages. mrcal without its dependencies (pyfltk cannot build here; see shared/DESIGN.md).
+# 3. Pinned packages. mrcal without its dependencies (its dependency pyfltk, the FLTK GUI bindings, cannot build here).
 "$VENV/bin/python" -m pip install -q --upgrade "pip==26.3"
 "$VENV/bin/python" -m pip install -q -r requirements.txt
 "$VENV/bin/python" -m pip install -q --no-deps "mrcal==2.5.2.post1"

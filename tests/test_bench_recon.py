@@ -1,14 +1,15 @@
 """`firerig bench recon`: the Pareto front, the presets, the scoring projector, and the bench's smallest path
 (every study on a coarse scene through the same functions as the full run)."""
+
 import argparse
 import csv
 
 import numpy as np
 import pytest
 
-from capture.rig import load_rig
 from bench import harness, plots, scenes
 from bench import recon as B
+from capture.rig import load_rig
 from recon import ReconOptions, presets
 from recon.render import render_image
 from tests.conftest import SIM_RIG
@@ -109,7 +110,14 @@ def test_smallest_bench_path_writes_every_study(tiny_scene, tmp_path):
         assert any("ratio [plume] balanced / non-negative SART" in line for line in lines)
         assert any("plume, 5 cameras: balanced held-out" in v for v in verdicts)
     pngs = plots.recon_plots(rows, solver_rows, tmp_path)
-    assert {p.name for p in pngs} == {"table51.png", "table52.png", "fig511.png", "fig512.png", "peers.png", "pareto.png"}
+    assert {p.name for p in pngs} == {
+        "table51.png",
+        "table52.png",
+        "fig511.png",
+        "fig512.png",
+        "peers.png",
+        "pareto.png",
+    }
     assert all(p.stat().st_size > 1000 for p in pngs)
 
     # --replot: the CSVs read back give the same verdicts and redraw every plot
@@ -151,8 +159,16 @@ def test_slice_systems_are_reconstructs(tiny_scene):
     zi = [3, 8]
     systems = B.slice_systems(scene, 5, 0.25, zi)
     images, models = scene.inputs(5)
-    res = recon.reconstruct(images, models, scene.volume, I_inf=scene.I_inf, sigma_t=scene.sigma_t,
-                            resample_steps=0, refine_iterations=0, eps=1.0)
+    res = recon.reconstruct(
+        images,
+        models,
+        scene.volume,
+        I_inf=scene.I_inf,
+        sigma_t=scene.sigma_t,
+        resample_steps=0,
+        refine_iterations=0,
+        eps=1.0,
+    )
     for (A, b), i in zip(systems, zi, strict=True):
         assert A.shape == (len(b), res.options["blobs_per_slice"])
         assert np.sqrt(np.mean((A @ res.slices[i].weights - b) ** 2)) == pytest.approx(res.slices[i].residual_rms)

@@ -3,6 +3,7 @@
 Scenes are rendered with recon.render through the simulated rig's true models; a coarse volume grid
 and few slices keep each reconstruction well under a second.
 """
+
 import warnings
 
 import numpy as np
@@ -25,8 +26,10 @@ FAST = dict(n_slices=6, I_inf=240.0, resample_steps=0)  # resampling where a tes
 
 def blob_scene(volume=VOLUME):
     z, y, x = np.meshgrid(volume.axis("z"), volume.axis("y"), volume.axis("x"), indexing="ij")
-    return (np.exp(-((x - 0.03) ** 2 + y**2) / (2 * 0.03**2)) * (z < 0.35)
-            + 0.6 * np.exp(-((x + 0.05) ** 2 + (y - 0.03) ** 2) / (2 * 0.02**2))).astype(np.float32)
+    return (
+        np.exp(-((x - 0.03) ** 2 + y**2) / (2 * 0.03**2)) * (z < 0.35)
+        + 0.6 * np.exp(-((x + 0.05) ** 2 + (y - 0.03) ** 2) / (2 * 0.02**2))
+    ).astype(np.float32)
 
 
 @pytest.fixture(scope="module")
@@ -38,8 +41,13 @@ def scene():
 
 def run(images, options=None, models=None, **kw):
     models = models or MODELS
-    return recon.reconstruct({n: images[n] for n in images if n != "val0"},
-                             {n: models[n] for n in images if n != "val0"}, VOLUME, options, **{**FAST, **kw})
+    return recon.reconstruct(
+        {n: images[n] for n in images if n != "val0"},
+        {n: models[n] for n in images if n != "val0"},
+        VOLUME,
+        options,
+        **{**FAST, **kw},
+    )
 
 
 def finite_nonneg(result, shape=VOLUME.shape):
@@ -57,9 +65,14 @@ def test_coarse_pass_reproduces_inputs_and_heldout(scene):
     assert relative_rmse(res.render(MODELS["cam2"]), images["cam2"]) < held + 0.05
 
 
-@pytest.mark.parametrize("opts", [dict(resample_steps=1), dict(resample_steps=2, resample_by="density"),
-                                  dict(resample_steps=1, variance="nn-min", smooth_slices=1,
-                                       resample_neighbours=True)])
+@pytest.mark.parametrize(
+    "opts",
+    [
+        dict(resample_steps=1),
+        dict(resample_steps=2, resample_by="density"),
+        dict(resample_steps=1, variance="nn-min", smooth_slices=1, resample_neighbours=True),
+    ],
+)
 def test_resampling_options_stay_accurate(scene, opts):
     rho, images = scene
     res = run(images, sigma_t=10.0, **opts)
@@ -72,8 +85,10 @@ def test_resampling_options_stay_accurate(scene, opts):
 def test_delaunay_covers_better_than_nearest_neighbour(scene):
     """Thesis Table 5.1: nearest-neighbour variances leave gaps and overfit; Delaunay covers the field."""
     rho, images = scene
-    errs = {v: relative_rmse(run(images, sigma_t=10.0, resample_steps=1, variance=v).density(), rho)
-            for v in ("nn", "delaunay")}
+    errs = {
+        v: relative_rmse(run(images, sigma_t=10.0, resample_steps=1, variance=v).density(), rho)
+        for v in ("nn", "delaunay")
+    }
     assert errs["delaunay"] < errs["nn"]
 
 
@@ -103,8 +118,10 @@ def test_smoothing_over_slices_matches_the_stacked_system():
 def test_colour(scene, mode):
     rho, _ = scene
     tint = np.array([1.0, 0.6, 0.25])  # a flame redder than it is blue: per-channel sigma_t
-    images = {n: np.stack([render_image(rho * t, VOLUME, MODELS[n], 10.0, 240.0) for t in tint], -1)
-              for n in INPUTS + ["val0"]}
+    images = {
+        n: np.stack([render_image(rho * t, VOLUME, MODELS[n], 10.0, 240.0) for t in tint], -1)
+        for n in INPUTS + ["val0"]
+    }
     res = run(images, sigma_t=10.0, colour=mode)
     dens = finite_nonneg(res)
     assert dens.shape == VOLUME.shape + (3,)
@@ -115,6 +132,7 @@ def test_colour(scene, mode):
 
 
 # --- numerical stability at the extremes: finite, non-negative, warned where degenerate ---
+
 
 def test_all_saturated_and_all_black():
     sat = {n: np.full((240, 320), 255, np.uint8) for n in INPUTS}
@@ -156,8 +174,10 @@ def test_optical_thickness_range(thickness):
 def test_number_of_cameras(n_cams):
     rho = blob_scene()
     base = RIG.camera("cam0")
-    specs = [CameraSpec(f"c{i}", "sim", "input", {**base.options, "azimuth_deg": a})
-             for i, a in enumerate(np.linspace(0, 90, n_cams) if n_cams > 1 else [45.0])]
+    specs = [
+        CameraSpec(f"c{i}", "sim", "input", {**base.options, "azimuth_deg": a})
+        for i, a in enumerate(np.linspace(0, 90, n_cams) if n_cams > 1 else [45.0])
+    ]
     models = {s.name: sim_camera_model(s) for s in specs}
     images = {n: render_image(rho, VOLUME, m, 10.0, 240.0) for n, m in models.items()}
     if n_cams == 1:
@@ -186,8 +206,9 @@ def test_blobs_below_half_a_pixel_warn(scene):
     _, images = scene
     small = recon.Volume((-0.03, -0.03, 0.2), (0.03, 0.03, 0.25), (4, 8, 8))  # ~1000 blobs of 1 mm
     with pytest.warns(UserWarning, match="below half a pixel"):
-        res = recon.reconstruct({n: images[n] for n in ("cam0", "cam4")}, MODELS, small, I_inf=240.0,
-                                blob_spacing=0.002, n_slices=1)
+        res = recon.reconstruct(
+            {n: images[n] for n in ("cam0", "cam4")}, MODELS, small, I_inf=240.0, blob_spacing=0.002, n_slices=1
+        )
     assert len(res.slices[0].sigmas) > 500
     finite_nonneg(res, small.shape)
 
@@ -196,8 +217,10 @@ def test_blobs_below_half_a_pixel_warn(scene):
 def test_input_dtypes_agree(scene, dtype):
     rho, images = scene
     scale = {np.uint8: 1.0, np.uint16: 257.0, np.float32: 1.0 / 240.0}[dtype]
-    conv = {n: (images[n] * scale).round().astype(dtype) if dtype != np.float32 else (images[n] * scale).astype(dtype)
-            for n in INPUTS}
+    conv = {
+        n: (images[n] * scale).round().astype(dtype) if dtype != np.float32 else (images[n] * scale).astype(dtype)
+        for n in INPUTS
+    }
     res = run(conv, sigma_t=10.0, I_inf=240.0 * scale)
     assert relative_rmse(res.density(), rho) < 0.6
 
@@ -211,14 +234,20 @@ def test_flame_leaving_the_volume():
     assert finite_nonneg(res).max() > 0
 
 
-@pytest.mark.parametrize("kw,msg", [(dict(solver="magic"), "unknown solver 'magic'; choose from nnls, nnls_ws, fista"),
-                                    (dict(k=0), "option k must be > 0, got 0"),
-                                    (dict(refine_iterations=-1), "option refine_iterations must be >= 0"),
-                                    (dict(resample_steps=1.5), "option resample_steps must be an integer or 'auto'"),
-                                    (dict(blobs_per_ray="many"), "option blobs_per_ray must be a number or 'auto'"),
-                                    (dict(resample_neighbours="yes"), "option resample_neighbours must be true or false"),
-                                    (dict(bogus=1), "unknown option 'bogus'"),
-                                    (dict(colour="rgb"), "unknown colour"), (dict(variance="far"), "unknown variance")])
+@pytest.mark.parametrize(
+    "kw,msg",
+    [
+        (dict(solver="magic"), "unknown solver 'magic'; choose from nnls, nnls_ws, fista"),
+        (dict(k=0), "option k must be > 0, got 0"),
+        (dict(refine_iterations=-1), "option refine_iterations must be >= 0"),
+        (dict(resample_steps=1.5), "option resample_steps must be an integer or 'auto'"),
+        (dict(blobs_per_ray="many"), "option blobs_per_ray must be a number or 'auto'"),
+        (dict(resample_neighbours="yes"), "option resample_neighbours must be true or false"),
+        (dict(bogus=1), "unknown option 'bogus'"),
+        (dict(colour="rgb"), "unknown colour"),
+        (dict(variance="far"), "unknown variance"),
+    ],
+)
 def test_invalid_options_are_clear_errors(scene, kw, msg):
     _, images = scene
     with pytest.raises(ValueError, match=msg):
@@ -233,11 +262,16 @@ def test_options_round_trip_and_resolve(scene):
     opts = presets.FAST.replace(n_slices=6, resample_steps=0)
     assert recon.ReconOptions.from_dict(opts.to_dict()) == opts and dict(**opts) == opts.to_dict()
     res = run(images, opts)
-    assert res.resolved.blob_spacing == pytest.approx(res.options["blob_spacing"]) and res.resolved.blobs_per_ray == 0.15
+    assert (
+        res.resolved.blob_spacing == pytest.approx(res.options["blob_spacing"]) and res.resolved.blobs_per_ray == 0.15
+    )
     again = recon.reconstruct({n: images[n] for n in INPUTS}, MODELS, VOLUME, res.resolved, I_inf=240.0)
     assert np.array_equal(again.density(), res.density())  # the resolved options reproduce the result
-    assert recon.ReconOptions.parse_set(["n_slices=24", "solver=fista", "I_inf=200"]) == \
-        {"n_slices": 24, "solver": "fista", "I_inf": 200}
+    assert recon.ReconOptions.parse_set(["n_slices=24", "solver=fista", "I_inf=200"]) == {
+        "n_slices": 24,
+        "solver": "fista",
+        "I_inf": 200,
+    }
     with pytest.raises(ValueError, match="--set 'nope=1': expected KEY=VALUE"):
         recon.ReconOptions.parse_set(["nope=1"])
     with pytest.raises(ValueError, match="option n_slices must be >= 1"):
@@ -286,7 +320,8 @@ def test_exact_ray_refinement_reduces_the_tilted_ray_error(scene):
     assert o["refine_iterations"] == 15 and o["exact_rms_after"][0] < 0.8 * o["exact_rms_before"][0]
     for cam in ("cam0", "val0"):
         assert relative_rmse(refined.render(MODELS[cam]), images[cam]) < 0.8 * relative_rmse(
-            base.render(MODELS[cam]), images[cam])
+            base.render(MODELS[cam]), images[cam]
+        )
     assert [len(s.sigmas) for s in refined.slices] == [len(s.sigmas) for s in base.slices]  # same blobs
     finite_nonneg(refined)
 
@@ -296,6 +331,7 @@ def test_blob_voxel_matrix_is_the_density_operator(scene, n_slices):
     """recon.refine's E maps the blob weights to Reconstruction.density (slices at voxel planes, between
     them and a single one), up to the blobs' truncation at TRUNCATE sigmas."""
     from recon.refine import blob_voxel_matrix
+
     rho, images = scene
     res = run(images, sigma_t=10.0, n_slices=n_slices, resample_steps=1, refine_iterations=0)
     E = blob_voxel_matrix(res.slices, VOLUME)
@@ -311,5 +347,7 @@ def test_refinement_leaves_dropped_saturated_pixels_out(scene):
     top = np.floor(0.7 * max(float(np.max(im)) for im in images.values()))  # saturates at 70 % of the peak
     clipped = {n: np.minimum(np.asarray(im), top) for n, im in images.items()}
     res = run(clipped, sigma_t=10.0, I_inf=240.0, eps=240.0 - top, saturated="drop")
-    assert res.options["saturated_pixels"] > 0 and res.options["exact_rms_after"][0] < res.options["exact_rms_before"][0]
+    assert (
+        res.options["saturated_pixels"] > 0 and res.options["exact_rms_after"][0] < res.options["exact_rms_before"][0]
+    )
     finite_nonneg(res)

@@ -9,6 +9,7 @@ cam0 + cam4 and 4.1 % for the sheet seen obliquely by cam2 (1 % on a 96 x 96 gri
 the plane, recon.slices) is exact; for z-varying scenes the two views disagree by a few % per slice
 (SliceMarginals.imbalance), which no two-view solution can reconcile.
 """
+
 import dataclasses
 
 import numpy as np
@@ -20,15 +21,17 @@ from recon import imaging
 from recon.geometry import Volume
 from recon.metrics import relative_rmse
 from recon.render import render_image
-from recon.twoview import (METHODS, multiplication_solution, reconstruct_two_view, sheet_solution,
-                           slice_line_integrals)
+from recon.twoview import METHODS, multiplication_solution, reconstruct_two_view, sheet_solution, slice_line_integrals
 
 RIG = load_rig("rigs/sim-5cam.toml")
 MODELS = sim_camera_models(RIG)
 VOL = Volume(tuple(RIG.volume_min), tuple(RIG.volume_max), (32, 48, 48))
 SIG, IINF = 12.0, 240.0
-SOLVE = {"multiplication": multiplication_solution, "sheet-a": lambda X, Y: sheet_solution(X, Y, "a"),
-         "sheet-b": lambda X, Y: sheet_solution(X, Y, "b")}
+SOLVE = {
+    "multiplication": multiplication_solution,
+    "sheet-a": lambda X, Y: sheet_solution(X, Y, "a"),
+    "sheet-b": lambda X, Y: sheet_solution(X, Y, "b"),
+}
 
 
 def algorithm_1(X, Y):
@@ -94,8 +97,13 @@ def scene(z_invariant: bool) -> np.ndarray:
     """Two Gaussian blobs (m): columns constant in z, or at two heights (sigma_z = 8 cm)."""
     z, y, x = np.meshgrid(*(VOL.axis(a) for a in "zyx"), indexing="ij")
     blobs = [((0.03, -0.02, 0.18), 0.03, 1.0), ((-0.04, 0.04, 0.30), 0.025, 0.8)]
-    return sum(a * np.exp(-((x - cx) ** 2 + (y - cy) ** 2) / (2 * s * s)
-                          - (0.0 if z_invariant else (z - cz) ** 2 / (2 * 0.08**2))) for (cx, cy, cz), s, a in blobs)
+    return sum(
+        a
+        * np.exp(
+            -((x - cx) ** 2 + (y - cy) ** 2) / (2 * s * s) - (0.0 if z_invariant else (z - cz) ** 2 / (2 * 0.08**2))
+        )
+        for (cx, cy, cz), s, a in blobs
+    )
 
 
 @pytest.fixture(scope="module")
@@ -104,8 +112,9 @@ def columns():
     return {n: render_image(rho, VOL, MODELS[n], SIG, IINF) for n in ("cam0", "cam2", "cam4")}
 
 
-@pytest.mark.parametrize("pair,method,tol", [(("cam0", "cam4"), m, 0.015) for m in METHODS]
-                         + [(("cam0", "cam2"), "sheet-a", 0.06)])
+@pytest.mark.parametrize(
+    "pair,method,tol", [(("cam0", "cam4"), m, 0.015) for m in METHODS] + [(("cam0", "cam2"), "sheet-a", 0.06)]
+)
 def test_general_views_reproduce_both_cameras_slice_samples(columns, pair, method, tol):
     r = reconstruct_two_view({n: columns[n] for n in pair}, MODELS, VOL, method, I_inf=IINF, sigma_t=SIG)
     d = r.density()
@@ -128,8 +137,7 @@ def test_general_views_render_a_held_out_view():
     imgs = {n: render_image(rho, VOL, MODELS[n], SIG, IINF) for n in ("cam0", "cam2", "val0")}
     err = {}
     for method in METHODS:
-        r = reconstruct_two_view({n: imgs[n] for n in ("cam0", "cam2")}, MODELS, VOL, method, I_inf=IINF,
-                                 sigma_t=SIG)
+        r = reconstruct_two_view({n: imgs[n] for n in ("cam0", "cam2")}, MODELS, VOL, method, I_inf=IINF, sigma_t=SIG)
         img = r.render(MODELS["val0"])
         assert img.shape == imgs["val0"].shape and np.all(np.isfinite(img))
         err[method] = relative_rmse(img, imgs["val0"])
@@ -149,8 +157,7 @@ def test_refuses_other_than_two_cameras_and_collinear_views():
             reconstruct_two_view({n: img for n in names}, MODELS, VOL, I_inf=IINF)
     for az in (3.0, 180.0, 183.0):
         with pytest.raises(ValueError, match="nearly collinear"):
-            reconstruct_two_view({"cam0": img, "x": img}, {"cam0": MODELS["cam0"], "x": camera_at(az)}, VOL,
-                                 I_inf=IINF)
+            reconstruct_two_view({"cam0": img, "x": img}, {"cam0": MODELS["cam0"], "x": camera_at(az)}, VOL, I_inf=IINF)
     with pytest.raises(ValueError, match="unknown two-view method"):
         reconstruct_two_view({n: img for n in ("cam0", "cam2")}, MODELS, VOL, "sheet", I_inf=IINF)
     r = reconstruct_two_view({n: img for n in ("cam0", "cam1")}, MODELS, VOL, I_inf=IINF)  # 22.5 deg: fine
