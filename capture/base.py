@@ -64,7 +64,18 @@ class CameraSettings:
 
 
 class Camera(abc.ABC):
-    """A camera backend. Subclasses implement the abstract methods; names are the rig file's."""
+    """A camera backend. Subclasses implement the abstract methods; names are the rig file's.
+
+    Parameters
+    ----------
+    name : str
+        The camera's name in the rig file (and in recordings and camera-model folders).
+
+    Notes
+    -----
+    Used as a context manager, ``with cam:`` opens it and stops and closes it on the way out. Every method
+    raises :class:`CaptureError` with a one-line message naming the camera when the device refuses.
+    """
 
     backend: str = "abstract"
 
@@ -72,23 +83,63 @@ class Camera(abc.ABC):
         self.name = name
 
     @abc.abstractmethod
-    def open(self) -> None: ...
+    def open(self) -> None:
+        """Connect to the device (by the rig file's address or id).
+
+        Raises
+        ------
+        CaptureError
+            The device is absent, busy or not the kind the backend expects.
+        """
 
     @abc.abstractmethod
-    def configure(self, settings: CameraSettings) -> None: ...
+    def configure(self, settings: CameraSettings) -> None:
+        """Apply `settings` (ROI, pixel format, exposure, gain, frame rate, trigger) before start().
+
+        Parameters
+        ----------
+        settings : CameraSettings
+            Fields left None keep the device's own value.
+
+        Raises
+        ------
+        CaptureError
+            A value the device does not support (for example an unknown pixel format).
+        """
 
     @abc.abstractmethod
-    def start(self) -> None: ...
+    def start(self) -> None:
+        """Start acquisition; frames are then read with grab()."""
 
     @abc.abstractmethod
-    def grab(self, timeout_s: float = 1.0) -> Frame: ...
+    def grab(self, timeout_s: float = 1.0) -> Frame:
+        """The next frame the device delivered, in order.
+
+        Parameters
+        ----------
+        timeout_s : float
+            Longest wait for a frame, seconds.
+
+        Returns
+        -------
+        Frame
+            Incomplete buffers are returned too, with ``status != "ok"``: no delivered frame is hidden.
+
+        Raises
+        ------
+        CaptureTimeout
+            No frame within `timeout_s`.
+        CaptureError
+            The device was lost.
+        """
 
     def trigger(self) -> None:
         """Fire a software trigger (only in trigger='software')."""
         raise CaptureError(f"camera {self.name}: the {self.backend} backend has no software trigger")
 
     @abc.abstractmethod
-    def stop(self) -> None: ...
+    def stop(self) -> None:
+        """Stop acquisition; safe to call when not started."""
 
     def close(self) -> None:
         """Release the device; safe to call twice."""
@@ -109,4 +160,5 @@ class Camera(abc.ABC):
 
 
 def host_now_ns() -> int:
+    """The host's wall clock, ns since the epoch (the recording's host_timestamp_ns)."""
     return time.time_ns()

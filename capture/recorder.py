@@ -136,13 +136,34 @@ class _Cam:
 
 
 class Recorder:
-    """Record `cameras` (opened and configured, not started; run() stops and closes them) into the writer that `open_writer(shapes)`
-    returns (shapes: name -> (shape, dtype) from each camera's first frame) until `frames` framesets,
-    `seconds` of streaming, disk full or Ctrl-C.
+    """Record synchronized cameras into one recording: one grab thread per camera, one writer thread.
 
-    queue_mb: bound of each camera's queue (at least 4 frames). on_frameset(writer, Frameset): called by
-    the writer thread after each frameset. progress: a text stream for the live line (None: quiet).
-    preview: a PNG path refreshed every second with a downscaled grid of the cameras.
+    Parameters
+    ----------
+    cameras : list of Camera
+        Opened and configured, not started; run() starts, stops and closes them.
+    open_writer : callable
+        open_writer(shapes) -> capture.recording.RecordingWriter, with shapes: name -> (shape, dtype) from each
+        camera's first frame.
+    sync : SyncConfig
+        The rig's [sync] mode and frame rate (software trigger, hardware trigger or free-run).
+    frames, seconds : int or float
+        Stop after `frames` framesets or `seconds` of streaming (exactly one of them).
+    queue_mb : float
+        Bound of each camera's queue (at least 4 frames).
+    on_frameset : callable, optional
+        on_frameset(writer, Frameset), called by the writer thread after each frameset.
+    progress : text stream, optional
+        Where the live line goes (None: quiet).
+    preview : path, optional
+        A PNG refreshed every second with a downscaled grid of the cameras.
+    first_frame_timeout_s, grab_timeout_s : float
+        How long to wait for each camera's first frame, and per grab.
+
+    Raises
+    ------
+    ValueError
+        Neither or both of frames and seconds, or a non-positive one.
     """
 
     def __init__(self, cameras: list[Camera], open_writer, sync: SyncConfig, *, frames: int | None = None,
@@ -271,6 +292,14 @@ class Recorder:
 
     # -- the take --------------------------------------------------------------------------------------
     def run(self) -> RecordSummary:
+        """Record until the target, a full disk, a lost camera or Ctrl-C; the file is closed either way.
+
+        Returns
+        -------
+        RecordSummary
+            Per-camera frames, drops and counters, framesets written and why the recording stopped
+            (`failed()` says whether the exit status should be 1).
+        """
         self.writer_done = False
         threads = []
         summary = None

@@ -182,7 +182,42 @@ def _compute(writer, tasks, workers, scheduler, logger, stats: dict, t_start: fl
 
 def run(take, cameras, out, timesteps=None, preset="balanced", options=None, workers=None, scheduler=None,
         force=False, log=None, progress=True) -> dict:
-    """Reconstruct (or finish reconstructing) timesteps `timesteps` of `take` into `out`; returns figures, stats."""
+    """Reconstruct (or finish reconstructing) timesteps `timesteps` of `take` into `out`.
+
+    Parameters
+    ----------
+    take : path
+        The recording (HDF5, capture.recording's layout).
+    cameras : path
+        Folder of <name>.cameramodel files (mrcal) for the take's input and held-out cameras.
+    out : path
+        The density file (pipeline.density); resumed when it holds the same provenance fingerprint.
+    timesteps : slice, optional
+        Which framesets (default all).
+    preset : str
+        A recon.presets name; `options` (recon.ReconOptions fields and scene keys) override it.
+    workers, scheduler : optional
+        Local worker processes, or a Dask scheduler ('local-dask:N' or an address).
+    force : bool
+        Start over when the existing output's fingerprint differs.
+    log, progress : optional
+        Log file path (default out + '.log'); whether to show the progress line.
+
+    Returns
+    -------
+    dict
+        log (path), computed and resumed (timesteps), startup_s, wall_s, workers, complete, figures (the file's
+        per-timestep quality figures) and plot (the summary PNG's path).
+
+    Raises
+    ------
+    InputError, ValueError
+        Bad inputs, one line each (exit status 2 from the CLI), before any output is written.
+
+    References
+    ----------
+    Each timestep is recon.reconstruct: Hasinoff (2002), Algorithm 2.
+    """
     check_execution(workers, scheduler)
     tasks, volume, times, provenance = plan(take, cameras, timesteps, preset, options)
     log_path = log or f"{out}.log"
