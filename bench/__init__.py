@@ -3,11 +3,12 @@
     recon      reconstruction quality and speed on simulated flames (bench.recon; scenes in bench.scenes)
     capture    recorder throughput against a bare Aravis loop on simulated GigE cameras (bench.capture)
     pipeline   batch-processing throughput on 1 and 2 local workers and Dask (bench.pipeline)
+    reference  deterministic errors of a fixed set of reconstructions, to compare across a refactor
 
 Each module has `add_arguments(parser)` and `run(args) -> int`; bench.harness is the shared CSV, log and
 BLAS-thread code; bench.plots draws from the rows alone.
 """
 
-TARGETS = ("recon", "capture", "pipeline")
+TARGETS = ("recon", "capture", "pipeline", "reference")
 
 __all__ = ["TARGETS"]

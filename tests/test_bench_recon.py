@@ -172,3 +172,14 @@ def test_slice_systems_are_reconstructs(tiny_scene):
     for (A, b), i in zip(systems, zi, strict=True):
         assert A.shape == (len(b), res.options["blobs_per_slice"])
         assert np.sqrt(np.mean((A @ res.slices[i].weights - b) ** 2)) == pytest.approx(res.slices[i].residual_rms)
+
+
+def test_every_bench_is_a_target():
+    import importlib
+
+    import bench
+    from pipeline.cli import build_parser
+
+    for target in bench.TARGETS:
+        args = build_parser().parse_args(["bench", target])
+        assert args.func is importlib.import_module(f"bench.{target}").run
