@@ -661,6 +661,10 @@ def run(args) -> int:
     mode = "quick" if args.quick else "full"
     counts = camera_counts(mode)
     azimuths = all_azimuths(counts)
+    only = getattr(args, "only", None)
+    if only is not None:  # just the cameras that study uses (each camera's noise is seeded by its name)
+        used = TWOVIEW_INPUTS if only == "twoview" else CAMERA_SETS[5]
+        azimuths = sorted(set(used) | set(HELDOUT_AZ))
     log(
         f"bench recon: scenes {', '.join(scenes)}; cameras {counts} on the 90-degree arc, held out at "
         f"{', '.join(f'{a:g}' for a in HELDOUT_AZ)} deg; {'quick' if args.quick else 'full'} run; "
@@ -668,7 +672,6 @@ def run(args) -> int:
     )
     models = camera_models(rig, azimuths)
     projector = None
-    only = getattr(args, "only", None)
     rows, solver_rows, twoview_rows = [], [], []
     for name in scenes:
         t = time.perf_counter()
