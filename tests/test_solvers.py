@@ -2,7 +2,8 @@
 
 Measured (2 shared cores, OPENBLAS_NUM_THREADS=1; all 96 coarse-pass slice systems of the plume frame,
 5 cameras, q = 785 rays, cond(A^T A) ~ 3.5e10; scipy nnls on the dense A, converted before timing, vs
-solve_many(..., "nnls_ws") from the sparse CSR A, warm-started, numba compile excluded; /tmp/lead/sm3.py):
+solve_many(..., "nnls_ws") from the sparse CSR A, warm-started, numba compile excluded; measured as
+`firerig bench recon --only solvers --scene plume` measures them, rows nnls, nnls_ws_alone and nnls_ws):
 
     blobs_per_ray   r    scipy nnls          nnls_ws alone    solve_many (shared Gram)   objective gap max
     0.15           120   1.4-1.5 ms/slice    0.31-0.33 ms     0.137-0.143 ms  10.0-10.3x  +3.8e-16
