@@ -718,7 +718,7 @@ def run(args) -> int:
     _, ok = summarize(rows, solver_rows, log)
     pngs = plot(rows, solver_rows, out) if rows else []
     log(
-        f"wrote {', '.join(str(out / n) for n in written)}, {', '.join(p.name for p in pngs)}, summary.txt "
+        f"wrote {', '.join([str(out / n) for n in written] + [p.name for p in pngs])}, summary.txt "
         f"in {time.perf_counter() - t0:.0f} s"
     )
     log.write(out / "summary.txt")
