@@ -13,6 +13,12 @@ Rig-file options of an ``backend = "aravis"`` camera:
 - ``features``: a table of raw GenICam features set in order after configure (e.g. an output line of a
   trigger master: ``{LineSelector = "Line1", LineMode = "Output", LineSource = "ExposureActive"}``).
 
+``[sync] mode = "action"`` (rig-wide: ``action_device_key``, ``action_group_key``, ``action_group_mask``,
+``action_lead_ms``, optional ``action_broadcast`` address): configure arms each camera's action trigger through
+GenICam (ActionDeviceKey/ActionGroupKey/ActionGroupMask, TriggerSource = Action1, TriggerMode = On, PTP on
+where offered) and trigger() sends one scheduled action command per frameset for all of them
+(capture.gev_action), at the cameras' PTP time plus ``action_lead_ms``.
+
 Frame ids are the GVSP block ids: 16 bits, running 1..65535 and wrapping to 1 (0 is reserved);
 :func:`gige_frame_gap` counts frames between two of them. A frame that did not arrive whole comes back with
 status "incomplete" and a zero image; its frame_id is -1 (and device timestamp 0) where Aravis could not
@@ -21,6 +27,8 @@ tell which frame it was.
 from __future__ import annotations
 
 import logging
+import threading
+import time
 
 import numpy as np
 
@@ -98,7 +106,7 @@ class AravisCamera(Camera):
 
     def __init__(self, name: str, address: str | None = None, *, n_buffers: int = 16, packet_size="auto",
                  packet_delay_ns: int | None = None, socket_buffer="auto", packet_resend: bool = True,
-                 ptp: bool = False, features: dict | None = None):
+                 ptp: bool = False, features: dict | None = None, action: dict | None = None):
         super().__init__(name)
         self.address = address
         self.n_buffers = int(n_buffers)
@@ -112,6 +120,8 @@ class AravisCamera(Camera):
         self._counters: dict[str, int] = {}
         self._exposure_us = self._gain_db = float("nan")
         self._last_id = None
+        self.action = dict(action) if action else None  # ACTION_KEYS of the rig's [sync] table
+        self._scheduler = self._gvcp_address = None
 
     _OPTIONS = ("n_buffers", "packet_size", "packet_delay_ns", "socket_buffer", "packet_resend", "ptp", "features")
 
@@ -122,7 +132,14 @@ class AravisCamera(Camera):
         address = o.get("address") or o.get("device_id") or o.get("serial")
         if not address:
             raise CaptureError(f"camera {spec.name}: an aravis camera needs options address, device_id or serial")
-        return cls(spec.name, str(address), **{k: o[k] for k in cls._OPTIONS if k in o})
+        sync = rig.sync if rig is not None else {}
+        action = None
+        if sync.get("mode") == "action":
+            missing = [k for k in ACTION_KEYS[:3] if k not in sync]
+            if missing:
+                raise CaptureError(f"camera {spec.name}: [sync] mode = \"action\" needs {', '.join(missing)}")
+            action = {k: sync[k] for k in ACTION_KEYS if k in sync}
+        return cls(spec.name, str(address), action=action, **{k: o[k] for k in cls._OPTIONS if k in o})
 
     # -- opening ---------------------------------------------------------------------------------------
     def _err(self, what: str, err) -> CaptureError:
@@ -236,8 +253,8 @@ class AravisCamera(Camera):
         if self._stream is not None:
             raise CaptureError(f"camera {self.name}: configure before start (or after stop)")
         c, GError = self._cam, _glib_error()
-        if settings.trigger not in ("free-run", "software", "hardware"):
-            raise CaptureError(f"camera {self.name}: trigger must be free-run, software or hardware, "
+        if settings.trigger not in ("free-run", "software", "hardware", "action"):
+            raise CaptureError(f"camera {self.name}: trigger must be free-run, software, hardware or action, "
                                f"not {settings.trigger!r}")
         if self.has_feature("TriggerMode"):  # free-running while the rest is changed
             if self._select_frame_start(strict=False):
@@ -278,7 +295,9 @@ class AravisCamera(Camera):
                 c.set_frame_rate(float(settings.frame_rate_hz))
         except GError as e:
             raise self._err("cannot set exposure/gain/frame rate", e) from None
-        if settings.trigger != "free-run":
+        if settings.trigger == "action":
+            self._arm_action()
+        elif settings.trigger != "free-run":
             self._set_trigger(settings)
         self._trigger = settings.trigger
         for feature, value in self.features.items():
@@ -307,6 +326,59 @@ class AravisCamera(Camera):
             return False
         self.set_feature("TriggerSelector", "FrameStart")
         return True
+
+    # -- action commands -------------------------------------------------------------------------------
+    def _arm_action(self):
+        """TriggerSource = Action1 on FrameStart with the rig's keys (ActionSelector 1 where there is one),
+        PTP on where offered, and a place in the rig's ActionScheduler."""
+        if not self.action:
+            raise CaptureError(f"camera {self.name}: trigger = \"action\" needs the rig's [sync] action_device_key, "
+                               "action_group_key and action_group_mask")
+        if not self._cam.is_gv_device():
+            raise CaptureError(f"camera {self.name}: action commands need a GigE Vision camera")
+        need = ["TriggerMode", "TriggerSource", "ActionDeviceKey", "ActionGroupKey", "ActionGroupMask"]
+        missing = [f for f in need if not self.has_feature(f)]
+        sources = (self._dev.dup_available_enumeration_feature_values_as_strings("TriggerSource")
+                   if self.has_feature("TriggerSource") else [])
+        if missing or "Action1" not in sources:
+            what = f"no {', '.join(missing)} feature" if missing else \
+                f"TriggerSource has no Action1 (available: {', '.join(sources)})"
+            raise CaptureError(f"camera {self.name}: cannot arm action triggers: {what}; the camera does not "
+                               "support GigE Vision action commands")
+        if not any(self.has_feature(a) and self.has_feature(b) for a, b in _LATCHES):
+            raise CaptureError(f"camera {self.name}: cannot schedule action commands: no TimestampLatch/"
+                               "TimestampLatchValue (nor GevTimestampControlLatch/GevTimestampValue) to read its "
+                               "PTP time")
+        if self.has_feature("ActionSelector"):
+            self.set_feature("ActionSelector", 1)
+        for feature, key in (("ActionDeviceKey", "action_device_key"), ("ActionGroupKey", "action_group_key"),
+                             ("ActionGroupMask", "action_group_mask")):
+            self.set_feature(feature, int(self.action[key]))
+        self._select_frame_start(strict=True)
+        self.set_feature("TriggerSource", "Action1")
+        self.set_feature("TriggerMode", "On")
+        self._enable_ptp()
+        self._join_scheduler()
+
+    def _join_scheduler(self):
+        self._gvcp_address = self._dev.get_device_address().to_string().rsplit(":", 1)[0]
+        self._scheduler = _action_scheduler(self.action, self)
+        self._scheduler.sender.add(self._gvcp_address)
+
+    def _leave_scheduler(self):
+        if self._scheduler is not None:
+            _release_scheduler(self._scheduler, self)
+            self._scheduler = None
+
+    def device_time(self) -> int:
+        """The camera's timestamp counter now (ticks: ns with PTP), latched through GenICam
+        (TimestampLatch + TimestampLatchValue, or GevTimestampControlLatch + GevTimestampValue)."""
+        for latch, value in _LATCHES:
+            if self.has_feature(latch) and self.has_feature(value):
+                self.set_feature(latch, None)
+                return int(self.get_feature(value))
+        raise CaptureError(f"camera {self.name}: no TimestampLatch/TimestampLatchValue (nor GevTimestampControlLatch/"
+                           "GevTimestampValue): cannot read its PTP time to schedule action commands")
 
     # -- PTP -------------------------------------------------------------------------------------------
     def _enable_ptp(self):
@@ -355,6 +427,8 @@ class AravisCamera(Camera):
                 stream.push_buffer(Aravis.Buffer.new_allocate(payload))
             c.set_acquisition_mode(Aravis.AcquisitionMode.CONTINUOUS)
             self._stream = stream
+            if self._scheduler is not None:
+                self._scheduler.reset(self.name)
             c.start_acquisition()
         except GError as e:
             self._stream = None
@@ -400,6 +474,9 @@ class AravisCamera(Camera):
         return Frame(image, device_ns, host, fid, status, self._exposure_us, self._gain_db)
 
     def trigger(self) -> None:
+        if self._trigger == "action":
+            self._scheduler.trigger(self.name, self._gvcp_address)
+            return
         if self._trigger != "software":
             raise CaptureError(f"camera {self.name}: trigger() needs trigger = 'software' (it is {self._trigger})")
         self._need_open()
@@ -431,6 +508,72 @@ class AravisCamera(Camera):
 
     def close(self) -> None:
         self.stop()
+        self._leave_scheduler()
         if self._dev is not None and self._lost_handler is not None:
             self._dev.disconnect(self._lost_handler)
         self._cam = self._dev = self._lost_handler = None
+
+
+# -- the rig's action-command scheduler (one per set of keys, shared by the cameras that armed it) ----------
+_LATCHES = (("TimestampLatch", "TimestampLatchValue"), ("GevTimestampControlLatch", "GevTimestampValue"))
+ACTION_KEYS = ("action_device_key", "action_group_key", "action_group_mask", "action_lead_ms", "action_broadcast")
+DEFAULT_ACTION_LEAD_MS = 5.0
+_schedulers: dict[tuple, tuple] = {}  # keys -> (ActionScheduler, [AravisCamera] that armed it)
+_schedulers_lock = threading.Lock()
+
+
+class LatchedClock:
+    """The cameras' PTP time (device ticks) from the host: a TimestampLatch of one camera, carried forward on
+    the host's monotonic clock and latched again every ``relatch_s`` (host and camera clocks drift)."""
+
+    def __init__(self, cam: AravisCamera, relatch_s: float = 1.0):
+        self.cam, self.relatch_s = cam, relatch_s
+        self._at = None  # (host monotonic ns, device ticks)
+        self._lock = threading.Lock()
+        tick_hz = cam.get_feature("GevTimestampTickFrequency") if cam.has_feature("GevTimestampTickFrequency") else 0
+        self.ticks_per_ns = (float(tick_hz) or 1e9) / 1e9
+
+    def __call__(self) -> int:
+        with self._lock:
+            now = time.monotonic_ns()
+            if self._at is None or now - self._at[0] > self.relatch_s * 1e9:
+                t0 = time.monotonic_ns()
+                ticks = self.cam.device_time()
+                self._at = ((t0 + time.monotonic_ns()) // 2, ticks)
+                now = time.monotonic_ns()
+            return self._at[1] + int((now - self._at[0]) * self.ticks_per_ns)
+
+
+def _action_scheduler(action: dict, cam: AravisCamera):
+    from .gev_action import ActionScheduler, ActionSender
+
+    try:
+        keys = tuple(int(action[k]) for k in ACTION_KEYS[:3])
+        lead = float(action.get("action_lead_ms", DEFAULT_ACTION_LEAD_MS))
+        key = (*keys, lead, action.get("action_broadcast"))
+        with _schedulers_lock:
+            if key not in _schedulers:
+                sender = ActionSender([], *keys, broadcast=action.get("action_broadcast"))
+                _schedulers[key] = (ActionScheduler(sender, LatchedClock(cam), lead), [])
+            sched, users = _schedulers[key]
+            users.append(cam)
+    except (TypeError, ValueError) as e:
+        raise CaptureError(f"camera {cam.name}: [sync] action settings: {e}") from None
+    return sched
+
+
+def _release_scheduler(sched, cam: AravisCamera):
+    with _schedulers_lock:
+        for key, (s, users) in list(_schedulers.items()):
+            if s is sched:
+                if cam in users:
+                    users.remove(cam)
+                sched.sender.remove(cam._gvcp_address)
+                if users and sched.clock_ns.cam is cam:  # the clock camera leaves: latch another one
+                    try:
+                        sched.clock_ns = LatchedClock(users[0])
+                    except CaptureError as e:
+                        log.warning("action clock: %s", e)
+                if not users:
+                    sched.sender.close()
+                    del _schedulers[key]

@@ -11,7 +11,7 @@ from .base import Camera, CameraSettings, CaptureError
 from .rig import CameraSpec, Rig
 
 BACKENDS = ("aravis", "v4l2", "libcamera", "sim")
-_TRIGGER_OF_SYNC = {"hardware": "hardware", "software": "software", "free-run": "free-run"}
+_TRIGGER_OF_SYNC = {"hardware": "hardware", "software": "software", "free-run": "free-run", "action": "action"}
 
 
 def open_camera(spec: CameraSpec, rig: Rig | None = None) -> Camera:

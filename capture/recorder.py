@@ -153,7 +153,7 @@ class Recorder:
         if frames is not None and frames < 1 or seconds is not None and seconds <= 0:
             raise ValueError(f"--frames must be >= 1 and --seconds > 0 (got {frames if seconds is None else seconds})")
         self.sync, self.frames, self.seconds = sync, frames, seconds
-        self.software = sync.mode == "software"
+        self.software = sync.mode in ("software", "action")  # action: trigger() sends the frameset's action command
         self.cams = [_Cam(c, None if self.software else sync.period_ns) for c in cameras]
         self.open_writer, self.on_frameset = open_writer, on_frameset
         self.queue_mb, self.progress, self.preview = queue_mb, progress, preview

@@ -16,7 +16,7 @@ class RigError(ValueError):
     """The rig file is invalid; the message is one line naming the problem."""
 
 
-SYNC_MODES = ("hardware", "software", "free-run")
+SYNC_MODES = ("hardware", "software", "free-run", "action")
 ROLES = ("input", "holdout")
 
 
