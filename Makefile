@@ -16,3 +16,9 @@ test: setup
 
 clean:
 	rm -rf out .pytest_cache
+
+# Opt-in: libcamera (virtual cameras) and its Python bindings for .venv, from a source tarball:
+#   make libcamera LIBCAMERA_SRC=/path/to/libcamera-0.7.1+rpt20260429.tar.gz   (docs/libcamera-and-actions.md)
+.PHONY: libcamera
+libcamera:
+	@bash scripts/build-libcamera-bindings.sh "$(LIBCAMERA_SRC)"

@@ -15,7 +15,8 @@ import numpy as np
 import pytest
 
 from capture.base import CameraSettings, CaptureError, CaptureTimeout
-from tests.aravis_sim import AravisCamera, _aravis, gige_frame_gap, port_free, sims, simulators, streaming  # noqa: F401
+from tests.aravis_sim import (AravisCamera, _aravis, fake_rig_text, gige_frame_gap, port_free, sims,  # noqa: F401
+                              simulators, streaming)
 
 
 def _gaps(frames):
@@ -240,3 +241,131 @@ def test_ptp_switched_on_where_the_camera_has_it(sims, tmp_path):
             assert cam.ptp_status() == "enabled" and cam.get_feature("GevIEEE1588") is True
         finally:
             cam.close()
+
+
+# -- GigE Vision action commands against the simulator ------------------------------------------------------
+ACTION = {"action_device_key": 0x11, "action_group_key": 0x22, "action_group_mask": 0x1, "action_lead_ms": 5.0}
+ACTION_NODES = """
+    <Integer Name="ActionDeviceKey" NameSpace="Standard"><pValue>FirerigActionDeviceKeyReg</pValue></Integer>
+    <IntReg Name="FirerigActionDeviceKeyReg">
+        <Address>0x3a0</Address><Length>4</Length><AccessMode>WO</AccessMode><pPort>Device</pPort>
+        <Sign>Unsigned</Sign><Endianess>BigEndian</Endianess>
+    </IntReg>
+    <Integer Name="ActionGroupKey" NameSpace="Standard"><pValue>FirerigActionGroupKeyReg</pValue></Integer>
+    <IntReg Name="FirerigActionGroupKeyReg">
+        <Address>0x3a4</Address><Length>4</Length><AccessMode>RW</AccessMode><pPort>Device</pPort>
+        <Sign>Unsigned</Sign><Endianess>BigEndian</Endianess>
+    </IntReg>
+    <Integer Name="ActionGroupMask" NameSpace="Standard"><pValue>FirerigActionGroupMaskReg</pValue></Integer>
+    <IntReg Name="FirerigActionGroupMaskReg">
+        <Address>0x3a8</Address><Length>4</Length><AccessMode>RW</AccessMode><pPort>Device</pPort>
+        <Sign>Unsigned</Sign><Endianess>BigEndian</Endianess>
+    </IntReg>
+    <Command Name="TimestampLatch" NameSpace="Standard">
+        <pValue>FirerigLatchReg</pValue><CommandValue>2</CommandValue>
+    </Command>
+    <IntReg Name="FirerigLatchReg">
+        <Address>0x3ac</Address><Length>4</Length><AccessMode>WO</AccessMode><pPort>Device</pPort>
+        <Sign>Unsigned</Sign><Endianess>BigEndian</Endianess>
+    </IntReg>
+    <Integer Name="TimestampLatchValue" NameSpace="Standard"><pValue>FirerigLatchValueReg</pValue></Integer>
+    <IntReg Name="FirerigLatchValueReg">
+        <Address>0x3b0</Address><Length>8</Length><AccessMode>RO</AccessMode><pPort>Device</pPort>
+        <Sign>Unsigned</Sign><Endianess>BigEndian</Endianess>
+    </IntReg>
+"""
+
+
+def _simulator_xml(sim, tmp_path, name: str, transform) -> str:
+    """The simulator's own GenICam file, changed by `transform(text)`, for `-g`."""
+    with contextlib.closing(AravisCamera("probe", sim.address)) as probe:
+        probe.open()
+        raw = probe._dev.get_genicam_xml()[0]
+    raw = raw.encode("latin-1") if isinstance(raw, str) else bytes(raw)
+    end = raw.index(b"</RegisterDescription>") + len(b"</RegisterDescription>")
+    path = tmp_path / name
+    path.write_text(transform(raw[:end].decode("utf-8")))
+    return str(path)
+
+
+def test_action_trigger_on_the_plain_simulator_is_a_one_line_error(sims):
+    """arv-fake-gv-camera-0.8 has no Action features, advertises no action support (GVCP capability
+    register) and ignores ACTION_CMD: arming fails at once, and a command sent anyway times out cleanly."""
+    from capture.gev_action import CAP_ACTION, CAP_SCHEDULED_ACTION, REG_GVCP_CAPABILITY, ActionError, ActionSender
+
+    cam = AravisCamera("cam5", sims[0].address, action=ACTION)
+    cam.open()
+    try:
+        t0 = time.monotonic()
+        with pytest.raises(CaptureError) as e:
+            cam.configure(CameraSettings(trigger="action"))
+        assert time.monotonic() - t0 < 2
+        assert str(e.value) == ("camera cam5: cannot arm action triggers: no ActionDeviceKey, ActionGroupKey, "
+                                "ActionGroupMask feature; the camera does not support GigE Vision action commands")
+        cap = cam._dev.read_register(REG_GVCP_CAPABILITY)
+        cap = cap[-1] if isinstance(cap, tuple) else cap
+        assert not cap & (CAP_ACTION | CAP_SCHEDULED_ACTION)
+    finally:
+        cam.close()
+    sender = ActionSender([sims[0].address], 0x11, 0x22, 0x1, timeout_s=0.1, retries=2)
+    t0 = time.monotonic()
+    with pytest.raises(ActionError, match=rf"^no ACTION_ACK from {sims[0].address}:3956 after 3 tries of 100 ms"):
+        sender.send(10**9)
+    assert time.monotonic() - t0 < 1.0
+    sender.close()
+
+
+def test_record_with_an_action_rig_on_the_simulators_stops_with_one_line(sims, tmp_path):
+    from capture.rig import parse_rig
+    from pipeline.record import record
+
+    keys = "action_device_key = 0x11\naction_group_key = 0x22\naction_group_mask = 0x1\naction_lead_ms = 5.0\n"
+    rig = tmp_path / "action.toml"
+    rig.write_text(fake_rig_text(sims[:2], mode="action", extra=keys))
+    out = tmp_path / "take.h5"
+    with pytest.raises(CaptureError) as e:
+        record(str(rig), str(out), frames=3, quiet=True)
+    assert str(e.value).startswith("camera cam0: cannot arm action triggers: no ActionDeviceKey")
+    assert not out.exists()
+    text = fake_rig_text(sims[:1], mode="action", extra=keys.replace("action_group_mask = 0x1\n", ""))
+    r = parse_rig(text)
+    with pytest.raises(CaptureError, match=r'camera cam0: \[sync\] mode = "action" needs action_group_mask$'):
+        AravisCamera.from_spec(r.cameras[0], r)
+
+
+def test_action_trigger_armed_through_genicam_then_the_unanswered_command_is_an_error(sims, tmp_path):
+    """A simulator whose GenICam file declares the action features (on spare registers) and Action1: arming
+    runs through real Aravis and lands in the device's registers; the simulator still ignores ACTION_CMD, so
+    trigger() raises one line within the retries (no frame comes, no hang)."""
+    def add_actions(text):
+        text = text.replace('<EnumEntry Name="Software" NameSpace="Standard">\n\t\t\t<Value>1</Value>\n\t\t</EnumEntry>',
+                            '<EnumEntry Name="Software" NameSpace="Standard">\n\t\t\t<Value>1</Value>\n\t\t</EnumEntry>'
+                            '\n\t\t<EnumEntry Name="Action1" NameSpace="Standard"><Value>2</Value></EnumEntry>', 1)
+        assert "Action1" in text
+        return text.replace("</RegisterDescription>", ACTION_NODES + "</RegisterDescription>")
+
+    xml = _simulator_xml(sims[0], tmp_path, "fake-action.xml", add_actions)
+    with simulators(1, "-g", xml) as (sim,):
+        cam = AravisCamera("act", sim.address, action=ACTION)
+        cam.open()
+        try:
+            cam.configure(CameraSettings(pixel_format="Mono8", roi=(0, 0, 32, 32), trigger="action"))
+            assert (cam.get_feature("TriggerSource"), cam.get_feature("TriggerMode")) == ("Action1", "On")
+            assert cam.get_feature("TriggerSelector") == "FrameStart"
+            assert (cam.get_feature("ActionGroupKey"), cam.get_feature("ActionGroupMask")) == (0x22, 0x1)
+            dev_key = cam._dev.read_register(0x3a0)
+            assert (dev_key[-1] if isinstance(dev_key, tuple) else dev_key) == 0x11  # write-only: the register
+            cam.start()
+            t0 = time.monotonic()
+            with pytest.raises(CaptureError) as e:
+                cam.trigger()
+            assert time.monotonic() - t0 < 1.5
+            assert str(e.value).startswith(f"no ACTION_ACK from {sim.address}:3956 after 3 tries of 100 ms")
+            assert "\n" not in str(e.value)
+            with pytest.raises(CaptureTimeout):
+                cam.grab(0.2)
+        finally:
+            cam.close()
+    from capture import aravis
+
+    assert aravis._schedulers == {}  # closed cameras leave the scheduler; the last one closes it
