@@ -361,6 +361,7 @@ class AravisCamera(Camera):
         self._join_scheduler()
 
     def _join_scheduler(self):
+        self._leave_scheduler()  # configured again
         self._gvcp_address = self._dev.get_device_address().to_string().rsplit(":", 1)[0]
         self._scheduler = _action_scheduler(self.action, self)
         self._scheduler.sender.add(self._gvcp_address)

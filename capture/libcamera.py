@@ -18,6 +18,7 @@ from __future__ import annotations
 import collections
 import itertools
 import math
+import mmap
 import os
 import select
 
@@ -110,7 +111,31 @@ def to_image(planes, fourcc: str, width: int, height: int, stride: int) -> np.nd
     px = rows.reshape(height, width, bpp)
     # memory order: RGB888/XRGB8888 = B,G,R(,X); BGR888/XBGR8888 = R,G,B(,X)
     rgb = px[..., 2::-1] if fourcc in ("RGB888", "XRGB8888") else px[..., :3]
-    return np.ascontiguousarray(rgb)
+    return np.array(rgb)  # a copy: the buffer goes back to the camera
+
+
+class MappedBuffer:
+    """A frame buffer's planes mapped read-only, as memoryviews (what libcamera's uninstalled Python helper
+    utils.MappedFrameBuffer does): each plane's fd mapped once, whole, planes sliced at their offsets."""
+
+    def __init__(self, fb):
+        self._maps: dict[int, mmap.mmap] = {}
+        self.planes: list[memoryview] = []
+        for plane in fb.planes:
+            fd = plane.fd
+            if fd not in self._maps:
+                self._maps[fd] = mmap.mmap(fd, os.lseek(fd, 0, os.SEEK_END), mmap.MAP_SHARED, mmap.PROT_READ)
+            self.planes.append(memoryview(self._maps[fd])[plane.offset: plane.offset + plane.length])
+
+    def close(self) -> None:
+        for view in self.planes:
+            view.release()
+        for m in self._maps.values():
+            try:
+                m.close()
+            except BufferError:  # an image still refers to it: the mapping goes with the last reference
+                pass
+        self.planes, self._maps = [], {}
 
 
 def plane_sizes(fourcc: str, height: int, stride: int) -> list[int]:
@@ -261,26 +286,24 @@ class LibcameraCamera(Camera):
         if self._requests:
             return
         lc = _libcamera()
-        from libcamera.utils import MappedFrameBuffer
-
         try:
             for fb in self._frame_buffers(lc):
                 cookie = next(_cookies)
                 req = self._cam.create_request(cookie)
                 _check(req.add_buffer(self._stream, fb), "add_buffer", self.name)
-                self._maps[cookie] = MappedFrameBuffer(fb).__enter__()
+                self._maps[cookie] = MappedBuffer(fb)
                 self._requests[cookie] = req
                 _owners[cookie] = self
             _check(self._cam.start(self._controls), "start", self.name)
             self._started = True
             for req in self._requests.values():
                 _check(self._cam.queue_request(req), "queue_request", self.name)
+        except CaptureError:  # (a RuntimeError: first)
+            self.stop()
+            raise
         except (RuntimeError, OSError) as e:
             self.stop()
             raise CaptureError(f"camera {self.name}: libcamera start failed: {_one_line(e)}") from None
-        except CaptureError:
-            self.stop()
-            raise
 
     def _collect(self, timeout_s: float) -> None:
         """Wait on the CameraManager's event fd; hand every ready request to the camera that owns it."""
@@ -330,8 +353,8 @@ class LibcameraCamera(Camera):
                 self._cam.stop()
             except (RuntimeError, OSError):
                 pass
-        for cookie, m in self._maps.items():
-            m.__exit__(None, None, None)
+        for m in self._maps.values():
+            m.close()
         for cookie in self._requests:
             _owners.pop(cookie, None)
         self._maps, self._requests, self._ready, self._fbs = {}, {}, collections.deque(), []

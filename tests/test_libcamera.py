@@ -198,7 +198,9 @@ class _Scenarios:
             with h5py.File(os.path.join(d, "take.h5"), "r") as f:
                 keys = sorted(f.keys())
         return {"framesets": summary.framesets, "dropped": summary.dropped, "lost": summary.lost_cameras,
-                "written": {n: r.written for n, r in summary.cameras.items()}, "keys": keys}
+                "written": {n: r.written for n, r in summary.cameras.items()}, "keys": keys,
+                "counts": {n: vars(r.counts) for n, r in summary.cameras.items()},
+                "fps": {n: r.fps for n, r in summary.cameras.items()}}
 
 
 @needs_real
@@ -216,7 +218,7 @@ def test_real_libcamera_configure_and_validation_failures():
     r = run_virtual("configure")
     assert r["geom"][:4] == ["NV12", 320, 240, 320]
     assert r["size"] == ("camera c: size 123x77 is not offered by Virtual0 (libcamera adjusted it to 640x480; "
-                         "offered: 320x240, 640x480)")
+                         "offered: 320x240, 400x240, 480x320, 640x360, 640x480)")  # the sizes libcamera lists
     assert r["format"] == ("camera c: pixel format R8 is not offered by Virtual0 (libcamera adjusted it to NV12; "
                            "offered: NV12)")
     assert r["offset"] == "camera c: libcamera ROI offsets are not supported; give [0, 0, w, h]"
@@ -251,8 +253,12 @@ def test_real_libcamera_streams_into_memfd_buffers():
 @needs_real
 def test_real_libcamera_two_cameras_through_the_recorder():
     r = run_virtual("record", timeout=120)
-    assert r["framesets"] == 6 and r["lost"] == [] and r["dropped"] == 0
-    assert all(n >= 6 for n in r["written"].values()) and "framesets" in r["keys"]
+    assert r["framesets"] == 6 and r["lost"] == [] and "framesets" in r["keys"]
+    assert all(n >= 6 for n in r["written"].values())
+    for c in r["counts"].values():  # consecutive sequence numbers, every buffer complete, in order
+        assert (c["lost"], c["incomplete"], c["out_of_order"], c["queue_drops"]) == (0, 0, 0, 0)
+    # not asserted: timestamp gaps. The virtual pipeline does not pace frames (it completes each request as
+    # soon as it is queued, whatever FrameDurationLimits says), so its timestamps follow the host's scheduling.
 
 
 @pytest.mark.skipif(not HAVE_BINDINGS, reason="libcamera Python bindings are not built")
@@ -311,6 +317,7 @@ class _ControlId(str):
 class FakeLibcamera:
     """libcamera's Python API as the backend uses it, replaying scripted frames: a stand-in module.
 
+    Its allocator's frame buffers are memfds (one plane each), mapped by the backend as real dma-bufs are.
     frames: (sequence, timestamp_ns, request status, metadata status) per completed request, in order.
     Requests complete when queued (one per script entry), written with a ramp offset by the sequence.
     """
@@ -324,6 +331,7 @@ class FakeLibcamera:
         self.ready: list = []
         self.rfd, self.wfd = os.pipe()
         self.log: list[str] = []
+        self.fds: list[int] = []
         fake = self
 
         class Stream:
@@ -363,7 +371,7 @@ class FakeLibcamera:
                 seq, ts, rstatus, mstatus = fake.frames.pop(0)
                 fb = req.buffers[req.stream]
                 img = (np.arange(fake.h)[:, None] + np.arange(fake.w + 8)[None, :] + seq) % 256
-                fb.mem[:] = img.astype(np.uint8).tobytes()
+                os.pwrite(fb.planes[0].fd, img.astype(np.uint8).tobytes(), 0)
                 fb.metadata = types.SimpleNamespace(sequence=seq, timestamp=ts, status=getattr(fake.MetaStatus, mstatus))
                 req.status = getattr(fake.RequestStatus, rstatus)
                 req.metadata = {_ControlId("SensorTimestamp"): ts}
@@ -385,8 +393,12 @@ class FakeLibcamera:
                 self_.bufs = []
 
             def allocate(self_, stream):
-                self_.bufs = [types.SimpleNamespace(mem=bytearray((fake.w + 8) * fake.h), metadata=None)
-                              for _ in range(3)]
+                for _ in range(3):
+                    fd = os.memfd_create("fake-dmabuf")
+                    os.ftruncate(fd, (fake.w + 8) * fake.h)
+                    fake.fds.append(fd)
+                    plane = types.SimpleNamespace(fd=fd, offset=0, length=(fake.w + 8) * fake.h)
+                    self_.bufs.append(types.SimpleNamespace(planes=[plane], metadata=None))
                 return len(self_.bufs)
 
             def buffers(self_, stream):
@@ -394,16 +406,6 @@ class FakeLibcamera:
 
             def free(self_, stream):
                 fake.log.append("free")
-
-        class Mapped:
-            def __init__(self_, fb):
-                self_.planes = [memoryview(fb.mem)]
-
-            def __enter__(self_):
-                return self_
-
-            def __exit__(self_, *exc):
-                pass
 
         class Manager:
             event_fd = self.rfd
@@ -420,17 +422,15 @@ class FakeLibcamera:
                 width=w, height=h), CameraConfiguration=types.SimpleNamespace(Status=self.ConfigStatus),
             FrameBufferAllocator=Allocator, Request=types.SimpleNamespace(Status=self.RequestStatus),
             FrameMetadata=types.SimpleNamespace(Status=self.MetaStatus), controls=types.SimpleNamespace())
-        self.utils = types.SimpleNamespace(MappedFrameBuffer=Mapped)
 
     @contextlib.contextmanager
     def installed(self, monkeypatch):
         monkeypatch.setitem(sys.modules, "libcamera", self.module)
-        monkeypatch.setitem(sys.modules, "libcamera.utils", self.utils)
         try:
             yield self
         finally:
-            os.close(self.rfd)
-            os.close(self.wfd)
+            for fd in (self.rfd, self.wfd, *self.fds):
+                os.close(fd)
 
 
 # sequence gaps (3, 4 and 8 never delivered), a failed buffer, a cancelled request
