@@ -248,12 +248,14 @@ class ActionResponder:
     ``packets`` (dicts) and any violation in ``violations``; it acknowledges (status 0, or ACTION_LATE for a
     time already past on ``clock_ns``) when the keys match and the ack flag is set, like a camera.
     drop: how many datagrams to ignore first (lost packets). answer=False: never acknowledge.
+    on_fire(action_time): called when it acts (a test camera exposes then).
     """
 
     def __init__(self, device_key: int, group_key: int, group_mask: int, *, address: str = "127.0.0.1",
-                 port: int = 0, drop: int = 0, answer: bool = True, clock_ns: Callable[[], int] | None = None):
+                 port: int = 0, drop: int = 0, answer: bool = True, clock_ns: Callable[[], int] | None = None,
+                 on_fire: Callable[[int | None], None] | None = None):
         self.keys = (device_key, group_key, group_mask)
-        self.drop, self.answer, self.clock_ns = drop, answer, clock_ns
+        self.drop, self.answer, self.clock_ns, self.on_fire = drop, answer, clock_ns, on_fire
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind((address, port))
         self.address = "%s:%d" % self.sock.getsockname()
@@ -312,6 +314,8 @@ class ActionResponder:
             if not late and p["req_id"] != self._last_fired_req:  # a retransmission does not act twice
                 self.fired.append(t)
                 self._last_fired_req = p["req_id"]
+                if self.on_fire is not None:
+                    self.on_fire(t)
             if self.answer and p["flags"] & FLAG_ACK_REQUIRED:
                 self.sock.sendto(ack_packet(p["req_id"], 0x8016 if late else 0), src)
 

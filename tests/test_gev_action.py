@@ -169,3 +169,85 @@ def test_scheduler_error_goes_to_the_silent_camera_only():
             sched.trigger("mute", mute.address)
         sender.close()
     assert len(ok.packets) == 1 and len(mute.packets) == 2
+
+
+class _ActionCamera:
+    """A test camera that exposes when its responder acts on an action command: trigger() goes through the
+    rig's ActionScheduler (as AravisCamera's does), the frame's device timestamp is the scheduled time."""
+
+    backend = "sim"
+
+    def __init__(self, name, sched):
+        import threading
+
+        self.name, self.sched, self.pending, self.lock = name, sched, [], threading.Lock()
+        self.responder = ActionResponder(**KEYS, on_fire=self._expose)
+        sched.sender.add(self.responder.address)
+
+    def _expose(self, action_time):
+        with self.lock:
+            self.pending.append(action_time)
+
+    def start(self):
+        self.sched.reset(self.name)
+
+    def trigger(self):
+        self.sched.trigger(self.name, self.responder.address)
+
+    def grab(self, timeout_s=1.0):
+        import numpy as np
+
+        from capture.base import CaptureTimeout, Frame
+
+        t_end = time.monotonic() + timeout_s
+        while time.monotonic() < t_end:
+            with self.lock:
+                if self.pending:
+                    t = self.pending.pop(0)
+                    return Frame(np.full((4, 4), t % 251, np.uint8), t, time.time_ns(), len(self.responder.fired) - 1)
+            time.sleep(0.002)
+        raise CaptureTimeout("no action")
+
+    def counters(self):
+        return {}
+
+    def stop(self):
+        pass
+
+    def close(self):
+        self.responder.close()
+
+
+def test_recorder_in_action_mode_one_command_per_frameset(tmp_path):
+    """[sync] mode = "action" through the recorder: each frameset is one scheduled command that every
+    camera acknowledged; the framesets' device timestamps are the scheduled times, equal across cameras."""
+    import h5py
+    import numpy as np
+
+    from capture.recorder import Recorder, SyncConfig
+    from capture.recording import RecordingWriter
+
+    now = time.monotonic_ns
+    sender = ActionSender([], **KEYS, timeout_s=0.2)
+    sched = ActionScheduler(sender, now, lead_ms=3.0)
+    cams = [_ActionCamera(n, sched) for n in ("a", "b", "c")]
+    sync = SyncConfig.from_rig({"mode": "action", "frame_rate_hz": 50.0}, True)
+    assert (sync.match, sync.clock) == ("index", "device")
+
+    def open_writer(shapes):
+        return RecordingWriter(tmp_path / "t.h5", "", shapes, clock="device")
+
+    t0 = now()
+    summary = Recorder(cams, open_writer, sync, frames=5).run()
+    sender.close()
+    assert summary.framesets == 5 and summary.dropped == 0 and not summary.lost_cameras
+    for cam in cams:
+        assert cam.responder.violations == []
+        req_ids = [p["req_id"] for p in cam.responder.packets]
+        assert req_ids == list(range(1, len(req_ids) + 1)) and len(req_ids) >= 5  # one command per frameset
+        assert all(p["flags"] == 0x81 for p in cam.responder.packets)
+    fired = [c.responder.fired for c in cams]
+    assert fired[0] == fired[1] == fired[2] and all(t > t0 + 3_000_000 for t in fired[0])
+    assert summary.skew_ns["device"] == (0, 0)  # every camera exposed at the same scheduled time
+    with h5py.File(tmp_path / "t.h5") as f:
+        np.testing.assert_array_equal(f["cameras/a/timestamp_ns"][:5], fired[0][:5])
