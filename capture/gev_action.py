@@ -165,7 +165,13 @@ class ActionSender:
             for tries in range(1, self.retries + 2):
                 targets = [self.broadcast] if tries == 1 and self.broadcast else sorted(pending)
                 for dest in targets:
-                    self.sock.sendto(packet, dest)
+                    try:
+                        self.sock.sendto(packet, dest)
+                    except OSError as e:
+                        who = "%s:%d" % dest
+                        raise ActionError(f"cannot send the action command to {who}: {e.strerror or e}",
+                                          {f"{h}:{p}" for h, p in pending}, ActionResult(req_id, action_time, acked,
+                                                                                      tries)) from None
                 t_end = time.monotonic() + self.timeout_s
                 while pending and (left := t_end - time.monotonic()) > 0:
                     if not select.select([self.sock], [], [], left)[0]:

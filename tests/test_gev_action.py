@@ -251,3 +251,10 @@ def test_recorder_in_action_mode_one_command_per_frameset(tmp_path):
     assert summary.skew_ns["device"] == (0, 0)  # every camera exposed at the same scheduled time
     with h5py.File(tmp_path / "t.h5") as f:
         np.testing.assert_array_equal(f["cameras/a/timestamp_ns"][:5], fired[0][:5])
+
+
+def test_a_send_the_kernel_refuses_is_one_line():
+    sender = ActionSender(["255.255.255.255"], **KEYS)  # broadcast without SO_BROADCAST: EACCES, nothing sent
+    with pytest.raises(ActionError, match=r"^cannot send the action command to 255.255.255.255:3956: Permission denied$"):
+        sender.send(1)
+    sender.close()
