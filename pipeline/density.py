@@ -28,6 +28,8 @@ from .take import InputError
 QUALITY = ("seconds", "task_seconds", "input_rmse", "heldout_rel_rmse", "density_nrmse", "n_blobs")
 FINGERPRINT = ("take_sha256", "camera_sha256", "parameters", "timesteps", "shape")  # must match to resume
 BLOBS = ("centres", "sigma", "weight")
+DENSITY_UNITS = ("rho, dimensionless: sigma_t * rho is the extinction coefficient in 1/m (thesis Eq. 5.2), with "
+                 "sigma_t (attribute, 1/m) the rig's [scene] value or 1 by default, when rho itself is in 1/m")
 
 
 
@@ -79,8 +81,8 @@ class DensityWriter:
     order; close() marks the file complete once every timestep is stored.
     """
 
-    def __init__(self, path, volume: Volume, times_s, provenance: dict, force: bool = False):
-        self.path = str(path)
+    def __init__(self, path, volume: Volume, times_s, provenance: dict, force: bool = False, compress: bool = True):
+        self.path, self.compress = str(path), compress
         self.provenance = json.loads(json.dumps(provenance, sort_keys=True))
         T = len(times_s)
         old = None if force or not os.path.exists(self.path) else self._resumable()
@@ -123,9 +125,11 @@ class DensityWriter:
                        provenance=json.dumps(self.provenance, sort_keys=True),
                        NX_class="NXdata", signal="density", axes=["time", "z", "y", "x"])  # NeXus: root is the plot
         d = f.create_dataset("density", shape=(T, nz, ny, nx), dtype=np.float32, chunks=(1, nz, ny, nx),
-                             fillvalue=np.nan,
-                             **hdf5plugin.Blosc(cname="lz4", clevel=5, shuffle=hdf5plugin.Blosc.SHUFFLE))
-        d.attrs.update(units="density (sigma_t * rho / sigma_t)", long_name="fire density")
+                             fillvalue=np.nan, **(hdf5plugin.Blosc(cname="lz4", clevel=5,
+                                                                    shuffle=hdf5plugin.Blosc.SHUFFLE) if self.compress else {}))
+        sigma_t = float(self.provenance.get("parameters", {}).get("sigma_t", 1.0))
+        d.attrs.update(units="1", long_name="fire density rho (dimensionless)", sigma_t=sigma_t, sigma_t_units="1/m",
+                       description=DENSITY_UNITS)
         for name, values, unit in (("x", volume.axis("x"), "m"), ("y", volume.axis("y"), "m"),
                                    ("z", volume.axis("z"), "m"), ("time", np.asarray(times_s, float), "s")):
             f.create_dataset(name, data=values).attrs["units"] = unit

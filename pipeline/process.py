@@ -39,7 +39,7 @@ from .take import InputError, Take, load_camera_models
 KILL_HOOK = "FIRERIG_TEST_KILL_AFTER"
 ONE_THREAD = {v: "1" for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
 RUN_DEFAULTS = {"preset": "balanced", "timesteps": None, "workers": None, "scheduler": None, "force": False,
-                "log": None, "options": None}
+                "log": None, "options": None, "compress": True}
 
 
 def parse_options(pairs) -> dict:
@@ -71,12 +71,16 @@ def plan(take_path, cameras_dir, timesteps=None, preset="balanced", options=None
         times = (take.frameset_ts[list(ts)] - take.frameset_ts[0]) * 1e-9
         used = inputs + [h for h in take.holdout_cameras() if h in models]
         backgrounds = [n for n in used if take.background(n) is not None]
+        if backgrounds and set(backgrounds) >= set(used):
+            params.pop("background", None)  # every camera uses its empty-scene frames: the scalar is unused
+        background_used = {n: f"mean of /background/{n} ({take.f['background/' + n].shape[0]} frames)"
+                           if n in backgrounds else params.get("background", 0.0) for n in used}
         if not take.complete:
             warnings.warn(f"{take_path}: the recording was not closed cleanly")
     provenance = {"take": take_path, "take_sha256": sha256(take_path), "cameras_dir": cameras_dir,
                   "cameras": inputs, "camera_sha256": {n: sha256(f"{cameras_dir}/{n}.cameramodel") for n in used},
                   "parameters": params, "preset": preset, "timesteps": [ts.start, ts.stop],
-                  "shape": list(volume.shape), "background_images": backgrounds}
+                  "shape": list(volume.shape), "background_images": backgrounds, "background_used": background_used}
     tasks = [Task(take_path, provenance["take_sha256"], cameras_dir, t, j, tuple(inputs), volume, params)
              for j, t in enumerate(ts)]
     return tasks, volume, times, provenance
@@ -192,7 +196,7 @@ def _compute(writer, tasks, workers, scheduler, logger, stats: dict, t_start: fl
 
 
 def run(take, cameras, out, timesteps=None, preset="balanced", options=None, workers=None, scheduler=None,
-        force=False, log=None, progress=True) -> dict:
+        force=False, log=None, progress=True, compress=True) -> dict:
     """Reconstruct (or finish reconstructing) timesteps `timesteps` of `take` into `out`; returns figures, stats."""
     check_execution(workers, scheduler)
     tasks, volume, times, provenance = plan(take, cameras, timesteps, preset, options)
@@ -202,7 +206,7 @@ def run(take, cameras, out, timesteps=None, preset="balanced", options=None, wor
     stats = {"log": log_path, "computed": 0, "startup_s": 0.0, "workers": "none"}
     t_start = time.perf_counter()
     try:
-        writer = DensityWriter(out, volume, times, provenance, force)
+        writer = DensityWriter(out, volume, times, provenance, force, compress)
         stats["resumed"] = writer.resumed
         logger.info("process %s -> %s: %d timesteps, %d stored before, preset %s, parameters %s", take, out,
                     len(tasks), writer.resumed, preset, json.dumps(provenance["parameters"]))
@@ -229,7 +233,7 @@ def run(take, cameras, out, timesteps=None, preset="balanced", options=None, wor
 def cmd_process(args, **fixed) -> int:
     a = {**RUN_DEFAULTS, **vars(args), **fixed}
     stats = run(a["take"], a["cameras"], a["output"], a["timesteps"], a["preset"], parse_options(a["options"]),
-                a["workers"], a["scheduler"], a["force"], a["log"])
+                a["workers"], a["scheduler"], a["force"], a["log"], compress=a["compress"])
     from .report import summary_lines
     for line in summary_lines(stats["figures"]):
         print(line)
@@ -255,4 +259,6 @@ def register(sub) -> None:
                    help="a recon.reconstruct option over the preset (repeatable)")
     p.add_argument("--force", action="store_true", help="start over when the output was made differently")
     p.add_argument("--log", help="log file (default: OUTPUT.log)")
+    p.add_argument("--no-compress", dest="compress", action="store_false",
+                   help="store /density uncompressed (plain h5py, HDFView and ParaView read it without hdf5plugin)")
     p.set_defaults(func=cmd_process)

@@ -66,15 +66,34 @@ def _inputs(task: Task):
     return _open[key]
 
 
+def backgrounds_used(take: Take, names, scalar=0.0) -> dict:
+    """name -> the background each camera is reconstructed and rendered over (Eq. 5.6): the mean of the
+    take's /background/<name> frames (H, W) where it has them, else the scalar `scalar` (DN)."""
+    out = {}
+    for n in names:
+        b = take.background(n)
+        out[n] = scalar if b is None else b
+    return out
+
+
+def heldout_renders(rho, volume: Volume, models: dict, images: dict, backgrounds: dict, sigma_t: float,
+                    I_inf: float) -> dict:
+    """name -> (rendered (H, W) DN, relative RMSE against images[name]) for every camera of `images`:
+    the one held-out figure of `process` (quality/heldout_rel_rmse) and `evaluate`."""
+    out = {}
+    for h, recorded in images.items():
+        rendered = recon.render.render_image(rho, volume, models[h], sigma_t, I_inf, backgrounds.get(h, 0.0))
+        out[h] = (rendered, relative_rmse(rendered, recorded))
+    return out
+
+
 def evaluate(rec, rho, take: Take, t: int, models: dict, backgrounds: dict) -> dict:
     """Held-out relative RMSE (rendered over `backgrounds[h]` vs recorded) and density NRMSE vs truth."""
     q = {}
     held = [h for h in take.holdout_cameras() if h in models]
-    imgs = take.images(t, held)
-    errs = [relative_rmse(recon.render.render_image(rho, rec.volume, models[h], rec.sigma_t, rec.I_inf,
-                                                    backgrounds[h]), imgs[h]) for h in held if h in imgs]
-    if errs:
-        q["heldout_rel_rmse"] = float(np.mean(errs))
+    renders = heldout_renders(rho, rec.volume, models, take.images(t, held), backgrounds, rec.sigma_t, rec.I_inf)
+    if renders:
+        q["heldout_rel_rmse"] = float(np.mean([err for _, err in renders.values()]))
     truth = take.truth_density(t)
     if truth is not None:
         q["density_nrmse"] = nrmse(rho if truth.shape == rho.shape else rec.density(truth.shape), truth)

@@ -7,9 +7,9 @@ import h5py
 import numpy as np
 
 import recon
-from recon.metrics import relative_rmse
 
 from .density import is_density, open_h5, volume_of
+from .reconstruct import backgrounds_used, heldout_renders
 from .take import InputError, Take, load_camera_models
 
 
@@ -33,10 +33,17 @@ def open_density(path) -> h5py.File:
 
 
 def compare_heldout(density_path, take_path, cameras_dir, png, t: int = 0) -> list[str]:
-    """Render timestep t of the density into each held-out camera beside the recorded image; write PNG."""
+    """Render timestep t of the density into each held-out camera beside the recorded image; write PNG.
+
+    The error is pipeline.reconstruct.heldout_renders over the backgrounds the reconstruction used, the
+    function `process` stores as quality/heldout_rel_rmse, so the two print the same number.
+    `png`: a path or a binary file object.
+    """
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
+    from .pictures import DN_LABEL
 
     models = load_camera_models(cameras_dir)
     with open_density(density_path) as f, Take(take_path) as take:
@@ -51,25 +58,27 @@ def compare_heldout(density_path, take_path, cameras_dir, png, t: int = 0) -> li
         frameset = prov["timesteps"][0] + t
         rho = f["density"][t]
         imgs = take.images(frameset, held)
-        fig, axes = plt.subplots(len(held), 3, figsize=(11, 3.4 * len(held)), squeeze=False)
-        lines = []
-        for row, h in zip(axes, held):
-            sigma_t = params.get("sigma_t", 1.0)
-            I_inf = params.get("I_inf", recon.api.default_I_inf(imgs[h]))
-            rendered = recon.render.render_image(rho, volume, models[h], sigma_t, I_inf)
-            err = relative_rmse(rendered, imgs[h])
-            lines.append(f"  held-out camera {h}, frameset {frameset}: relative RMSE {err:.4f}")
-            vmax = max(float(imgs[h].max()), 1.0)
-            for ax, im, title in ((row[0], imgs[h], f"{h}: recorded"), (row[1], rendered, f"{h}: reconstruction"),
-                                  (row[2], rendered - imgs[h], f"difference (rel. RMSE {err:.3f})")):
-                kw = dict(cmap="inferno", vmin=0, vmax=vmax) if "difference" not in title else dict(
-                    cmap="coolwarm", vmin=-vmax / 4, vmax=vmax / 4)
-                art = ax.imshow(im, **kw)
-                ax.set_title(title)
-                ax.axis("off")
-                fig.colorbar(art, ax=ax, fraction=0.035)
-        fig.tight_layout()
-        fig.savefig(png, dpi=90)
-        plt.close(fig)
-    lines.append(f"  comparison image: {png}")
+        sigma_t = params.get("sigma_t", 1.0)
+        I_inf = params.get("I_inf", recon.api.default_I_inf(next(iter(imgs.values()))))
+        renders = heldout_renders(rho, volume, models, imgs, backgrounds_used(take, imgs, params.get("background", 0.0)),
+                                  sigma_t, I_inf)
+    fig, axes = plt.subplots(len(renders), 3, figsize=(11, 3.4 * len(renders)), squeeze=False)
+    lines = []
+    for row, (h, (rendered, err)) in zip(axes, renders.items()):
+        lines.append(f"  held-out camera {h}, frameset {frameset}: relative RMSE {err:.4f}")
+        vmax = max(float(imgs[h].max()), 1.0)
+        for ax, im, title in ((row[0], imgs[h], f"{h}: recorded"), (row[1], rendered, f"{h}: reconstruction"),
+                              (row[2], rendered - imgs[h], f"difference (rel. RMSE {err:.3f})")):
+            kw = dict(cmap="inferno", vmin=0, vmax=vmax) if "difference" not in title else dict(
+                cmap="coolwarm", vmin=-vmax / 4, vmax=vmax / 4)
+            art = ax.imshow(im, **kw)
+            ax.set_title(title)
+            ax.axis("off")
+            fig.colorbar(art, ax=ax, fraction=0.035).set_label(DN_LABEL)
+    fig.suptitle(f"{density_path}: timestep {t} (frameset {frameset}); same intensity scale, DN")
+    fig.tight_layout()
+    fig.savefig(png, dpi=90)
+    plt.close(fig)
+    if isinstance(png, (str, bytes)) or hasattr(png, "__fspath__"):
+        lines.append(f"  comparison image: {png}")
     return lines

@@ -1,0 +1,149 @@
+"""Pictures with scale, shared by `render`, `inspect --slices`, `evaluate` and `report`.
+
+- annotated_frame: a rendered view (H, W) in DN beside a colour bar in DN (the recording's scale), with the
+  box's outline and a caption (timestep, time, camera or angle); grey_frame: the bare image, pixel = DN.
+- box_edges_px: the reconstruction box's 12 edges projected through an mrcal model (lens distortion kept).
+- slices_figure: orthogonal slices and maximum projections of a density (Z, Y, X) with metre axes, beside
+  the simulator's truth where there is one.
+
+Matplotlib only (Agg); every function returns arrays or figures, nothing global.
+"""
+from __future__ import annotations
+
+import io
+
+import numpy as np
+
+from recon.geometry import Volume, project
+
+DN_LABEL = "intensity (DN, the recording's scale)"
+RHO_LABEL = "density rho (dimensionless; sigma_t * rho in 1/m)"
+
+
+def _plt():
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    return plt
+
+
+def check_cmap(name: str) -> str:
+    """A matplotlib colour-map name ('grey' accepted for 'gray'); ValueError naming the choices otherwise."""
+    from matplotlib import colormaps
+    name = {"grey": "gray", "greys": "Greys"}.get(name, name)
+    if name not in colormaps:
+        raise ValueError(f"--cmap {name!r}: not a matplotlib colour map (e.g. inferno, magma, viridis, gray)")
+    return name
+
+
+def box_edges_px(model, volume: Volume, samples: int = 16) -> list[np.ndarray]:
+    """The box's 12 edges as (samples, 2) pixel polylines through `model` (curved where the lens distorts)."""
+    lo, hi = np.asarray(volume.lo, float), np.asarray(volume.hi, float)
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    s = np.linspace(0, 1, samples)[:, None]
+    edges = []
+    for i in range(8):
+        for j in range(i + 1, 8):
+            if np.count_nonzero(corners[i] != corners[j]) == 1:  # differ along one axis: an edge
+                edges.append(project(model, corners[i] + s * (corners[j] - corners[i])))
+    return edges
+
+
+def _figure_to_rgb(fig) -> np.ndarray:
+    fig.canvas.draw()
+    rgb = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
+    _plt().close(fig)
+    return rgb
+
+
+def annotated_frame(image, vmax: float, cmap: str = "inferno", caption: str = "", edges=None,
+                    vmin: float = 0.0, label: str = DN_LABEL) -> np.ndarray:
+    """(H, W) image in DN -> RGB uint8 frame: the image at its own pixel size, the box outline, a caption
+    above and a colour bar (vmin..vmax DN) to the right. The frame is larger than the image."""
+    plt = _plt()
+    H, W = image.shape[:2]
+    dpi, top, right = 100, 34, 92
+    fig = plt.figure(figsize=((W + right) / dpi, (H + top) / dpi), dpi=dpi)
+    ax = fig.add_axes((0, 0, W / (W + right), H / (H + top)))
+    art = ax.imshow(image, cmap=cmap, vmin=vmin, vmax=vmax, interpolation="nearest")
+    for e in edges or ():
+        ax.plot(e[:, 0], e[:, 1], color="#4fc3f7", lw=0.8, alpha=0.9)
+    ax.set_xlim(-0.5, W - 0.5)
+    ax.set_ylim(H - 0.5, -0.5)
+    ax.axis("off")
+    cax = fig.add_axes(((W + 8) / (W + right), 0.06 * H / (H + top), 12 / (W + right), 0.88 * H / (H + top)))
+    bar = fig.colorbar(art, cax=cax)
+    bar.set_label("DN" if label == DN_LABEL else label, fontsize=8)
+    bar.ax.tick_params(labelsize=7)
+    fig.text(0.01, 1 - 4 / (H + top), caption, va="top", ha="left", fontsize=8, family="monospace")
+    return _figure_to_rgb(fig)
+
+
+def grey_frame(image, full_scale: float) -> np.ndarray:
+    """(H, W) image in DN -> the bare grey image: uint8 with pixel = DN (rounded, clipped) for 8-bit
+    recordings (full_scale <= 255), else uint16 with pixel = DN."""
+    dtype = np.uint8 if full_scale <= 255 else np.uint16
+    return np.clip(np.rint(image), 0, np.iinfo(dtype).max).astype(dtype)
+
+
+def _centre_of_mass(rho) -> tuple[int, int, int]:
+    w = np.clip(np.nan_to_num(rho), 0, None)
+    if w.sum() <= 0:
+        return tuple(n // 2 for n in rho.shape)
+    idx = np.indices(rho.shape).reshape(3, -1)
+    return tuple(int(round(float((i * w.ravel()).sum() / w.sum()))) for i in idx)
+
+
+def slices_figure(rho, volume: Volume, truth=None, title: str = ""):
+    """Figure: rows (reconstruction[, truth]) x (slices through the reconstruction's centre of mass, maximum
+    projections); columns z (top view, x-y), y (front, x-z) and x (side, y-z), axes in metres.
+    rho: (Z, Y, X); truth: (Z', Y', X') over the same box, or None. Both rows share each colour scale."""
+    plt = _plt()
+    (x0, y0, z0), (x1, y1, z1) = volume.lo, volume.hi
+    kz, ky, kx = _centre_of_mass(rho)
+    ax_z, ax_y, ax_x = volume.axis("z"), volume.axis("y"), volume.axis("x")
+    fields = [("reconstruction", np.asarray(rho, float))] + ([("truth", np.asarray(truth, float))]
+                                                              if truth is not None else [])
+
+    def views(a):
+        """(slice z, slice y, slice x), (mip z, mip y, mip x) of a (Z, Y, X) array at the same metres."""
+        iz, iy, ix = (int(round(k * (n - 1) / max(m - 1, 1))) for k, n, m in zip((kz, ky, kx), a.shape, rho.shape))
+        return (a[iz], a[:, iy], a[:, :, ix]), (a.max(axis=0), a.max(axis=1), a.max(axis=2))
+
+    per = [(name, *views(a)) for name, a in fields]
+    vs = max(float(np.nanmax(s)) for _, sl, _ in per for s in sl) or 1.0
+    vm = max(float(np.nanmax(m)) for _, _, mp in per for m in mp) or 1.0
+    extents = ((x0, x1, y0, y1), (x0, x1, z0, z1), (y0, y1, z0, z1))
+    labels = (("x (m)", "y (m)"), ("x (m)", "z (m)"), ("y (m)", "z (m)"))
+    where = (f"slice z = {ax_z[kz]:.3f} m", f"slice y = {ax_y[ky]:.3f} m", f"slice x = {ax_x[kx]:.3f} m")
+    mips = ("max along z (top)", "max along y (front)", "max along x (side)")
+    nrows = 2 * len(per)
+    fig, axes = plt.subplots(nrows, 3, figsize=(10.5, 3.6 * nrows), squeeze=False,
+                             gridspec_kw={"width_ratios": [x1 - x0, x1 - x0, y1 - y0]})
+    for r, (name, sl, mp) in enumerate(per):
+        for kind, images, vmax, heads in (("slices", sl, vs, where), ("projections", mp, vm, mips)):
+            row = axes[2 * r + (kind == "projections")]
+            for ax, im, ext, (xl, yl), head in zip(row, images, extents, labels, heads):
+                art = ax.imshow(im, origin="lower", extent=ext, cmap="inferno", vmin=0, vmax=vmax,
+                                interpolation="nearest", aspect="equal")
+                ax.set_title(f"{name}: {head}", fontsize=9)
+                ax.set_xlabel(xl, fontsize=8)
+                ax.set_ylabel(yl, fontsize=8)
+                ax.tick_params(labelsize=7)
+            fig.colorbar(art, ax=list(row), fraction=0.025, pad=0.02).set_label(
+                RHO_LABEL if kind == "slices" else "max of rho along the axis", fontsize=8)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    return fig
+
+
+def save(fig, out) -> None:
+    """Write a matplotlib figure as PNG to a path or a binary file object, and close it."""
+    fig.savefig(out, dpi=90, format="png")
+    _plt().close(fig)
+
+
+def png_bytes(fig) -> bytes:
+    buf = io.BytesIO()
+    save(fig, buf)
+    return buf.getvalue()
