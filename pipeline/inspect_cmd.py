@@ -1,12 +1,14 @@
-"""`firerig inspect FILE [--plot PNG]`: structure and figures of a take or a density file; the summary plot."""
+"""`firerig inspect FILE [--plot PNG] [--slices PNG]`: structure and figures of a take or a density file; the
+summary plot; slices and projections of the volume (pipeline.pictures)."""
 from __future__ import annotations
 
 import json
+import os
 
 import h5py
 import numpy as np
 
-from .density import QUALITY, is_density, open_h5, read_figures
+from .density import QUALITY, is_density, open_h5, read_figures, volume_of
 from .report import summary_lines
 from .take import InputError, Take
 
@@ -106,11 +108,44 @@ def plot_summary(density_path, png) -> str:
     return str(png)
 
 
+def truth_of(prov: dict, t: int, take_path=None):
+    """The simulator's density (Z, Y, X) at timestep t of a density file (frameset prov.timesteps[0] + t) from
+    `take_path` or the take named in its provenance, or None (a real take, or the take is gone)."""
+    path = take_path or prov.get("take")
+    if not path or not os.path.exists(path):
+        return None
+    with Take(path) as take:
+        return take.truth_density(prov["timesteps"][0] + t)
+
+
+def plot_slices(density_path, png, t: int = 0, take_path=None) -> tuple[str, bool]:
+    """PNG (path or binary file) of slices and maximum projections of timestep t of a density file, beside
+    the simulator's truth when the take has it; returns (png, whether the truth is shown)."""
+    from .pictures import save, slices_figure
+
+    with open_h5(density_path) as f:
+        if not is_density(f):
+            raise InputError(f"{density_path}: not a firerig density file")
+        done = f["done"][()]
+        if not (0 <= t < len(done) and done[t]):
+            raise InputError(f"{density_path}: timestep {t} is not stored ({int(done.sum())} of {len(done)} are)")
+        prov = json.loads(f.attrs["provenance"])
+        rho, volume, time = f["density"][t], volume_of(f), float(f["time"][t])
+    truth = truth_of(prov, t, take_path)
+    title = (f"{density_path}: timestep {t} (frameset {prov['timesteps'][0] + t}, t = {time:.3f} s)"
+             + ("; truth from the simulated take" if truth is not None else ""))
+    save(slices_figure(rho, volume, truth, title), png)
+    return str(png), truth is not None
+
+
 def cmd_inspect(args) -> int:
     for line in inspect_file(args.file):
         print(line)
     if args.plot:
         print(f"  summary plot: {plot_summary(args.file, args.plot)}")
+    if args.slices:
+        png, truth = plot_slices(args.file, args.slices, args.timestep, args.take)
+        print(f"  slices and projections{' beside the truth' if truth else ''}: {png}")
     return 0
 
 
@@ -118,4 +153,8 @@ def register(sub) -> None:
     p = sub.add_parser("inspect", help="print the structure and figures of a take or density file")
     p.add_argument("file")
     p.add_argument("--plot", metavar="PNG", help="also write the quality/time summary plot of a density file")
+    p.add_argument("--slices", metavar="PNG", help="density file: orthogonal slices and maximum projections "
+                   "(metre axes), beside the simulator's truth on simulated takes")
+    p.add_argument("--timestep", type=int, default=0, help="--slices: the timestep (default 0)")
+    p.add_argument("--take", help="--slices: the take holding the truth (default: the one in the provenance)")
     p.set_defaults(func=cmd_inspect)

@@ -73,7 +73,7 @@ def annotated_frame(image, vmax: float, cmap: str = "inferno", caption: str = ""
     ax.axis("off")
     cax = fig.add_axes(((W + 8) / (W + right), 0.06 * H / (H + top), 12 / (W + right), 0.88 * H / (H + top)))
     bar = fig.colorbar(art, cax=cax)
-    bar.set_label("DN" if label == DN_LABEL else label, fontsize=8)
+    bar.set_label("intensity (DN)" if label == DN_LABEL else label, fontsize=8)
     bar.ax.tick_params(labelsize=7)
     fig.text(0.01, 1 - 4 / (H + top), caption, va="top", ha="left", fontsize=8, family="monospace")
     return _figure_to_rgb(fig)
@@ -118,7 +118,7 @@ def slices_figure(rho, volume: Volume, truth=None, title: str = ""):
     where = (f"slice z = {ax_z[kz]:.3f} m", f"slice y = {ax_y[ky]:.3f} m", f"slice x = {ax_x[kx]:.3f} m")
     mips = ("max along z (top)", "max along y (front)", "max along x (side)")
     nrows = 2 * len(per)
-    fig, axes = plt.subplots(nrows, 3, figsize=(10.5, 3.6 * nrows), squeeze=False,
+    fig, axes = plt.subplots(nrows, 3, figsize=(9.5, 3.0 * nrows), squeeze=False, layout="constrained",
                              gridspec_kw={"width_ratios": [x1 - x0, x1 - x0, y1 - y0]})
     for r, (name, sl, mp) in enumerate(per):
         for kind, images, vmax, heads in (("slices", sl, vs, where), ("projections", mp, vm, mips)):
@@ -130,7 +130,7 @@ def slices_figure(rho, volume: Volume, truth=None, title: str = ""):
                 ax.set_xlabel(xl, fontsize=8)
                 ax.set_ylabel(yl, fontsize=8)
                 ax.tick_params(labelsize=7)
-            fig.colorbar(art, ax=list(row), fraction=0.025, pad=0.02).set_label(
+            fig.colorbar(art, ax=list(row), shrink=0.9).set_label(
                 RHO_LABEL if kind == "slices" else "max of rho along the axis", fontsize=8)
     if title:
         fig.suptitle(title, fontsize=10)

@@ -1,11 +1,15 @@
 """`firerig render`: ray-traced views of a density sequence (recon.render) as PNG, GIF or MP4.
 
 --camera MODEL: one frame per timestep seen by that mrcal model. --turntable: a ring of pinhole cameras
-around the volume, one frame per step of the ring, while the sequence plays once.
+around the volume, one frame per step of the ring, while the sequence plays once. Frames carry a colour bar
+in DN (the recording's scale), the timestep, its time, the camera or angle and the box (pipeline.pictures);
+--grey gives the bare image with pixel value = DN.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
+import os
 import pathlib
 import shutil
 import subprocess
@@ -18,37 +22,50 @@ from recon.render import render_image
 
 from .cli import _timesteps
 from .density import is_density, open_h5, volume_of
-from .take import InputError
+from .pictures import annotated_frame, box_edges_px, check_cmap, grey_frame
+from .reconstruct import backgrounds_used
+from .take import InputError, Take
 
 FORMATS = (".png", ".gif", ".mp4")
 
 
-def turntable_cameras(volume, n: int, size=(320, 240), elevation_deg: float = 15.0) -> list[mrcal.cameramodel]:
-    """n pinhole cameras on a ring around the box's centre, each framing the whole box."""
+def turntable_cameras(volume, n: int, size=(320, 240), elevation_deg: float = 15.0,
+                      zoom: float = 1.0) -> list[mrcal.cameramodel]:
+    """n pinhole cameras on a ring around the box's centre (azimuths 0, 360/n, ... degrees from +x), raised
+    by elevation_deg, with one focal length chosen so that the box fills 92 % of the frame at every angle;
+    zoom > 1 narrows the view (the box overflows), < 1 widens it."""
     lo, hi = np.asarray(volume.lo), np.asarray(volume.hi)
     centre, radius = (lo + hi) / 2, np.linalg.norm(hi - lo) / 2
     distance = 3.0 * radius
     W, H = size
-    f = (min(W, H) / 2) / np.tan(1.1 * np.arcsin(radius / distance))
     el = np.radians(elevation_deg)
-    out = []
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    poses, reach = [], np.zeros(2)
     for az in np.linspace(0, 2 * np.pi, n, endpoint=False):
         pos = centre + distance * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
-        out.append(mrcal.cameramodel(intrinsics=("LENSMODEL_PINHOLE", np.array([f, f, (W - 1) / 2, (H - 1) / 2])),
-                                     imagersize=np.array([W, H]), rt_cam_ref=look_at_rt_cam_ref(pos, centre)))
-    return out
+        rt = look_at_rt_cam_ref(pos, centre)
+        p = mrcal.transform_point_rt(rt, corners)
+        reach = np.maximum(reach, np.abs(p[:, :2] / p[:, 2:]).max(axis=0))  # tan of the half-angles needed
+        poses.append(rt)
+    f = zoom * 0.92 * min((W / 2) / reach[0], (H / 2) / reach[1])
+    return [mrcal.cameramodel(intrinsics=("LENSMODEL_PINHOLE", np.array([f, f, (W - 1) / 2, (H - 1) / 2])),
+                              imagersize=np.array([W, H]), rt_cam_ref=rt) for rt in poses]
 
 
-def to_rgb(image, I_inf: float) -> np.ndarray:
-    """(H, W) intensity -> (H, W, 3) uint8 through the inferno colour map (0 black .. I_inf white-hot)."""
+def to_rgb(image, I_inf: float, cmap: str = "inferno") -> np.ndarray:
+    """(H, W) intensity -> (H, W, 3) uint8 through a colour map (0 black .. I_inf white-hot for inferno)."""
     from matplotlib import colormaps
-    return (colormaps["inferno"](np.clip(image / I_inf, 0, 1))[..., :3] * 255).astype(np.uint8)
+    return (colormaps[cmap](np.clip(image / I_inf, 0, 1))[..., :3] * 255).astype(np.uint8)
 
 
 def write_frames(frames: list[np.ndarray], path, fps: float) -> None:
     """RGB frames to .png (the first), .gif (Pillow) or .mp4 (ffmpeg, H.264)."""
     from PIL import Image
     suffix = pathlib.Path(path).suffix.lower()
+    if frames[0].ndim == 2 and suffix != ".png":  # grey frames: 8-bit ones as RGB video, 16-bit ones PNG only
+        if frames[0].dtype != np.uint8:
+            raise ValueError(f"{path}: 16-bit grey frames can only be written as .png")
+        frames = [np.repeat(f[..., None], 3, axis=2) for f in frames]
     if suffix == ".png":
         Image.fromarray(frames[0]).save(path)
     elif suffix == ".gif":
@@ -67,33 +84,80 @@ def write_frames(frames: list[np.ndarray], path, fps: float) -> None:
             raise RuntimeError(f"ffmpeg failed: {done.stderr.decode(errors='replace').strip()}")
 
 
+@dataclasses.dataclass(frozen=True)
+class Look:
+    """How frames are drawn. annotate: colour bar (DN), caption (timestep, time, camera or angle) and the
+    box outline beside the image; grey: the bare image with pixel value = DN (like the recording);
+    vmax: top of the colour scale in DN (default: the recording's full scale, I_inf - 1 DN)."""
+
+    cmap: str = "inferno"
+    grey: bool = False
+    annotate: bool = True
+    box: bool = True
+    vmax: float | None = None
+
+
+def _frame(image, model, volume, look: Look, full_scale: float, caption: str) -> np.ndarray:
+    if look.grey:
+        return grey_frame(image, full_scale)
+    vmax = look.vmax or full_scale
+    if not look.annotate:
+        return to_rgb(image, vmax, look.cmap)
+    return annotated_frame(image, vmax, look.cmap, caption, box_edges_px(model, volume) if look.box else None)
+
+
+def _background(prov: dict, name: str, scalar: float):
+    """The background a camera named `name` was reconstructed over: its take's mean empty-scene image when
+    the take (provenance) is still there and has one, else the scalar."""
+    take = prov.get("take")
+    if take and os.path.exists(take) and isinstance(prov.get("background_used", {}).get(name), str):
+        with Take(take) as t:
+            return backgrounds_used(t, [name], scalar)[name]
+    return scalar
+
+
 def render(density_path, out, camera=None, turntable_frames=None, timesteps=None, size=(320, 240),
-           fps: float = 10.0) -> int:
-    """Render and write `out`; returns the number of frames."""
+           fps: float = 10.0, *, look: Look = Look(), elevation_deg: float = 15.0, zoom: float = 1.0) -> int:
+    """Render and write `out`; returns the number of frames. Intensities are DN of the recording (Eq. 5.5
+    with the reconstruction's I_inf, sigma_t and background), so a frame compares with a recorded image."""
     if pathlib.Path(out).suffix.lower() not in FORMATS:
         raise ValueError(f"{out}: the output must end in {', '.join(FORMATS)}")
+    if zoom <= 0:
+        raise ValueError(f"--zoom must be > 0, got {zoom}")
     with open_h5(density_path) as f:
         if not is_density(f):
             raise InputError(f"{density_path}: not a firerig density file")
-        params = json.loads(f.attrs["provenance"])["parameters"]
+        prov = json.loads(f.attrs["provenance"])
+        params = prov["parameters"]
         volume = volume_of(f)
+        times = f["time"][()]
         stored = np.flatnonzero(f["done"][()])[timesteps or slice(None)]
         if len(stored) == 0:
             raise InputError(f"{density_path}: no stored timesteps in the requested range")
+        sigma_t, I_inf = params.get("sigma_t", 1.0), params.get("I_inf", 256.0)
+        background = params.get("background", 0.0)
         if camera is not None:
             try:
                 models = [mrcal.cameramodel(str(camera))]
             except Exception as e:  # mrcal raises several types for a malformed file
                 raise InputError(f"{camera}: not a readable mrcal cameramodel ({str(e).splitlines()[0][:80]})") from None
+            name = pathlib.Path(camera).stem
+            background = _background(prov, name, background)
             n = 1 if str(out).lower().endswith(".png") else len(stored)
-            shots = [(models[0], stored[i]) for i in range(n)]
+            shots = [(models[0], stored[i], f"camera {name}") for i in range(n)]
         else:
             if turntable_frames < 1:
                 raise ValueError(f"--frames must be >= 1, got {turntable_frames}")
-            ring = turntable_cameras(volume, turntable_frames, size)
-            shots = [(m, stored[i * len(stored) // len(ring)]) for i, m in enumerate(ring)]
-        sigma_t, I_inf = params.get("sigma_t", 1.0), params.get("I_inf", 256.0)
-        frames = [to_rgb(render_image(f["density"][t], volume, m, sigma_t, I_inf), I_inf) for m, t in shots]
+            ring = turntable_cameras(volume, turntable_frames, size, elevation_deg, zoom)
+            shots = [(m, stored[i * len(stored) // len(ring)],
+                      f"azimuth {360 * i / len(ring):5.1f} deg, elevation {elevation_deg:.0f} deg")
+                     for i, m in enumerate(ring)][:1 if str(out).lower().endswith(".png") else None]
+        full_scale = I_inf - 1.0  # the recording's I_max = I_inf - eps (eps = 1 DN, thesis section 5.1)
+        frames = []
+        for m, t, where in shots:
+            image = render_image(f["density"][t], volume, m, sigma_t, I_inf, background)
+            caption = f"{pathlib.Path(density_path).name}  timestep {t}  t = {times[t]:.3f} s\n{where}"
+            frames.append(_frame(image, m, volume, look, full_scale, caption))
     write_frames(frames, out, fps)
     return len(frames)
 
@@ -106,9 +170,14 @@ def _size(text: str) -> tuple[int, int]:
         raise ValueError(f"--size must be WxH, not {text!r}") from None
 
 
+def look_of(args) -> Look:
+    return Look(cmap=check_cmap(args.cmap), grey=args.grey, annotate=not args.plain, box=not args.no_box,
+                vmax=args.vmax)
+
+
 def cmd_render(args) -> int:
     n = render(args.density, args.output, args.camera, args.frames if args.turntable else None, args.timesteps,
-               _size(args.size), args.fps)
+               _size(args.size), args.fps, look=look_of(args), elevation_deg=args.elevation, zoom=args.zoom)
     print(f"render: wrote {n} frame{'s' * (n > 1)} to {args.output}")
     return 0
 
@@ -120,8 +189,23 @@ def register(sub) -> None:
     g.add_argument("--camera", metavar="MODEL", help="an mrcal .cameramodel to look through")
     g.add_argument("--turntable", action="store_true", help="circle the volume")
     p.add_argument("-o", "--output", required=True, help="out.png (first frame), out.gif or out.mp4")
-    p.add_argument("--timesteps", type=_timesteps, default=None, help="A:B or N, of the stored timesteps")
+    p.add_argument("--timesteps", type=_timesteps, default=None,
+                   help="A:B or N, of the stored timesteps (default all). --camera: one frame per timestep "
+                        "(.png: the first); --turntable: the timesteps play once while it turns (N: one timestep)")
     p.add_argument("--frames", type=int, default=36, help="turntable: frames in one turn")
     p.add_argument("--size", default="320x240", help="turntable: image size WxH")
+    p.add_argument("--elevation", type=float, default=15.0, help="turntable: degrees above the box's centre")
+    p.add_argument("--zoom", type=float, default=1.0, help="turntable: > 1 closer, < 1 wider (1: the box fills it)")
     p.add_argument("--fps", type=float, default=10.0)
+    add_look_arguments(p)
     p.set_defaults(func=cmd_render)
+
+
+def add_look_arguments(p) -> None:
+    p.add_argument("--cmap", default="inferno", help="matplotlib colour map (inferno, magma, gray, ...)")
+    p.add_argument("--vmax", type=float, default=None, help="top of the colour scale, DN (default: the "
+                   "recording's full scale, I_inf - 1)")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--grey", action="store_true", help="the bare image, pixel value = DN (compare with the recording)")
+    g.add_argument("--plain", action="store_true", help="the colour-mapped image alone, no colour bar or caption")
+    p.add_argument("--no-box", action="store_true", help="leave out the box outline")
