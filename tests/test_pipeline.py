@@ -196,7 +196,7 @@ def test_turntable_cameras_frame_the_volume():
 def test_render_png_gif_mp4(runs, sim_take, tmp_path, capsys):
     cams = sim_take[1]
     png, gif, mp4 = tmp_path / "v.png", tmp_path / "t.gif", tmp_path / "t.mp4"
-    assert main(["render", str(runs["w1"]), "--camera", str(cams / "val0.cameramodel"), "-o", str(png)]) == 0
+    assert main(["render", str(runs["w1"]), "--camera", str(cams / "val0.cameramodel"), "--plain", "-o", str(png)]) == 0
     img = np.asarray(Image.open(png))
     assert img.shape == (240, 320, 3)
     with Take(sim_take[0]) as t:
