@@ -165,13 +165,15 @@ def test_uncompressed_density_opens_without_hdf5plugin(tmp_path):
 
 
 def test_docs_snippet_runs(sim_take, tmp_path):
-    """docs/export.md's first python block, run as written on a simulated take's frameset."""
+    """The first python block of docs/export.md's Python helpers, run as written on a simulated take."""
     take, cams = sim_take
     text = (ROOT / "docs" / "export.md").read_text()
-    code = re.search(r"```python\n(.*?)```", text, re.S).group(1)
+    code = re.search(r"```python\n(.*?)```", text.split("## Python helpers")[1], re.S).group(1)
     code = code.replace('"take.h5"', repr(str(take))).replace('"cameras/"', repr(str(cams)))
     code = code.replace('"density.h5"', repr(str(tmp_path / "snippet.h5")))
+    write_density(tmp_path / "snippet.h5", T=1)
     ns = {}
     exec(compile(code, "docs/export.md", "exec"), ns)
     assert set(ns["images"]) == {"cam0", "cam1", "cam2", "cam3", "cam4"}
-    assert ns["result"].density().shape == ns["volume"].shape
+    assert ns["result"].density().shape == ns["volume"].shape and ns["rho"].max() > 0
+    assert ns["profile"].dims == ("z",) and len(ns["profile"]) == VOLUME.shape[0]
