@@ -73,7 +73,7 @@ def rig_figure(take: Take, models: dict):
             colour = "tab:green" if take.rig.camera(n).role == "holdout" else "tab:blue"
             ax.plot(c[i], c[j], "o", color=colour)
             ax.annotate("", xy=(c[i] + 0.25 * axis[i], c[j] + 0.25 * axis[j]), xytext=(c[i], c[j]),
-                        arrowprops=dict(arrowstyle="->", color=colour))
+                        arrowprops={"arrowstyle": "->", "color": colour})
             ax.text(c[i], c[j], f" {n}", fontsize=8)
         ax.set_aspect("equal")
         ax.set_xlabel("xyz"[i] + " (m)")
@@ -153,8 +153,8 @@ def build_report(take_path, density_path=None, cameras_dir=None, turntable_frame
     if density_path is not None:
         from .report import compare_heldout, summary_lines
         dens = [f"<h2>Reconstruction: {html.escape(str(density_path))}</h2>",
-                f"<p>{len(stored)} timesteps stored; density units: {html.escape(str(units))} "
-                "(rho, dimensionless; sigma_t * rho is the extinction coefficient in 1/m).</p>",
+                (f"<p>{len(stored)} timesteps stored; density units: {html.escape(str(units))} "
+                 "(rho, dimensionless; sigma_t * rho is the extinction coefficient in 1/m).</p>"),
                 f"<pre>{html.escape(chr(10).join(summary_lines(figures)))}</pre>"]
         t0 = int(stored[0]) if len(stored) else 0
         buf = io.BytesIO()

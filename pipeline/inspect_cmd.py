@@ -132,7 +132,7 @@ def plot_slices(density_path, png, t: int = 0, take_path=None) -> tuple[str, boo
         prov = json.loads(f.attrs["provenance"])
         rho, volume, time = f["density"][t], volume_of(f), float(f["time"][t])
     truth = truth_of(prov, t, take_path)
-    title = (f"{density_path}: timestep {t} (frameset {prov['timesteps'][0] + t}, t = {time:.3f} s)"
+    title = (f"{os.path.basename(density_path)}: timestep {t} (frameset {prov['timesteps'][0] + t}, t = {time:.3f} s)"
              + ("; truth from the simulated take" if truth is not None else ""))
     save(slices_figure(rho, volume, truth, title), png)
     return str(png), truth is not None

@@ -91,7 +91,7 @@ def _centre_of_mass(rho) -> tuple[int, int, int]:
     if w.sum() <= 0:
         return tuple(n // 2 for n in rho.shape)
     idx = np.indices(rho.shape).reshape(3, -1)
-    return tuple(int(round(float((i * w.ravel()).sum() / w.sum()))) for i in idx)
+    return tuple(round(float((i * w.ravel()).sum() / w.sum())) for i in idx)
 
 
 def slices_figure(rho, volume: Volume, truth=None, title: str = ""):
@@ -107,7 +107,7 @@ def slices_figure(rho, volume: Volume, truth=None, title: str = ""):
 
     def views(a):
         """(slice z, slice y, slice x), (mip z, mip y, mip x) of a (Z, Y, X) array at the same metres."""
-        iz, iy, ix = (int(round(k * (n - 1) / max(m - 1, 1))) for k, n, m in zip((kz, ky, kx), a.shape, rho.shape))
+        iz, iy, ix = (round(k * (n - 1) / max(m - 1, 1)) for k, n, m in zip((kz, ky, kx), a.shape, rho.shape))
         return (a[iz], a[:, iy], a[:, :, ix]), (a.max(axis=0), a.max(axis=1), a.max(axis=2))
 
     per = [(name, *views(a)) for name, a in fields]

@@ -106,13 +106,15 @@ def _frame(image, model, volume, look: Look, full_scale: float, caption: str) ->
     return annotated_frame(image, vmax, look.cmap, caption, box_edges_px(model, volume) if look.box else None)
 
 
-def _background(prov: dict, name: str, scalar: float):
+def _background(prov: dict, name: str, scalar: float, model):
     """The background a camera named `name` was reconstructed over: its take's mean empty-scene image when
-    the take (provenance) is still there and has one, else the scalar."""
+    the take (provenance) is still there and has one of the model's size, else the scalar."""
     take = prov.get("take")
     if take and os.path.exists(take) and isinstance(prov.get("background_used", {}).get(name), str):
         with Take(take) as t:
-            return backgrounds_used(t, [name], scalar)[name]
+            b = backgrounds_used(t, [name], scalar)[name]
+        if np.shape(b) == tuple(int(v) for v in model.imagersize()[::-1]):
+            return b
     return scalar
 
 
@@ -142,7 +144,7 @@ def render(density_path, out, camera=None, turntable_frames=None, timesteps=None
             except Exception as e:  # mrcal raises several types for a malformed file
                 raise InputError(f"{camera}: not a readable mrcal cameramodel ({str(e).splitlines()[0][:80]})") from None
             name = pathlib.Path(camera).stem
-            background = _background(prov, name, background)
+            background = _background(prov, name, background, models[0])
             n = 1 if str(out).lower().endswith(".png") else len(stored)
             shots = [(models[0], stored[i], f"camera {name}") for i in range(n)]
         else:

@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import json
+import pathlib
 
 import h5py
 import numpy as np
@@ -43,8 +44,6 @@ def compare_heldout(density_path, take_path, cameras_dir, png, t: int = 0) -> li
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .pictures import DN_LABEL
-
     models = load_camera_models(cameras_dir)
     with open_density(density_path) as f, Take(take_path) as take:
         prov = json.loads(f.attrs["provenance"])
@@ -74,8 +73,9 @@ def compare_heldout(density_path, take_path, cameras_dir, png, t: int = 0) -> li
             art = ax.imshow(im, **kw)
             ax.set_title(title)
             ax.axis("off")
-            fig.colorbar(art, ax=ax, fraction=0.035).set_label(DN_LABEL)
-    fig.suptitle(f"{density_path}: timestep {t} (frameset {frameset}); same intensity scale, DN")
+            fig.colorbar(art, ax=ax, fraction=0.035).set_label("intensity (DN)")
+    fig.suptitle(f"{pathlib.Path(density_path).name}: timestep {t} (frameset {frameset}); recorded and rendered "
+                 "on the same scale, DN")
     fig.tight_layout()
     fig.savefig(png, dpi=90)
     plt.close(fig)

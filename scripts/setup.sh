@@ -4,7 +4,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 
-APT_PACKAGES=(gir1.2-aravis-0.8 libaravis-0.8-0 aravis-tools libgirepository1.0-dev libcairo2-dev pkg-config iproute2 ffmpeg)
+APT_PACKAGES=(gir1.2-aravis-0.8 libaravis-0.8-0 aravis-tools libgirepository1.0-dev libcairo2-dev pkg-config iproute2 ffmpeg chromium)
 VENV=.venv
 STAMP="$VENV/.setup-stamp"
 want=$(cat requirements.txt scripts/setup.sh pyproject.toml | sha256sum | cut -d' ' -f1)

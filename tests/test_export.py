@@ -1,7 +1,6 @@
 """`firerig export` and the Python helpers (pipeline.io): each format read back with its own library
 (VTK, pynrrd, tifffile, zarr, xarray) gives the same values, spacing (m) and origin (m); the snippet of
 docs/export.md runs; uncompressed density files open without hdf5plugin."""
-import json
 import pathlib
 import re
 import subprocess
@@ -168,7 +167,7 @@ def test_docs_snippet_runs(sim_take, tmp_path):
     """The first python block of docs/export.md's Python helpers, run as written on a simulated take."""
     take, cams = sim_take
     text = (ROOT / "docs" / "export.md").read_text()
-    code = re.search(r"```python\n(.*?)```", text.split("## Python helpers")[1], re.S).group(1)
+    code = re.search(r"```python\n(.*?)```", text.split("## Python helpers")[1], re.DOTALL).group(1)
     code = code.replace('"take.h5"', repr(str(take))).replace('"cameras/"', repr(str(cams)))
     code = code.replace('"density.h5"', repr(str(tmp_path / "snippet.h5")))
     write_density(tmp_path / "snippet.h5", T=1)

@@ -49,7 +49,7 @@ def test_grey_render_is_in_the_recordings_dn(truth_density, sim_take, tmp_path):
 
 
 def test_annotated_frame_has_colour_bar_and_box(truth_density, sim_take):
-    path, recorded, params = truth_density
+    recorded = truth_density[1]
     model = load_camera_models(sim_take[1])["val0"]
     with Take(sim_take[0]) as take:
         volume = take.volume()

@@ -62,7 +62,7 @@ def chromium_load(html_path: pathlib.Path, shot: pathlib.Path, size=(1200, 5000)
     probe.write_text(html_path.read_text().replace("</body>", PROBE + "</body>"))
     done = subprocess.run([CHROMIUM, "--headless", "--disable-gpu", "--no-sandbox", "--enable-logging=stderr",
                            "--v=0", f"--screenshot={shot}", f"--window-size={size[0]},{size[1]}",
-                           "--virtual-time-budget=5000", probe.as_uri()], capture_output=True, text=True, timeout=120)
+                           "--virtual-time-budget=5000", probe.as_uri()], capture_output=True, text=True, timeout=120, check=False)
     console = re.findall(r":CONSOLE[^\]]*\] \"(.*)\", source:", done.stderr)
     images = dict(m.split()[1:3] for m in console if m.startswith("IMG "))
     return [m for m in console if not m.startswith("IMG ")], images
@@ -79,7 +79,7 @@ def test_the_probe_sees_errors_and_broken_images(tmp_path):
 
 @needs_chromium
 def test_report_page_loads_cleanly_in_chromium(with_background, tmp_path):
-    take, cams, density = with_background
+    take, _, density = with_background
     out = tmp_path / "report.html"
     assert main(["report", str(take), str(density), "-o", str(out), "--turntable-frames", "4"]) == 0
     text = out.read_text()
