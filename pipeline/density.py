@@ -1,6 +1,6 @@
 """The density-sequence file written by `firerig process` (layout in README.md) and its resumable writer.
 
-    /density      [T, Z, Y, X] float32, one timestep per chunk, Blosc-compressed; NXdata (signal, axes)
+    /density      [T, Z, Y, X] float32 rho (units "1"), one timestep per chunk, Blosc-LZ4 unless compress=False
     /x /y /z      voxel-centre coordinates, m          /time   [T] s from the take's first frameset
     /done         [T] bool: timestep t is stored (set, and flushed, only after its data is)
     /blobs/centres [M, 3] (x, y, z) m   /blobs/sigma [M] m   /blobs/weight [M]   /blobs/offsets [T + 1]

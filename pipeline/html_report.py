@@ -58,6 +58,8 @@ def _models(take: Take, cameras_dir) -> tuple[dict, str]:
 
 def rig_figure(take: Take, models: dict):
     """Top view (x-y) and side view (x-z) of the box and each camera's centre and optical axis."""
+    import mrcal
+
     from .pictures import _plt
     plt = _plt()
     lo, hi = np.asarray(take.rig.volume_min, float), np.asarray(take.rig.volume_max, float)
@@ -66,7 +68,6 @@ def rig_figure(take: Take, models: dict):
         ax.add_patch(plt.Rectangle((lo[i], lo[j]), hi[i] - lo[i], hi[j] - lo[j], fill=False, color="tab:red",
                                    label="reconstruction box"))
         for n, m in models.items():
-            import mrcal
             pose = mrcal.invert_rt(m.rt_cam_ref())
             c = pose[3:]
             axis = mrcal.rotate_point_r(pose[:3], np.array([0.0, 0.0, 1.0]))
