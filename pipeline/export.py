@@ -153,7 +153,8 @@ def export(density_path, fmt: str, out, timesteps: slice | None = None, force: b
 
 def cmd_export(args) -> int:
     files = export(args.density, args.format, args.output, args.timesteps, args.force)
-    print(f"export: wrote {args.format} to {args.output} ({len(files)} file{'s' * (len(files) > 1)})")
+    what = "one Zarr store" if args.format == "zarr" else f"{len(files)} file{'s' * (len(files) > 1)}"
+    print(f"export: wrote {args.format} to {args.output} ({what})")
     return 0
 
 

@@ -187,6 +187,8 @@ def build_report(take_path, density_path=None, cameras_dir=None, turntable_frame
 def write_report(take_path, out, density_path=None, cameras_dir=None, turntable_frames: int = 12) -> int:
     """Build the page and write it to `out` (via a temporary file, renamed at the end); returns its size."""
     out = pathlib.Path(out)
+    if not out.parent.is_dir():
+        raise InputError(f"{out}: its folder {out.parent} does not exist")
     for p in (take_path, density_path):
         if p is not None and os.path.exists(p) and out.exists() and out.resolve() == pathlib.Path(p).resolve():
             raise InputError(f"{out}: the output is an input")

@@ -126,6 +126,8 @@ def render(density_path, out, camera=None, turntable_frames=None, timesteps=None
         raise ValueError(f"{out}: the output must end in {', '.join(FORMATS)}")
     if zoom <= 0:
         raise ValueError(f"--zoom must be > 0, got {zoom}")
+    if look.vmax is not None and look.vmax <= 0:
+        raise ValueError(f"--vmax must be > 0 DN, got {look.vmax}")
     with open_h5(density_path) as f:
         if not is_density(f):
             raise InputError(f"{density_path}: not a firerig density file")

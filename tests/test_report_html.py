@@ -106,7 +106,8 @@ def test_report_bad_inputs_fail_in_one_line(with_background, tmp_path, capsys):
     take, _, density = with_background
     for argv, needle in (([str(tmp_path / "none.h5")], "no such file"),
                          ([str(take), str(take)], "not a firerig density file"),
-                         ([str(take), str(density), "-o", str(density)], "the output is an input")):
+                         ([str(take), str(density), "-o", str(density)], "the output is an input"),
+                         ([str(take), "-o", str(tmp_path / "no" / "r.html")], "does not exist")):
         argv = argv if "-o" in argv else argv + ["-o", str(tmp_path / "r.html")]
         assert main(["report", *argv]) == 2
         err = capsys.readouterr().err.strip().splitlines()
