@@ -130,7 +130,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--timestep", type=int, default=0)
     e.set_defaults(func=cmd_evaluate)
 
-    for module in ("capture.cli", "calib.cli", "pipeline.process", "pipeline.inspect_cmd", "pipeline.render_cmd", "pipeline.bench"):
+    for module in ("capture.cli", "calib.cli", "pipeline.process", "pipeline.inspect_cmd", "pipeline.render_cmd", "pipeline.bench", "pipeline.import_cmd"):
         try:
             importlib.import_module(module).register(sub)
         except ModuleNotFoundError as err:
