@@ -20,7 +20,7 @@ import mrcal
 import numpy as np
 import scipy.sparse
 
-from . import blobs, imaging, refine, render, resample, select, slices, solve, twoview
+from . import blobs, hull as visual_hull, imaging, refine, render, resample, select, slices, solve, twoview
 from .geometry import Volume, camera_center
 
 COLOUR_MODES = ("shared", "per-channel")
@@ -184,7 +184,7 @@ def reconstruct(images: dict, cameras: dict, volume: Volume, *, I_inf=None, back
                 resample_steps: int = 1, resample_by: str = "variance", variance: str = "delaunay",
                 smooth_slices: int = 0, resample_neighbours: bool = True, colour: str = "shared",
                 saturated: str = "clamp", seed: int = 0, validation: dict | None = None,
-                method: str = "blobs", refine_iterations: int = 15) -> Reconstruction:
+                method: str = "blobs", refine_iterations: int = 15, hull: float = 0.0) -> Reconstruction:
     """Reconstruct a density from synchronized images (one timestep) by Algorithm 2.
 
     images: name -> (H, W) or (H, W, 3) array as captured (uint8, uint16 or float, intensity units).
@@ -209,6 +209,8 @@ def reconstruct(images: dict, cameras: dict, volume: Volume, *, I_inf=None, back
     refine_iterations: L-BFGS-B iterations of the exact-ray refinement (beyond the thesis, recon.refine):
       every blob's weight re-fitted jointly against every pixel's exact ray, which tilts through
       neighbouring slices; 0 keeps the thesis's slice solution.
+    hull: > 0 keeps blob candidates inside the visual hull (recon.hull) of pixels above `hull` times each
+      image's noise level; 0 (off) tiles the whole box.
     blobs_per_ray and resample_steps may be 'auto': chosen by held-out-camera cross-validation
       (recon.select) on the `validation` cameras (name -> (image, model)) or leave-one-camera-out.
     """
@@ -217,7 +219,7 @@ def reconstruct(images: dict, cameras: dict, volume: Volume, *, I_inf=None, back
                 blobs_per_ray=blobs_per_ray, n_slices=n_slices, solver=solver, resample_steps=resample_steps,
                 resample_by=resample_by, variance=variance, smooth_slices=smooth_slices,
                 resample_neighbours=resample_neighbours, colour=colour, saturated=saturated, seed=seed,
-                method=method, refine_iterations=refine_iterations)
+                method=method, refine_iterations=refine_iterations, hull=hull)
     candidates = select.candidate_grid(args, n_cameras=len(images))
     if candidates:
         quick = {**args, "n_slices": min(n_slices or volume.shape[0], 16)}
@@ -264,7 +266,7 @@ def reconstruct(images: dict, cameras: dict, volume: Volume, *, I_inf=None, back
                              solver=solver, resample_steps=resample_steps, resample_by=resample_by,
                              variance=variance, smooth_slices=smooth_slices,
                              resample_neighbours=resample_neighbours, saturated=saturated, seed=seed,
-                             refine_iterations=refine_iterations)
+                             refine_iterations=refine_iterations, hull=hull)
                  for c in range(n_channels)]
         return _merge_channels(parts, time.perf_counter() - t_start)
     I_inf = default_I_inf(first) if I_inf is None else I_inf
@@ -328,7 +330,13 @@ def reconstruct(images: dict, cameras: dict, volume: Volume, *, I_inf=None, back
                 if i in X else SliceSolution(float(z), c, s, np.zeros((len(c), n_channels)), 0.0)
                 for i, (z, (c, s)) in enumerate(zip(zs, config))], mats
 
-    solution, mats = solve_all([(centres, sigmas)] * len(zs))
+    config = [(centres, sigmas)] * len(zs)
+    vhull = visual_hull.hull_for(depth, cams, hull, blob_spacing / k, volume,  # floor: 1 quantization step
+                                 floor=-np.log1p(-eps / float(I_c.min()))) if hull > 0 else None
+    if vhull is not None:  # recon.hull: only the candidates inside the visual hull
+        config = [(centres[m], sigmas[m]) for m in (vhull.keep(centres, z) for z in zs)]
+    n_candidates = sum(len(c) for c, _ in config)
+    solution, mats = solve_all(config)
     rng = np.random.default_rng(seed)
     xs, ys = np.linspace(lo[0], hi[0], 96), np.linspace(lo[1], hi[1], 96)
     for _ in range(resample_steps):  # steps 5-6
@@ -340,6 +348,8 @@ def reconstruct(images: dict, cameras: dict, volume: Volume, *, I_inf=None, back
             if resample_neighbours:
                 pm = np.mean([maps[j] for j in (i - 1, i, i + 1) if 0 <= j < len(maps) and maps[j].sum() > 0]
                              or [pm], axis=0)
+            if vhull is not None:
+                pm = pm * vhull.slice_mask(s.z, xs, ys)
             c = resample.draw_positions(rng, pm, xs, ys, len(centres))
             if len(c) == 0:  # an empty slice keeps its uniform tiling
                 config.append((s.centres, s.sigmas))
@@ -359,6 +369,7 @@ def reconstruct(images: dict, cameras: dict, volume: Volume, *, I_inf=None, back
                    eps=eps, resample_steps=resample_steps, resample_by=resample_by, variance=variance,
                    smooth_slices=smooth_slices, resample_neighbours=resample_neighbours, colour=colour,
                    saturated=saturated, refine_iterations=refine_iterations, cameras=names, saturated_pixels=n_sat,
+                   hull=hull, coarse_blobs=n_candidates,
                    **refined)
     bg_scalar = 0.0 if isinstance(background, dict) or np.ndim(background) else float(background)
     I_out = float(I_c[0]) if n_channels == 1 else I_c.copy()
