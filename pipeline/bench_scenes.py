@@ -268,8 +268,10 @@ def _ints(text: str, what: str) -> tuple[int, ...]:
 def add_arguments(p) -> None:
     p.add_argument("--out", default="out/bench-scenes", help="folder for results.csv and summary.txt")
     p.add_argument("--quick", action="store_true",
-                   help="one seed, one timestep, a 24 x 16 x 16 grid, 160 x 120 images, default and peers only (for tests)")
+                   help="one seed, one timestep, a 24 x 16 x 16 grid, 80 x 60 images, default and peers only (for tests)")
     p.add_argument("--grid", type=int, default=None, help="reconstruction grid Z (Y = X = 2Z/3; default 96)")
+    p.add_argument("--image-bin", type=int, default=None,
+                   help="bin the rig's 320 x 240 cameras N x N (default 1; --quick 4)")
     p.add_argument("--fine", type=int, default=2, help="truth grid = FINE x the reconstruction's per axis (>= 2)")
     p.add_argument("--seeds", default=None, help="flame seeds (default 1,2,3)")
     p.add_argument("--timesteps", default=None, help="frames after the warm-up (default 0,8)")
@@ -282,11 +284,15 @@ def add_arguments(p) -> None:
 def config_from_args(args) -> Config:
     cfg = Config()
     if args.quick:
-        cfg = dataclasses.replace(cfg, grid_z=24, seeds=(1,), timesteps=(0,), presets=("default",), image_bin=2)
+        cfg = dataclasses.replace(cfg, grid_z=24, seeds=(1,), timesteps=(0,), presets=("default",), image_bin=4)
     if args.grid is not None:
         if args.grid < 12 or args.grid % 3:
             raise ValueError(f"--grid must be a multiple of 3 and >= 12, got {args.grid}")
         cfg = dataclasses.replace(cfg, grid_z=args.grid)
+    if args.image_bin is not None:
+        if args.image_bin < 1:
+            raise ValueError(f"--image-bin must be >= 1, got {args.image_bin}")
+        cfg = dataclasses.replace(cfg, image_bin=args.image_bin)
     if args.fine < 2:
         raise ValueError(f"--fine must be >= 2 (a truth at least twice as fine), got {args.fine}")
     cfg = dataclasses.replace(cfg, fine=args.fine)

@@ -29,15 +29,24 @@ def noise_sigma(depth) -> float:
     return max(float(np.sqrt(np.mean((d[bg] - med) ** 2))) if bg.any() else 0.0, 1e-6)
 
 
-def foreground_mask(depth, k: float, dilate_px: int, floor: float = 0.0) -> np.ndarray:
-    """(H, W) bool: optical depth above median + max(k sigma, floor) in any channel, dilated by dilate_px
-    pixels (a disc)."""
+def foreground_mask(depth, k: float, dilate_px: int, floor: float = 0.0, min_pixels: int = 6) -> np.ndarray:
+    """(H, W) bool: the pixels that see fire in any channel, dilated by dilate_px pixels (a disc).
+
+    Noise-aware: the optical depth is averaged over 3 x 3 pixels (independent noise drops by 3) and compared
+    with the image's median + max(k sigma / 3, floor / 3), sigma from `noise_sigma`; connected detections of
+    fewer than min_pixels pixels are noise and dropped before the dilation spreads them.
+    """
     d = np.asarray(depth, float)
     d = d[..., None] if d.ndim == 2 else d
     fg = np.zeros(d.shape[:2], bool)
     for c in range(d.shape[2]):
-        dc = np.nan_to_num(d[..., c], nan=np.inf)
-        fg |= dc > np.median(d[..., c][np.isfinite(d[..., c])]) + max(k * noise_sigma(d[..., c]), floor)
+        dc = np.nan_to_num(d[..., c], nan=0.0, posinf=0.0)
+        mean3 = ndimage.uniform_filter(dc, size=3, mode="nearest")
+        fg |= mean3 > np.median(dc) + max(k * noise_sigma(dc), floor) / 3.0
+    labels, n = ndimage.label(fg)
+    if n:
+        sizes = np.bincount(labels.ravel())
+        fg = (sizes >= min_pixels)[labels] & fg
     if dilate_px > 0:
         r = int(dilate_px)
         yy, xx = np.mgrid[-r:r + 1, -r:r + 1]
