@@ -50,7 +50,7 @@ def finite_nonneg(result, shape=VOLUME.shape):
 
 def test_coarse_pass_reproduces_inputs_and_heldout(scene):
     rho, images = scene
-    res = run(images, sigma_t=10.0)
+    res = run(images, sigma_t=10.0, hull=0)  # the coarse pass shares one blob set (no visual hull)
     assert res.options["blobs_per_slice"] < np.mean([len(s.weights) for s in res.slices]) + 1
     held = relative_rmse(res.render(MODELS["val0"]), images["val0"])
     assert held < 0.2
