@@ -184,7 +184,7 @@ def reconstruct(images: dict, cameras: dict, volume: Volume, *, I_inf=None, back
                 resample_steps: int = 1, resample_by: str = "variance", variance: str = "delaunay",
                 smooth_slices: int = 0, resample_neighbours: bool = True, colour: str = "shared",
                 saturated: str = "clamp", seed: int = 0, validation: dict | None = None,
-                method: str = "blobs", refine_iterations: int = 15, hull: float = 3.0) -> Reconstruction:
+                method: str = "blobs", refine_iterations: int = 15, hull: float = 0.0) -> Reconstruction:
     """Reconstruct a density from synchronized images (one timestep) by Algorithm 2.
 
     images: name -> (H, W) or (H, W, 3) array as captured (uint8, uint16 or float, intensity units).
@@ -210,9 +210,10 @@ def reconstruct(images: dict, cameras: dict, volume: Volume, *, I_inf=None, back
       every blob's weight re-fitted jointly against every pixel's exact ray, which tilts through
       neighbouring slices; 0 keeps the thesis's slice solution.
     hull: > 0 keeps blob candidates inside the visual hull (recon.hull) of pixels above `hull` times each
-      image's noise level; 0 (off) tiles the whole box. Default 3 (`firerig bench scenes` and `firerig
-      bench real`: held-out error 8 % lower on the ScalarFlow frames, equal on the independent simulated
-      scenes with a 1 % lower 3D error; docs/real-data.md).
+      image's noise level (3 is a good value); 0 (off, the default) tiles the whole box. Off by default:
+      on the independent simulated scenes of `firerig bench scenes` it neither helps nor hurts (per-scene
+      changes of both signs, about 1 % held-out, 2 % in 3D); on ScalarFlow (`firerig bench real`) it lowers
+      the held-out error by 8 % at 135 x 240 (docs/real-data.md).
     blobs_per_ray and resample_steps may be 'auto': chosen by held-out-camera cross-validation
       (recon.select) on the `validation` cameras (name -> (image, model)) or leave-one-camera-out.
     """
