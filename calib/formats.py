@@ -114,7 +114,7 @@ def _frame_name(frame: dict, i: int) -> str:
 def nerf_model(frame: dict, defaults: dict, size, path="<nerf>"):
     """One NeRF frame (transform_matrix, camera_angle_x...) -> an mrcal model in the file's own world."""
     c2w = _matrix(frame.get("transform_matrix"), (4, 4), "transform_matrix", path)
-    get = lambda k: frame.get(k, defaults.get(k))  # noqa: E731
+    get = lambda k: frame.get(k, defaults.get(k))
     W, H = (int(v) for v in size)
     if get("fl_x") is not None:
         fx = float(get("fl_x"))

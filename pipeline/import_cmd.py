@@ -125,7 +125,7 @@ def default_grid(lo, hi, longest: int = 96) -> tuple[int, int, int]:
 
 def rig_text(name: str, cameras: dict, lo, hi, grid, fps: float, provenance: dict, scene: dict) -> str:
     """The take's rig (TOML): import provenance, sync, volume (z-up metres), scene and the cameras."""
-    lines = [f"# Imported by `firerig import`; world frame: metres, z up (calib.formats).", f"name = {_toml(name)}",
+    lines = ["# Imported by `firerig import`; world frame: metres, z up (calib.formats).", f"name = {_toml(name)}",
              "", "[sync]", 'mode = "free-run"', f"frame_rate_hz = {_toml(float(fps))}", "",
              "[volume]", f"min = {_toml([float(v) for v in lo])}", f"max = {_toml([float(v) for v in hi])}", "",
              "[scene]", f"shape = {_toml(list(grid))}"]

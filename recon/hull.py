@@ -62,7 +62,7 @@ class VisualHull:
 
     @classmethod
     def from_depth(cls, depth: dict, cameras: dict, k: float = 3.0, dilate_px: int = 2,
-                   floor: float = 0.0) -> "VisualHull":
+                   floor: float = 0.0) -> VisualHull:
         return cls({n: foreground_mask(d, k, dilate_px, floor) for n, d in depth.items()}, cameras)
 
     def contains(self, points) -> np.ndarray:

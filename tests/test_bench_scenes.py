@@ -4,7 +4,9 @@ import csv
 import numpy as np
 
 from capture.rig import load_rig
-from pipeline import bench_real, bench_recon as br, bench_scenes as bs
+from pipeline import bench_real
+from pipeline import bench_recon as br
+from pipeline import bench_scenes as bs
 from pipeline.cli import main
 from recon.geometry import Volume
 from recon.render import render_image
