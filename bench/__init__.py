@@ -1,6 +1,9 @@
 """Benchmarks, each against a peer in the same run, reporting ratios: `firerig bench NAME` (pipeline.bench).
 
     recon      reconstruction quality and speed on simulated flames (bench.recon; scenes in bench.scenes)
+    independent  the same methods on scenes without the inverse crime: a 2x finer truth imaged by an
+               independent supersampled ray march (bench.independent)
+    real       ScalarFlow's real smoke, train02 held out (bench.real; skips without the data)
     capture    recorder throughput against a bare Aravis loop on simulated GigE cameras (bench.capture)
     pipeline   batch-processing throughput on 1 and 2 local workers and Dask (bench.pipeline)
     reference  deterministic errors of a fixed set of reconstructions, to compare across a refactor
@@ -9,6 +12,6 @@ Each module has `add_arguments(parser)` and `run(args) -> int`; bench.harness is
 BLAS-thread code; bench.plots draws from the rows alone.
 """
 
-TARGETS = ("recon", "capture", "pipeline", "reference")
+TARGETS = ("recon", "independent", "real", "capture", "pipeline", "reference")
 
 __all__ = ["TARGETS"]

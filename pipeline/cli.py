@@ -131,7 +131,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.set_defaults(func=cmd_evaluate)
 
     for module in ("capture.cli", "calib.cli", "pipeline.process", "pipeline.inspect_cmd", "pipeline.render_cmd", "pipeline.bench",
-                   "pipeline.export", "pipeline.html_report"):
+                   "pipeline.export", "pipeline.html_report", "pipeline.import_cmd"):
         try:
             importlib.import_module(module).register(sub)
         except ModuleNotFoundError as err:

@@ -29,7 +29,7 @@ from typing import Any, cast
 import mrcal
 import numpy as np
 
-from . import blobs, imaging, refine, render, resample, select, slices, solve, twoview
+from . import blobs, hull as visual_hull, imaging, refine, render, resample, select, slices, solve, twoview
 from .geometry import Volume, camera_center
 from .imaging import default_eps, default_I_inf
 from .options import COLOUR_MODES, ReconOptions
@@ -339,10 +339,15 @@ def _reconstruct_blobs(
     )
     tiling = tile(systems, volume, cams, opts)
     n_channels = len(I_c)
-    solution, mats = solve_slices(systems, [(tiling.centres, tiling.sigmas)] * len(zs), zs, opts.solver, n_channels)
+    config = [(tiling.centres, tiling.sigmas)] * len(zs)
+    vhull = hull_stage(depth, cams, volume, opts, tiling, eps, I_c)
+    if vhull is not None:  # recon.hull: only the candidates inside the visual hull
+        config = [(tiling.centres[m], tiling.sigmas[m]) for m in (vhull.keep(tiling.centres, z) for z in zs)]
+    n_candidates = sum(len(c) for c, _ in config)
+    solution, mats = solve_slices(systems, config, zs, opts.solver, n_channels)
     rng = np.random.default_rng(opts.seed)
     for _ in range(int(opts.resample_steps)):  # steps 5-6
-        config = resample_blobs(solution, volume, opts, rng, len(tiling.centres), tiling.min_sigma)
+        config = resample_blobs(solution, volume, opts, rng, len(tiling.centres), tiling.min_sigma, vhull)
         solution, mats = solve_slices(systems, config, zs, opts.solver, n_channels)
     refined = refine_stage(solution, mats, systems, depth, sat, cams, volume, opts)
     if n_channels == 1:
@@ -357,6 +362,7 @@ def _reconstruct_blobs(
         eps=eps,
         cameras=sorted(cams),
         saturated_pixels=sum(int(s.sum()) for s in sat.values()),
+        coarse_blobs=n_candidates,
         **refined,
     )
     bg_scalar = 0.0 if isinstance(background, dict) or np.ndim(background) else float(background)
@@ -466,6 +472,18 @@ def tile(systems: list[SliceSystem], volume: Volume, cameras: dict, opts: ReconO
     return Tiling(centres, np.full(len(centres), spacing / opts.k), spacing, min_sigma)
 
 
+def hull_stage(
+    depth: dict, cameras: dict, volume: Volume, opts: ReconOptions, tiling: Tiling, eps: float, I_inf: np.ndarray
+) -> visual_hull.VisualHull | None:
+    """Beyond the thesis: the visual hull (recon.hull) of pixels above opts.hull times each image's noise
+    level, its masks dilated by a blob sigma; None when opts.hull is 0 (off). The detection floor is one
+    quantization step of the transform (Eq. 5.4 at I = eps)."""
+    if not opts.hull:
+        return None
+    floor = -np.log1p(-eps / float(np.min(I_inf)))
+    return visual_hull.hull_for(depth, cameras, opts.hull, tiling.spacing / opts.k, volume, floor=floor)
+
+
 def solve_slices(
     systems: list[SliceSystem], config: list[tuple[np.ndarray, np.ndarray]], zs, solver: str, n_channels: int
 ) -> tuple[list[SliceSolution], dict]:
@@ -508,9 +526,11 @@ def resample_blobs(
     rng: np.random.Generator,
     n_blobs: int,
     min_sigma: float,
+    hull: visual_hull.VisualHull | None = None,
 ) -> list[tuple[np.ndarray, np.ndarray]]:
     """Steps 5-6: per slice, n_blobs new centres drawn from the solution's probability map (§5.3.3-5.3.4)
-    and their sigmas (Table 5.1); a slice whose map is empty keeps its blobs. Returns [(centres, sigmas)]."""
+    and their sigmas (Table 5.1); a slice whose map is empty keeps its blobs. Returns [(centres, sigmas)].
+    With a visual hull, the map is zero outside it."""
     lo, hi = np.asarray(volume.lo[:2]), np.asarray(volume.hi[:2])
     xs, ys = np.linspace(lo[0], hi[0], 96), np.linspace(lo[1], hi[1], 96)
     maps = [
@@ -526,6 +546,8 @@ def resample_blobs(
             pm = np.mean(
                 [maps[j] for j in (i - 1, i, i + 1) if 0 <= j < len(maps) and maps[j].sum() > 0] or [pm], axis=0
             )
+        if hull is not None:
+            pm = pm * hull.slice_mask(s.z, xs, ys)
         c = resample.draw_positions(rng, pm, xs, ys, n_blobs)
         if len(c) == 0:
             config.append((s.centres, s.sigmas))

@@ -68,6 +68,12 @@ class ReconOptions:
     refine_iterations : int
         L-BFGS-B iterations of the exact-ray refinement (recon.refine, beyond the thesis); 0 keeps the
         slice solution. >= 0.
+    hull : float
+        > 0 keeps blob candidates inside the visual hull (recon.hull) of pixels above `hull` times each image's
+        noise level (3 is a good value); 0 (off, the default) tiles the whole box. Off by default: on the
+        independent scenes of `firerig bench independent` it neither helps nor hurts (about 1 % held-out either
+        way), on ScalarFlow (`firerig bench real`) it helps at 135 x 240 and not at 270 x 480
+        (docs/real-data.md).
 
     Raises
     ------
@@ -90,6 +96,7 @@ class ReconOptions:
     seed: int = 0
     method: str = "blobs"
     refine_iterations: int = 15
+    hull: float = 0.0
 
     def __post_init__(self) -> None:
         _number(self, "k", positive=True)
@@ -99,6 +106,9 @@ class ReconOptions:
         _integer(self, "resample_steps", minimum=0, auto=True)
         _integer(self, "smooth_slices", minimum=0)
         _integer(self, "refine_iterations", minimum=0)
+        _number(self, "hull")
+        if self.hull < 0:
+            raise ValueError(f"option hull must be >= 0 (0 is off), got {self.hull!r}")
         _integer(self, "seed", minimum=0)
         if not isinstance(self.resample_neighbours, bool):
             raise ValueError(f"option resample_neighbours must be true or false, got {self.resample_neighbours!r}")
