@@ -22,9 +22,10 @@ import mrcal
 import numpy as np
 
 from capture.rig import Rig, RigError
+from recon.errors import FirerigError
 
 
-class CalibError(ValueError):
+class CalibError(FirerigError, ValueError):
     """Calibration input is unusable; the message is one line for the user."""
 
 

@@ -113,6 +113,7 @@ class AravisCamera(Camera):
         self._exposure_us = self._gain_db = float("nan")
         self._last_id = None
 
+    frame_gap = staticmethod(gige_frame_gap)  # 16-bit GVSP block ids (capture.sync.DropDetector)
     _OPTIONS = ("n_buffers", "packet_size", "packet_delay_ns", "socket_buffer", "packet_resend", "ptp", "features")
 
     @classmethod

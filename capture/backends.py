@@ -14,19 +14,24 @@ BACKENDS = ("aravis", "v4l2", "libcamera", "sim")
 _TRIGGER_OF_SYNC = {"hardware": "hardware", "software": "software", "free-run": "free-run"}
 
 
-def open_camera(spec: CameraSpec, rig: Rig | None = None) -> Camera:
-    """The backend's Camera for ``spec`` (not yet opened: call open() or use it as a context manager)."""
-    if spec.backend == "aravis":
+def camera_class(backend: str, name: str = "?") -> type[Camera]:
+    """The Camera subclass of a backend name (its module imported now)."""
+    if backend == "aravis":
         from .aravis import AravisCamera as cls
-    elif spec.backend == "v4l2":
+    elif backend == "v4l2":
         from .v4l2 import V4L2Camera as cls
-    elif spec.backend == "libcamera":
+    elif backend == "libcamera":
         from .libcamera import LibcameraCamera as cls
-    elif spec.backend == "sim":
+    elif backend == "sim":
         from .sim import SimCamera as cls
     else:
-        raise CaptureError(f"camera {spec.name}: unknown backend {spec.backend!r} (known: {', '.join(BACKENDS)})")
-    return cls.from_spec(spec, rig)
+        raise CaptureError(f"camera {name}: unknown backend {backend!r} (known: {', '.join(BACKENDS)})")
+    return cls
+
+
+def open_camera(spec: CameraSpec, rig: Rig | None = None) -> Camera:
+    """The backend's Camera for ``spec`` (not yet opened: call open() or use it as a context manager)."""
+    return camera_class(spec.backend, spec.name).from_spec(spec, rig)
 
 
 def settings_from_spec(spec: CameraSpec, rig: Rig | None = None) -> CameraSettings:

@@ -12,8 +12,10 @@ import time
 
 import numpy as np
 
+from recon.errors import FirerigError
 
-class CaptureError(RuntimeError):
+
+class CaptureError(FirerigError, RuntimeError):
     """A camera could not be opened, configured or read; the message is one line for the user."""
 
 
@@ -67,6 +69,12 @@ class Camera(abc.ABC):
     """A camera backend. Subclasses implement the abstract methods; names are the rig file's."""
 
     backend: str = "abstract"
+
+    @staticmethod
+    def frame_gap(prev: int, cur: int) -> int:
+        """Frames from frame id `prev` to `cur` (1 = consecutive): plain counters here (V4L2 sequence
+        numbers, libcamera); backends whose ids wrap override it (GigE: 16 bits, 65535 -> 1)."""
+        return cur - prev
 
     def __init__(self, name: str):
         self.name = name

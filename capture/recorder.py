@@ -28,6 +28,7 @@ import numpy as np
 
 from .base import Camera, CaptureError, CaptureTimeout, Frame
 from .recording import RecordingWriter, is_disk_full
+from .rig import RigError
 from .sync import DropCounts, DropDetector, FramesetAssembler
 
 log = logging.getLogger(__name__)
@@ -37,7 +38,14 @@ COUNTER_KEYS = ("n_failures", "n_underruns", "n_timeouts", "n_missing_packets", 
 @dataclasses.dataclass
 class SyncConfig:
     """How frames become framesets: mode (rig [sync] mode), match "index" (trigger index) or "timestamp",
-    clock "host" or "device" (the timestamps matched and stored), window_ns (timestamp match tolerance)."""
+    clock "host" or "device" (the timestamps matched and stored), window_ns (timestamp match tolerance,
+    default half a period).
+
+    Software trigger matches by index (firerig fires every trigger, frame k answers trigger k). Hardware
+    trigger and free-run match by timestamp: a trigger generator already running when recording starts
+    may give one camera its first frame a trigger later (or earlier) than the others, which an index match
+    would pair with the wrong frames; the timestamps, on device clocks when they agree (PTP locked or
+    simulated) and else on the host clock, place each frame in its trigger's frameset."""
 
     mode: str = "free-run"
     frame_rate_hz: float = 30.0
@@ -54,10 +62,10 @@ class SyncConfig:
     def from_rig(cls, sync: dict, device_clock_ok: bool) -> "SyncConfig":
         """From a rig's [sync] table: mode, frame_rate_hz, match, clock, window_ms, lost_after_s."""
         mode = sync.get("mode", "free-run")
-        match = sync.get("match", "timestamp" if mode == "free-run" else "index")
+        match = sync.get("match", "index" if mode == "software" else "timestamp")
         clock = sync.get("clock", "device" if device_clock_ok else "host")
         if match not in ("index", "timestamp") or clock not in ("host", "device"):
-            raise ValueError(f"[sync] match must be index or timestamp ({match!r}), clock host or device ({clock!r})")
+            raise RigError(f"[sync] match must be index or timestamp ({match!r}), clock host or device ({clock!r})")
         window = sync.get("window_ms")
         return cls(mode, float(sync.get("frame_rate_hz", 30.0)), match, clock,
                    None if window is None else float(window) * 1e6, float(sync.get("lost_after_s", 2.0)))
@@ -123,7 +131,7 @@ class _Cam:
 
     def __init__(self, cam: Camera, period_ns: float | None):
         self.cam, self.name = cam, cam.name
-        self.detector = DropDetector(cam.backend, period_ns)
+        self.detector = DropDetector(cam, period_ns)
         self.q: queue.Queue | None = None
         self.thread: threading.Thread | None = None
         self.last_frame = time.monotonic()

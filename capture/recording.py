@@ -31,6 +31,8 @@ import time
 import h5py
 import numpy as np
 
+from recon.errors import OptionError, OutputError
+
 from .base import STATUS_CODES, Frame
 
 META = {"timestamp_ns": np.int64, "host_timestamp_ns": np.int64, "frame_id": np.int64,
@@ -80,7 +82,7 @@ def compression_options(name: str | None) -> dict:
         return dict(hdf5plugin.Blosc(cname="lz4", clevel=1, shuffle=hdf5plugin.Blosc.SHUFFLE))
     if name == "zstd":
         return dict(hdf5plugin.Blosc(cname="zstd", clevel=1, shuffle=hdf5plugin.Blosc.BITSHUFFLE))
-    raise ValueError(f"unknown compression {name!r} (known: {', '.join(COMPRESSORS)})")
+    raise OptionError(f"unknown compression {name!r} (known: {', '.join(COMPRESSORS)})")
 
 
 def _growable(group, name, shape, dtype, **kw):
@@ -107,14 +109,14 @@ class RecordingWriter:
                  part: str = MAIN_PART, compression: str | None = None, reserve_bytes: int | None = None,
                  clock: str = "device"):
         if not re.fullmatch(r"[A-Za-z][A-Za-z0-9_-]*", part) or part in ("framesets", "parts", "truth"):
-            raise ValueError(f"part name {part!r} must be a word (letters, digits, _ -), not framesets/parts/truth")
+            raise OptionError(f"part name {part!r} must be a word (letters, digits, _ -), not framesets/parts/truth")
         self.path, self.part, self.names = str(path), part, list(cameras)
         exists = os.path.exists(self.path)
         self.f = f = h5py.File(self.path, "a" if exists else "w", libver="latest")
         try:
             main = part == MAIN_PART
             if (f"{part}" in f) or (f"parts/{part}" in f):
-                raise ValueError(f"{self.path} already holds part {part!r} (write it to another -o file)")
+                raise OutputError(f"{self.path} already holds part {part!r} (write it to another -o file)")
             if not exists:
                 f.attrs.update(rig=rig_text, software_version=software_version(), started_at=_now())
             f.attrs.update(complete=False, stopped="recording")

@@ -12,12 +12,7 @@ import tomllib
 import numpy as np
 
 
-class RigError(ValueError):
-    """The rig file is invalid; the message is one line naming the problem."""
-
-
-SYNC_MODES = ("hardware", "software", "free-run")
-ROLES = ("input", "holdout")
+from .rigschema import ROLES, SYNC_MODES, RigError, validate  # noqa: F401 (re-exported)
 
 
 @dataclasses.dataclass
@@ -54,11 +49,9 @@ def parse_rig(text: str, path: str = "<rig>") -> Rig:
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
-        raise RigError(f"{path}: not valid TOML: {e}") from None
-    sync = dict(doc.get("sync", {}))
-    mode = sync.setdefault("mode", "free-run")
-    if mode not in SYNC_MODES:
-        raise RigError(f"{path}: [sync] mode must be one of {', '.join(SYNC_MODES)}, not {mode!r}")
+        raise RigError(f"{path}: not valid TOML: {' '.join(str(e).split())}") from None
+    validate(doc, path)  # capture.rigschema: types, ranges, required tables, unknown keys
+    sync = dict(doc["sync"])
     vol = doc.get("volume")
     if not vol or "min" not in vol or "max" not in vol:
         raise RigError(f"{path}: a [volume] table with min = [x, y, z] and max = [x, y, z] is required")
@@ -90,6 +83,8 @@ def load_rig(path) -> Rig:
     p = pathlib.Path(path)
     try:
         text = p.read_text()
+    except UnicodeDecodeError:
+        raise RigError(f"{path}: not a text (UTF-8) rig file") from None
     except OSError as e:
         raise RigError(f"cannot read rig file {path}: {e.strerror}") from None
     return parse_rig(text, str(path))

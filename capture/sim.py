@@ -82,6 +82,10 @@ class SimCamera(Camera):
 
     backend = "sim"
 
+    @staticmethod
+    def frame_gap(prev: int, cur: int) -> int:
+        return (cur - prev) % 65536  # ids are t & 0xFFFF
+
     def __init__(self, spec: CameraSpec, rig: Rig):
         super().__init__(spec.name)
         self.spec, self.rig = spec, rig
@@ -135,8 +139,13 @@ class SimCamera(Camera):
             t = self._pending.pop(0)
         else:
             t, self._next = self._next, self._next + 1
-        return Frame(self.render(t), device_timestamp_ns=int(round(t * 1e9 / self.rig.frame_rate_hz)),
+        # the device clock ticks from one period before frame 0 (0 would read as "unknown": capture.base.Frame)
+        return Frame(self.render(t), device_timestamp_ns=int(round((t + 1) * 1e9 / self.rig.frame_rate_hz)),
                      host_timestamp_ns=host_now_ns(), frame_id=t & 0xFFFF)
+
+    def frame_index(self, device_timestamp_ns: int) -> int:
+        """The simulator's frame index t of a frame from its device timestamp (grab's clock)."""
+        return int(round(device_timestamp_ns * self.rig.frame_rate_hz / 1e9)) - 1
 
     def render(self, t: int) -> np.ndarray:
         """The noisy, quantized image of frame t: (H, W) uint8 or uint16."""

@@ -1,31 +1,33 @@
 """Frame sequencing, drop detection and frameset assembly (no threads, no I/O: the recorder drives them).
 
 - :class:`DropDetector` (one per camera, fed in delivery order) turns frame ids into a sequence number and
-  counts what went missing: frame-id gaps (16-bit GigE ids wrap 65535 -> 1: ``gige_frame_gap``; simulated
-  ids wrap at 65536; V4L2/libcamera sequence numbers are plain counters), timestamp gaps over 1.5 frame
+  counts what went missing: frame-id gaps (each camera says how its ids count: ``Camera.frame_gap``; 16-bit
+  GigE ids wrap 65535 -> 1, simulated ids at 65536, V4L2/libcamera sequence numbers are plain counters), timestamp gaps over 1.5 frame
   periods that the ids do not explain, and incomplete buffers (status != "ok"). frame_id -1 is unknown.
 - :class:`FramesetAssembler` groups frames of several cameras into framesets by a key: the sequence number
-  (trigger index: software and hardware trigger) or a timestamp within a window (free-run). A frameset is
+  (trigger index: software trigger, where firerig fires every trigger itself) or a timestamp within a window
+  (hardware trigger and free-run: half a trigger period, so a camera that saw its first edge one trigger
+  late or early is matched by time, not by its frame count). A frameset is
   emitted once every live camera has moved past it, or once it is ``stale`` behind the newest key; a camera
   that never delivered its frame is -1 there, and counted.
 """
 from __future__ import annotations
 
 import dataclasses
+from typing import Callable
 
-from .aravis import gige_frame_gap
-from .base import Frame
-
-SIM_FRAME_ID_WRAP = 65536  # SimCamera: t & 0xFFFF
+from .base import Camera, Frame
 
 
-def frame_gap_function(backend: str):
-    """gap(prev_id, cur_id) -> frames from prev to cur (1 = consecutive) for a backend's frame ids."""
-    if backend == "aravis":
-        return gige_frame_gap
-    if backend == "sim":
-        return lambda prev, cur: (cur - prev) % SIM_FRAME_ID_WRAP
-    return lambda prev, cur: cur - prev
+def frame_gap_function(camera) -> Callable[[int, int], int]:
+    """gap(prev_id, cur_id) -> frames from prev to cur (1 = consecutive): the camera's own rule
+    (Camera.frame_gap), from a Camera, its class, a gap function, or a backend name."""
+    if isinstance(camera, str):
+        from .backends import camera_class
+        camera = camera_class(camera)
+    if isinstance(camera, Camera) or isinstance(camera, type) and issubclass(camera, Camera):
+        return camera.frame_gap
+    return camera
 
 
 @dataclasses.dataclass
@@ -45,11 +47,11 @@ class DropCounts:
 class DropDetector:
     """Sequence numbers and drop counts of one camera's frames.
 
-    period_ns: the nominal frame period for timestamp-gap checks (None: no check, e.g. software trigger).
+    camera: the Camera (or its class, or gap function: frame_gap_function). period_ns: the nominal frame period for timestamp-gap checks (None: no check, e.g. software trigger).
     """
 
-    def __init__(self, backend: str, period_ns: float | None = None):
-        self.gap = frame_gap_function(backend)
+    def __init__(self, camera, period_ns: float | None = None):
+        self.gap = frame_gap_function(camera)
         self.period_ns = period_ns
         self.counts = DropCounts()
         self.seq = -1  # of the last frame

@@ -1,34 +1,51 @@
-"""The `firerig` command line. Bad input: one line on stderr and exit status 2, never a traceback."""
+"""The `firerig` command line. The error contract (docs/errors.md): an expected failure (recon.errors.
+FirerigError and its subclasses) is one line `firerig: error: ...` on stderr and exit status 2; anything
+else is a bug: exit 1 with the traceback. `--debug` shows the traceback for expected errors too."""
 from __future__ import annotations
 
-import argparse
-import importlib
-import os
-import pathlib
-import sys
-import warnings
+from .blas import pin_env
 
-# One BLAS thread: the slice systems are a few hundred columns, where OpenBLAS's threads only contend
-# (measured: a 396 x 396 Cholesky 27x slower with 2 threads on a loaded 2-core machine). Set before numpy loads.
-for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
-    os.environ.setdefault(_var, "1")
+pin_env(1)  # before numpy loads (pipeline.blas)
+
+import argparse  # noqa: E402
+import importlib  # noqa: E402
+import pathlib  # noqa: E402
+import sys  # noqa: E402
+import traceback  # noqa: E402
+import warnings  # noqa: E402
+
+from recon.errors import FirerigError, OptionError  # noqa: E402
+
+from .timesteps import parse_timesteps as _timesteps  # noqa: E402,F401 (the old name, for callers)
 
 EXIT_BAD_INPUT = 2
+WRITERS = ("record", "sim-models", "sim-chessboard", "reconstruct", "evaluate", "render", "inspect", "calibrate")
 
 
-def _timesteps(text: str) -> slice:
+class Parser(argparse.ArgumentParser):
+    """argparse with the error contract: a usage error is one `firerig: error:` line and exit 2."""
+
+    def error(self, message):
+        cmd = self.prog.split(" ", 1)[1] if " " in self.prog else ""
+        self.exit(EXIT_BAD_INPUT, f"firerig: error: {cmd + ': ' if cmd else ''}{message} "
+                                  f"(see {self.prog} --help)\n")
+
+
+def _positive_int(text: str) -> int:
     try:
-        a, _, b = text.partition(":")
-        return slice(int(a) if a else None, int(b) if b else None) if _ else slice(int(a), int(a) + 1)
+        v = int(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"timesteps must be A:B or N, not {text!r}") from None
+        raise argparse.ArgumentTypeError(f"expected an integer, not {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, not {v}")
+    return v
 
 
 def cmd_record(args) -> int:
     """Exit 0, or 1 when a camera was lost, the disk filled up, or frames were dropped (unless --allow-drops)."""
     from .record import record
     summary = record(args.rig, args.output, args.frames, args.seconds, part=args.part, compress=args.compress,
-                     preview=args.preview, queue_mb=args.queue_mb)
+                     preview=args.preview, queue_mb=args.queue_mb, force=args.force)
     if summary.stopped == "interrupted":
         raise KeyboardInterrupt
     if summary.failed(args.allow_drops):
@@ -42,28 +59,38 @@ def cmd_record(args) -> int:
 
 
 def cmd_sim_models(args) -> int:
-    from capture.rig import load_rig
+    from capture.rig import RigError, load_rig
+    from capture.safeio import check_output, check_output_dir, replacing
     from capture.simrig import sim_camera_models
     out = pathlib.Path(args.output)
-    out.mkdir(parents=True, exist_ok=True)
-    models = sim_camera_models(load_rig(args.rig))
+    rig = load_rig(args.rig)
+    models = sim_camera_models(rig)
     if not models:
-        raise ValueError(f"{args.rig}: has no simulated cameras")
+        raise RigError(f"{args.rig}: has no simulated cameras")
+    check_output_dir(out, [args.rig], ["*.cameramodel"])
+    out.mkdir(parents=True, exist_ok=True)
     for name, m in models.items():
-        m.write(str(out / f"{name}.cameramodel"))
+        target = check_output(out / f"{name}.cameramodel", [args.rig], "camera model", args.force)
+        with replacing(target) as tmp:
+            m.write(tmp)
     print(f"sim-models: wrote {len(models)} true camera models to {out}/")
     return 0
 
 
 def cmd_sim_chessboard(args) -> int:
     from calib.simboard import write_take
-    from capture.rig import load_rig
+    from capture.rig import RigError, load_rig
+    from capture.safeio import check_output, replacing
     from capture.simrig import sim_camera_models
     rig = load_rig(args.rig)
     models = sim_camera_models(rig)
     if not models:
-        raise ValueError(f"{args.rig}: has no simulated cameras")
-    write_take(args.output, rig, models, args.views, args.seed)
+        raise RigError(f"{args.rig}: has no simulated cameras")
+    if args.views is not None and not 1 <= args.views <= 10000:
+        raise OptionError(f"--views must be 1..10000, not {args.views}")
+    check_output(args.output, [args.rig], "chessboard take", args.force)
+    with replacing(args.output) as tmp:
+        write_take(tmp, rig, models, args.views, args.seed)
     print(f"sim-chessboard: wrote a chessboard take ({args.views or 'the rig file' + chr(39) + 's'} views) to {args.output}")
     return 0
 
@@ -76,21 +103,27 @@ def cmd_reconstruct(args) -> int:
 
 
 def cmd_evaluate(args) -> int:
+    from capture.safeio import check_output, replacing
+
     from .report import compare_heldout
-    for line in compare_heldout(args.density, args.take, args.cameras, args.png, args.timestep):
-        print(line)
+    check_output(args.png, [args.density, args.take, args.cameras], "PNG image", args.force, option="--png")
+    with replacing(args.png) as tmp:
+        lines = compare_heldout(args.density, args.take, args.cameras, tmp, args.timestep)
+    for line in lines:
+        print(line.replace(tmp, str(args.png)))
     return 0
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="firerig", description="Capture, calibrate and reconstruct fire.")
+    p = Parser(prog="firerig", description="Capture, calibrate and reconstruct fire.")
+    p.add_argument("--debug", action="store_true", help="show the traceback of expected errors too")
     sub = p.add_subparsers(dest="command", required=True)
 
     from capture.recording import COMPRESSORS
     r = sub.add_parser("record", help="record a take (or a background/calibration part of one) from a rig file")
     r.add_argument("rig", help="rig file (rigs/*.toml)")
     n = r.add_mutually_exclusive_group(required=True)
-    n.add_argument("--frames", type=int, help="number of framesets")
+    n.add_argument("--frames", type=_positive_int, help="number of framesets")
     n.add_argument("--seconds", type=float, help="duration")
     r.add_argument("-o", "--output", required=True, help="take file (.h5): created, or the part added to it")
     r.add_argument("--part", default="cameras", help="cameras (the take, default), background, calibration...")
@@ -120,6 +153,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--timesteps", type=_timesteps, default=None, help="A:B (framesets A..B-1) or N")
     c.add_argument("--k", type=float, default=None, help="blob spacing / sigma (thesis: 2)")
     c.add_argument("--blobs-per-ray", type=float, default=None, help="blobs per slice / rays per slice")
+    c.add_argument("--log", help="log file (default: OUTPUT.log)")
     c.set_defaults(func=cmd_reconstruct)
 
     e = sub.add_parser("evaluate", help="render held-out views of a density file beside the recorded ones")
@@ -136,10 +170,26 @@ def build_parser() -> argparse.ArgumentParser:
         except ModuleNotFoundError as err:
             if err.name != module:
                 raise
+    for name, sp in sub.choices.items():  # every command that writes takes --force (capture.safeio)
+        if name in WRITERS and not any("--force" in a.option_strings for a in sp._actions):
+            sp.add_argument("--force", action="store_true", help="replace an existing output of another kind "
+                            "(never an input)")
     return p
 
 
+def _finish_progress() -> None:
+    """Close any live progress bar (tqdm) so that the error line starts a line of its own."""
+    try:
+        from tqdm import tqdm
+    except ImportError:
+        return
+    for bar in list(getattr(tqdm, "_instances", ())):
+        bar.close()
+    sys.stderr.flush()
+
+
 def main(argv=None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
     args = parser.parse_args(argv)
     warnings.simplefilter("ignore", DeprecationWarning)
@@ -147,10 +197,15 @@ def main(argv=None) -> int:
     try:
         return int(args.func(args) or 0)
     except KeyboardInterrupt:
+        _finish_progress()
         print("firerig: interrupted", file=sys.stderr)
         return 130
-    except (ValueError, OSError, RuntimeError) as e:
-        print(f"firerig: error: {str(e).splitlines()[0] if str(e) else e.__class__.__name__}", file=sys.stderr)
+    except FirerigError as e:
+        _finish_progress()
+        if args.debug:
+            traceback.print_exc()
+        text = " ".join(str(e).split()) or e.__class__.__name__
+        print(f"firerig: error: {text}", file=sys.stderr)
         return EXIT_BAD_INPUT
 
 

@@ -20,6 +20,7 @@ import h5py
 import hdf5plugin
 import numpy as np
 
+from capture.h5io import open_h5 as _open_h5
 from capture.recording import file_sha256 as sha256, software_version  # noqa: F401 (re-exported)
 from recon.geometry import Volume
 
@@ -32,21 +33,58 @@ BLOBS = ("centres", "sigma", "weight")
 
 
 
-def open_h5(path) -> h5py.File:
-    """Open any HDF5 file for reading, also one whose SWMR writer is running or was killed."""
-    try:
-        return h5py.File(path, "r")
-    except FileNotFoundError:
-        raise InputError(f"{path}: no such file") from None
-    except OSError:
-        try:
-            return h5py.File(path, "r", swmr=True, libver="latest")
-        except (OSError, RuntimeError):
-            raise InputError(f"{path}: not a readable HDF5 file") from None
+def open_h5(path, what: str = "HDF5 file") -> h5py.File:
+    """Open any HDF5 file for reading, also one whose SWMR writer is running or was killed (capture.h5io:
+    bounded time, InputError for a missing, truncated or damaged file)."""
+    return _open_h5(path, what)
 
 
 def is_density(f: h5py.File) -> bool:
-    return all(k in f for k in ("density", "done", "blobs/offsets")) and "provenance" in f.attrs
+    """Whether `f` is a density file (its layout present); InputError when it is one but malformed."""
+    if not (all(k in f for k in ("density", "done", "blobs/offsets")) and "provenance" in f.attrs):
+        return False
+    check_density(f)
+    return True
+
+
+def check_density(f: h5py.File) -> None:
+    """Shapes, dtypes and provenance of a density file (layout above); InputError naming what is wrong."""
+    path = f.filename
+
+    def bad(what):
+        raise InputError(f"{path}: not a valid firerig density file: {what}")
+
+    d = f["density"]
+    if not isinstance(d, h5py.Dataset) or d.ndim != 4 or d.dtype != np.float32 or min(d.shape[1:]) < 1:
+        bad(f"/density must be float32 [T, Z, Y, X], got {getattr(d, 'dtype', '?')} {getattr(d, 'shape', '?')}")
+    T, nz, ny, nx = d.shape
+    want = {"done": (T,), "blobs/offsets": (T + 1,), "x": (nx,), "y": (ny,), "z": (nz,), "time": (T,)}
+    for key, shape in want.items():
+        if key not in f or not isinstance(f[key], h5py.Dataset) or f[key].shape != shape:
+            bad(f"/{key} must have shape {shape} (from /density {d.shape}), got "
+                f"{f[key].shape if key in f and isinstance(f[key], h5py.Dataset) else 'nothing'}")
+    for key in "xyz":
+        a = f[key][()]
+        if not np.all(np.isfinite(a)) or len(a) > 1 and np.any(np.diff(a) <= 0):
+            bad(f"/{key} must be finite and increasing")
+    offsets = f["blobs/offsets"][()]
+    done = f["done"][()].astype(bool)
+    if not np.issubdtype(offsets.dtype, np.integer) or np.any(np.diff(offsets[: int(done.sum()) + 1]) < 0) \
+            or offsets.min(initial=0) < 0:
+        bad("/blobs/offsets must be non-decreasing integers")
+    for name in BLOBS:
+        if f"blobs/{name}" not in f:
+            bad(f"/blobs/{name} is missing")
+    if "quality" in f and any(f["quality"][k].shape != (T,) for k in f["quality"]):
+        bad(f"every /quality dataset must have shape ({T},)")
+    try:
+        prov = json.loads(f.attrs["provenance"])
+        ts = prov["timesteps"]
+        ok = isinstance(prov["parameters"], dict) and len(ts) == 2 and all(isinstance(v, int) for v in ts)
+    except (ValueError, TypeError, KeyError):
+        ok = False
+    if not ok:
+        bad("the provenance attribute is not the JSON that firerig process writes")
 
 
 def volume_of(f: h5py.File) -> Volume:

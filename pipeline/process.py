@@ -3,71 +3,71 @@
 The parent plans (checks the inputs, hashes them, resolves the preset), sends Tasks (paths and indices) to
 worker processes that each read their own frames, and is the one writer: it stores results in timestep
 order as they arrive and flushes after each (pipeline.density). Rerunning an interrupted command resumes.
-Workers use one BLAS thread each and start by 'spawn': no HDF5 file is ever open across a fork.
-
-Test hook: FIRERIG_TEST_KILL_AFTER=N makes the parent SIGKILL itself once at least N timesteps are stored
-(exactly N with one worker).
+Workers use one BLAS thread each (pipeline.blas) and start by 'spawn': no HDF5 file is ever open across a
+fork. Nothing is written to an input (capture.safeio): the output, its log and its summary plot are checked
+against the take and the camera models by device and inode.
 """
 from __future__ import annotations
 
 import concurrent.futures
 import contextlib
 import fcntl
-import inspect
 import json
 import logging
 import multiprocessing
 import os
 import pathlib
 import re
-import signal
 import sys
 import threading
 import time
 import warnings
 
+import numpy as np
 from tqdm import tqdm
 
-import recon
-
 from recon import presets
-from .cli import _timesteps
+from capture.safeio import check_log, check_output, replacing
+from recon.errors import OptionError, OutputError
+
+from .blas import one_thread_env
 from .density import DensityWriter, open_h5, read_figures, sha256
+from .recon_options import check_memory, check_options, parse_set
 from .reconstruct import Task, check_models, reconstruct_timestep, scene_parameters
 from .take import InputError, Take, load_camera_models
+from .timesteps import parse_timesteps as _timesteps
 
-KILL_HOOK = "FIRERIG_TEST_KILL_AFTER"
-ONE_THREAD = {v: "1" for v in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")}
 RUN_DEFAULTS = {"preset": "balanced", "timesteps": None, "workers": None, "scheduler": None, "force": False,
                 "log": None, "options": None}
 
 
-def parse_options(pairs) -> dict:
-    """KEY=VALUE strings (VALUE as JSON, else text) -> recon.reconstruct options; refuses unknown keys."""
-    known = [n for n, p in inspect.signature(recon.reconstruct).parameters.items() if p.kind == p.KEYWORD_ONLY]
-    out = {}
-    for pair in pairs or ():
-        key, eq, text = pair.partition("=")
-        if not eq or key not in known:
-            raise ValueError(f"--set {pair!r}: expected KEY=VALUE with KEY one of {', '.join(known)}")
-        try:
-            out[key] = json.loads(text)
-        except json.JSONDecodeError:
-            out[key] = text
-    return out
+parse_options = parse_set  # the old name: KEY=VALUE strings -> checked options (pipeline.recon_options)
 
 
-def plan(take_path, cameras_dir, timesteps=None, preset="balanced", options=None):
+def frameset_range(n: int, timesteps: slice | None, path) -> range:
+    """The framesets of --timesteps A:B in a take of n; OptionError when they fall outside it."""
+    s = timesteps or slice(None)
+    if s.start is not None and s.start >= n or s.stop is not None and s.stop > n:
+        raise OptionError(f"--timesteps {'' if s.start is None else s.start}:{'' if s.stop is None else s.stop}: "
+                          f"{path} has {n} framesets (0..{n - 1})")
+    ts = range(n)[s]
+    if len(ts) == 0:
+        raise InputError(f"{path}: no framesets in the requested range")
+    return ts
+
+
+def plan(take_path, cameras_dir, timesteps=None, preset="balanced", options=None, workers: int = 1):
     """Check the inputs; returns (tasks, volume, times_s, provenance)."""
     take_path, cameras_dir = os.path.abspath(take_path), os.path.abspath(cameras_dir)
+    options = check_options(options or {})
     with Take(take_path) as take:
         models = load_camera_models(cameras_dir)
         inputs = check_models(take, models, cameras_dir)
-        ts = range(take.n_framesets)[timesteps or slice(None)]
-        if len(ts) == 0:
-            raise InputError(f"{take_path}: no framesets in the requested range")
+        ts = frameset_range(take.n_framesets, timesteps, take_path)
         volume = take.volume()
-        params = {**scene_parameters(take), **presets.options(preset), **(options or {})}
+        params = {**scene_parameters(take), **presets.options(preset), **options}
+        sizes = [tuple(int(v) for v in models[n].imagersize()) for n in inputs]
+        check_memory(params, sizes, float(np.prod(np.subtract(volume.hi[:2], volume.lo[:2]))), workers)
         times = (take.frameset_ts[list(ts)] - take.frameset_ts[0]) * 1e-9
         used = inputs + [h for h in take.holdout_cameras() if h in models]
         backgrounds = [n for n in used if take.background(n) is not None]
@@ -95,31 +95,17 @@ def _exit_with(parent: int) -> None:
     threading.Thread(target=watch, daemon=True).start()
 
 
-@contextlib.contextmanager
-def _env(values: dict):
-    saved = {k: os.environ.get(k) for k in values}
-    os.environ.update(values)
-    try:
-        yield
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                del os.environ[k]
-            else:
-                os.environ[k] = v
-
-
 def check_execution(workers: int | None, scheduler: str | None) -> None:
-    if workers is not None and workers < 1:
-        raise ValueError(f"--workers must be >= 1, got {workers}")
-    if scheduler is not None and not (re.fullmatch(r"local-dask:[1-9][0-9]*", scheduler) or "://" in scheduler):
-        raise ValueError(f"--scheduler {scheduler!r}: expected local-dask:N or tcp://HOST:PORT")
+    if workers is not None and not 1 <= workers <= 1024:
+        raise OptionError(f"--workers must be 1..1024, got {workers}")
+    if scheduler is not None and not (re.fullmatch(r"local-dask:[1-9][0-9]{0,2}", scheduler) or "://" in scheduler):
+        raise OptionError(f"--scheduler {scheduler!r}: expected local-dask:N or tcp://HOST:PORT")
 
 
 @contextlib.contextmanager
 def executor(workers: int | None, scheduler: str | None):
     """Yields (results(fn, items) -> iterator in completion order, description); workers are started and warm."""
-    with _env(ONE_THREAD):  # inherited by every worker process started in here
+    with one_thread_env():  # inherited by every worker process started in here
         if scheduler is None:
             with concurrent.futures.ProcessPoolExecutor(workers, multiprocessing.get_context("spawn"),
                                                         initializer=_exit_with, initargs=(os.getpid(),)) as pool:
@@ -167,14 +153,13 @@ def _logger(path) -> logging.Logger:
         fcntl.flock(handler.stream.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:
         handler.close()
-        raise RuntimeError(f"{path}: locked: another firerig process is writing this output") from None
+        raise OutputError(f"{path}: locked: another firerig process is writing this output") from None
     log.addHandler(handler)
     return log
 
 
 def _compute(writer, tasks, workers, scheduler, logger, stats: dict, t_start: float, progress: bool) -> None:
     """Fan writer.todo out to the workers; store (and log) results as they arrive."""
-    kill_after = int(os.environ.get(KILL_HOOK, "0"))
     n = workers or min(len(os.sched_getaffinity(0)), len(writer.todo))
     with executor(n, scheduler) as (results, where):
         stats["workers"], stats["startup_s"] = where, time.perf_counter() - t_start
@@ -187,16 +172,22 @@ def _compute(writer, tasks, workers, scheduler, logger, stats: dict, t_start: fl
                     bar.update()
                     logger.info("timestep %d (frameset %d): %s", j, tasks[j].frameset,
                                 json.dumps({k: round(v, 6) for k, v in q.items()}))
-                    if stats["computed"] == kill_after:
-                        os.kill(os.getpid(), signal.SIGKILL)
 
 
 def run(take, cameras, out, timesteps=None, preset="balanced", options=None, workers=None, scheduler=None,
         force=False, log=None, progress=True) -> dict:
     """Reconstruct (or finish reconstructing) timesteps `timesteps` of `take` into `out`; returns figures, stats."""
     check_execution(workers, scheduler)
-    tasks, volume, times, provenance = plan(take, cameras, timesteps, preset, options)
+    n_workers = workers or (int(scheduler.partition(":")[2]) if scheduler and scheduler.startswith("local-dask:")
+                            else len(os.sched_getaffinity(0)))
+    tasks, volume, times, provenance = plan(take, cameras, timesteps, preset, options, n_workers)
+    inputs = [provenance["take"], provenance["cameras_dir"],
+              *(f"{provenance['cameras_dir']}/{n}.cameramodel" for n in provenance["camera_sha256"])]
+    check_output(out, inputs, "density file", force)
     log_path = log or f"{out}.log"
+    check_log(log_path, inputs + [out])
+    plot_path = str(pathlib.Path(out).with_suffix(".summary.png"))
+    check_output(plot_path, inputs + [out, log_path], "PNG image", force)
     logger = _logger(log_path)
     handler = logger.handlers[-1]
     stats = {"log": log_path, "computed": 0, "startup_s": 0.0, "workers": "none"}
@@ -215,7 +206,9 @@ def run(take, cameras, out, timesteps=None, preset="balanced", options=None, wor
         with open_h5(out) as f:
             stats["figures"] = read_figures(f)
         from .inspect_cmd import plot_summary
-        stats["plot"] = plot_summary(out, str(pathlib.Path(out).with_suffix(".summary.png")))
+        with replacing(plot_path) as tmp:
+            plot_summary(out, tmp)
+        stats["plot"] = plot_path
         logger.info("done: %d computed, %d resumed, %.1f s", stats["computed"], stats["resumed"], stats["wall_s"])
     except BaseException as e:
         logger.error("failed: %s: %s", e.__class__.__name__, e)

@@ -30,6 +30,9 @@ def check_models(take: Take, models: dict, folder) -> list[str]:
     if not inputs:
         raise InputError(f"{folder}: none of the take's input cameras ({', '.join(take.input_cameras())}) "
                          "has a model here")
+    if missing := [n for n in take.input_cameras() if n not in models]:
+        raise InputError(f"{folder}: no model for the take's input camera{'s' * (len(missing) > 1)} "
+                         f"{', '.join(missing)} ({', '.join(f'{n}.cameramodel' for n in missing)})")
     for n in inputs + [h for h in take.holdout_cameras() if h in models]:
         H, W = take.f[f"cameras/{n}/frames"].shape[1:3]
         w, h = (int(v) for v in models[n].imagersize())
@@ -91,7 +94,10 @@ def reconstruct_timestep(task: Task) -> dict:
     bg = {n: scalar if b is None else b for n, b in backgrounds.items()}
     if any(backgrounds[n] is not None for n in images):  # the take's empty-scene frames (Eq. 5.6)
         options["background"] = {n: bg[n] for n in images}
-    rec = recon.reconstruct(images, {n: models[n] for n in images}, task.volume, **options)
+    try:
+        rec = recon.reconstruct(images, {n: models[n] for n in images}, task.volume, **options)
+    except ValueError as e:  # recon checks its inputs with ValueError: the images, models or options are unusable
+        raise InputError(f"{task.take}: frameset {task.frameset}: {' '.join(str(e).split())}") from None
     rho = rec.density()
     q = evaluate(rec, rho, take, task.frameset, models, bg)
     q.update(seconds=rec.seconds, n_blobs=rec.n_blobs,

@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import contextlib
 import io
+import math
+import os
 import sys
 import threading
 
@@ -15,6 +17,8 @@ from capture.backends import open_camera, settings_from_spec
 from capture.recorder import Recorder, RecordSummary, SyncConfig
 from capture.recording import MAIN_PART, RecordingWriter
 from capture.rig import load_rig
+from capture.safeio import check_output, file_kind
+from recon.errors import OptionError, OutputError
 
 LOCKED_PTP = ("master", "slave")
 
@@ -42,14 +46,30 @@ def open_rig_cameras(rig, stack: contextlib.ExitStack, progress=None) -> tuple[l
 
 
 def record(rig_path, out, frames: int | None = None, seconds: float | None = None, *, part: str = MAIN_PART,
-           compress: str | None = None, preview=None, queue_mb: float = 128, quiet: bool = False) -> RecordSummary:
-    """Record a take (or `part` of one) into `out`; returns the summary (also printed on stderr unless quiet)."""
+           compress: str | None = None, preview=None, queue_mb: float = 128, quiet: bool = False,
+           force: bool = False) -> RecordSummary:
+    """Record a take (or `part` of one) into `out`; returns the summary (also printed on stderr unless quiet).
+
+    `out` may exist as a take that lacks `part` (the part is added); any other existing file is replaced
+    only with force (never the rig file: capture.safeio)."""
     progress = None if quiet else sys.stderr
-    rig = load_rig(rig_path)
-    if frames is not None and frames < 1:
-        raise ValueError(f"--frames must be >= 1, got {frames}")
-    if seconds is not None and seconds <= 0:
-        raise ValueError(f"--seconds must be > 0, got {seconds}")
+    rig = load_rig(rig_path)  # validated (capture.rigschema) before any camera opens
+    if frames is not None and not 1 <= frames <= 10**9:
+        raise OptionError(f"--frames must be 1..1e9, got {frames}")
+    if seconds is not None and not (math.isfinite(seconds) and 0 < seconds <= 1e7):
+        raise OptionError(f"--seconds must be > 0 and finite, got {seconds}")
+    if not (math.isfinite(queue_mb) and 0 < queue_mb <= 1e6):
+        raise OptionError(f"--queue-mb must be > 0, got {queue_mb}")
+    check_output(out, [rig_path], "take", force, same_kinds=("chessboard take", "HDF5 file"))
+    if preview is not None:
+        check_output(preview, [rig_path, out], "PNG image", force, option="--preview")
+    if os.path.exists(out) and file_kind(out) not in (None, "take", "chessboard take", "HDF5 file"):
+        os.unlink(out)  # force: a file of another kind (check_output refused it without)
+    elif os.path.exists(out) and force and _holds_part(out, part):
+        os.unlink(out)
+    elif os.path.exists(out) and _holds_part(out, part):
+        raise OutputError(f"-o {out}: already holds part {part!r}; write it to another file, or pass --force "
+                          "to start a new one")
     with contextlib.ExitStack() as stack:
         cams, device_ok = open_rig_cameras(rig, stack, progress)
         sync = SyncConfig.from_rig(rig.sync, device_ok)
@@ -73,6 +93,12 @@ def record(rig_path, out, frames: int | None = None, seconds: float | None = Non
               file=progress)
         print("\n".join(summary.lines()), file=progress)
     return summary
+
+
+def _holds_part(path, part: str) -> bool:
+    from capture.h5io import open_h5
+    with open_h5(path, "take") as f:
+        return part in f or f"parts/{part}" in f
 
 
 class _SimTruth:
@@ -106,10 +132,15 @@ class _SimTruth:
             g.create_dataset(f"cameras/{c.name}", data=buf.getvalue())
 
     def write(self, writer, fs):
+        """Store the density of frameset fs: the simulator's frame of its cameras' device timestamps (the
+        key is the trigger index in software trigger but a timestamp in free-run)."""
         ds = writer.f["truth/density"]
-        t = writer.n_framesets - 1
-        ds.resize(t + 1, axis=0)
-        ds[t] = self.scene.density(int(fs.key))
+        i = writer.n_framesets - 1
+        names = {c.name for c in self.cams}
+        stamp = next(v for n, v in fs.device_ns.items() if n in names and v > 0)
+        t = self.cams[0].frame_index(stamp)
+        ds.resize(i + 1, axis=0)
+        ds[i] = self.scene.density(t)
         with self.lock:
-            for old in [k for k in self.kept if k <= fs.key]:
+            for old in [k for k in self.kept if k <= t]:
                 del self.kept[old]
