@@ -34,6 +34,8 @@ def run(args) -> int:
         return 0
     if not args.take or not args.out:
         raise CalibError("calibrate needs TAKE.h5 and -o DIR (or --report DIR)")
+    from capture.safeio import check_output_dir
+    check_output_dir(args.out, [args.take, args.rig], ["*.cameramodel", "manifest.json", "corners.npz", "report*"])
     man = calibrate_take(args.take, args.out, rig=args.rig, lensmodel=args.lensmodel, use_cache=not args.no_cache)
     print(f"{len(man['cameras'])} cameras, {man['lensmodel']}, RMS {man['rms_px']:.3f} px, "
           f"solve {man['solve_seconds']:.1f} s -> {args.out}")

@@ -15,6 +15,7 @@ import h5py
 import mrcal
 import numpy as np
 
+from capture.h5io import open_h5
 from capture.recording import file_sha256
 from capture.rig import Rig, load_rig, parse_rig
 
@@ -184,10 +185,7 @@ def calibrate_take(path, out_dir, *, rig=None, lensmodel: str = DEFAULT_LENSMODE
     Corners are cached in out_dir/corners.npz. Returns the manifest (dict).
     """
     path, out, lensmodel = pathlib.Path(path), pathlib.Path(out_dir), lensmodel_name(lensmodel)
-    try:
-        f = h5py.File(path, "r")
-    except OSError as e:
-        raise CalibError(f"cannot open take {path}: {e}") from None
+    f = open_h5(path, "chessboard take")  # capture.h5io: bounded time, InputError when truncated or damaged
     with f:
         rig = _rig_of_take(f, rig)
         cfg = calib_config(rig)
@@ -233,7 +231,16 @@ def load_manifest(directory) -> dict:
         manifest = json.loads(p.read_text())
     except (OSError, json.JSONDecodeError) as e:
         raise CalibError(f"{p}: not a calibration manifest ({e})") from None
-    manifest["volume"] = {k: np.array(v, float) for k, v in manifest["volume"].items()}
+    try:  # structure: cameras name their model files, the volume is two finite 3-vectors with max > min
+        cams, vol = manifest["cameras"], {k: np.array(manifest["volume"][k], float) for k in ("min", "max")}
+        ok = isinstance(cams, dict) and cams and all(isinstance(c, dict) and isinstance(c.get("file"), str)
+                                                      for c in cams.values())
+        ok = ok and all(v.shape == (3,) and np.all(np.isfinite(v)) for v in vol.values()) and np.all(vol["max"] > vol["min"])
+    except (KeyError, TypeError, ValueError, AttributeError):
+        ok = False
+    if not ok:
+        raise CalibError(f"{p}: not a valid calibration manifest (needs cameras with files and a volume min < max)")
+    manifest["volume"] = vol
     return manifest
 
 

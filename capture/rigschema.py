@@ -93,7 +93,7 @@ def roi(v):
 
 
 def scene_shape(v):
-    if (err := vector(3, number(2, 4096, integer=True))(v)) is not None:
+    if (err := vector(3, number(16, 4096, integer=True))(v)) is not None:  # capture.simflame needs 16
         return f"[Z, Y, X] {err}"
     if v[0] * v[1] * v[2] > MAX_PIXELS:
         return f"{v} is {v[0] * v[1] * v[2]} voxels, more than {MAX_PIXELS}"

@@ -22,11 +22,14 @@ from .base import Camera, Frame
 def frame_gap_function(camera) -> Callable[[int, int], int]:
     """gap(prev_id, cur_id) -> frames from prev to cur (1 = consecutive): the camera's own rule
     (Camera.frame_gap), from a Camera, its class, a gap function, or a backend name."""
-    if isinstance(camera, str):
-        from .backends import camera_class
-        camera = camera_class(camera)
-    if isinstance(camera, Camera) or isinstance(camera, type) and issubclass(camera, Camera):
+    if hasattr(camera, "frame_gap"):
         return camera.frame_gap
+    if isinstance(camera, str) or isinstance(getattr(camera, "backend", None), str):
+        from .backends import camera_class
+        try:
+            return camera_class(camera if isinstance(camera, str) else camera.backend).frame_gap
+        except Exception:  # an unknown backend (a test double): plain counters
+            return Camera.frame_gap
     return camera
 
 

@@ -110,7 +110,11 @@ def cmd_inspect(args) -> int:
     for line in inspect_file(args.file):
         print(line)
     if args.plot:
-        print(f"  summary plot: {plot_summary(args.file, args.plot)}")
+        from capture.safeio import check_output, replacing
+        check_output(args.plot, [args.file], "PNG image", args.force, option="--plot")
+        with replacing(args.plot) as tmp:
+            plot_summary(args.file, tmp)
+        print(f"  summary plot: {args.plot}")
     return 0
 
 

@@ -16,9 +16,11 @@ import numpy as np
 from capture.simrig import look_at_rt_cam_ref
 from recon.render import render_image
 
-from .cli import _timesteps
+from .timesteps import parse_timesteps as _timesteps
 from .density import is_density, open_h5, volume_of
 from .take import InputError
+from recon.errors import OptionError, ResourceError
+from capture.safeio import check_output, replacing
 
 FORMATS = (".png", ".gif", ".mp4")
 
@@ -57,21 +59,21 @@ def write_frames(frames: list[np.ndarray], path, fps: float) -> None:
     else:
         ffmpeg = shutil.which("ffmpeg")
         if ffmpeg is None:
-            raise RuntimeError("ffmpeg is not on PATH: write .gif or .png instead")
+            raise ResourceError("ffmpeg is not on PATH: write .gif or .png instead")
         H, W = frames[0].shape[:2]
         cmd = [ffmpeg, "-y", "-loglevel", "error", "-f", "rawvideo", "-pix_fmt", "rgb24", "-s", f"{W}x{H}",
                "-r", str(fps), "-i", "-", "-vf", "pad=ceil(iw/2)*2:ceil(ih/2)*2", "-c:v", "libx264",
                "-pix_fmt", "yuv420p", str(path)]
         done = subprocess.run(cmd, input=b"".join(f.tobytes() for f in frames), capture_output=True)
         if done.returncode:
-            raise RuntimeError(f"ffmpeg failed: {done.stderr.decode(errors='replace').strip()}")
+            raise ResourceError(f"ffmpeg failed: {done.stderr.decode(errors='replace').strip()}")
 
 
 def render(density_path, out, camera=None, turntable_frames=None, timesteps=None, size=(320, 240),
            fps: float = 10.0) -> int:
     """Render and write `out`; returns the number of frames."""
     if pathlib.Path(out).suffix.lower() not in FORMATS:
-        raise ValueError(f"{out}: the output must end in {', '.join(FORMATS)}")
+        raise OptionError(f"{out}: the output must end in {', '.join(FORMATS)}")
     with open_h5(density_path) as f:
         if not is_density(f):
             raise InputError(f"{density_path}: not a firerig density file")
@@ -88,8 +90,8 @@ def render(density_path, out, camera=None, turntable_frames=None, timesteps=None
             n = 1 if str(out).lower().endswith(".png") else len(stored)
             shots = [(models[0], stored[i]) for i in range(n)]
         else:
-            if turntable_frames < 1:
-                raise ValueError(f"--frames must be >= 1, got {turntable_frames}")
+            if not 1 <= turntable_frames <= 3600:
+                raise OptionError(f"--frames must be >= 1, got {turntable_frames}")
             ring = turntable_cameras(volume, turntable_frames, size)
             shots = [(m, stored[i * len(stored) // len(ring)]) for i, m in enumerate(ring)]
         sigma_t, I_inf = params.get("sigma_t", 1.0), params.get("I_inf", 256.0)
@@ -101,14 +103,23 @@ def render(density_path, out, camera=None, turntable_frames=None, timesteps=None
 def _size(text: str) -> tuple[int, int]:
     try:
         w, h = (int(v) for v in text.lower().split("x"))
-        return w, h
     except ValueError:
-        raise ValueError(f"--size must be WxH, not {text!r}") from None
+        raise OptionError(f"--size must be WxH, not {text!r}") from None
+    if not (1 <= w <= 8192 and 1 <= h <= 8192):
+        raise OptionError(f"--size {text}: width and height must be 1..8192")
+    return w, h
 
 
 def cmd_render(args) -> int:
-    n = render(args.density, args.output, args.camera, args.frames if args.turntable else None, args.timesteps,
-               _size(args.size), args.fps)
+    if not 0 < args.fps <= 1000:
+        raise OptionError(f"--fps must be in (0, 1000], got {args.fps}")
+    kind = {".png": "PNG image", ".gif": "GIF image", ".mp4": "MP4 video"}.get(pathlib.Path(args.output).suffix.lower())
+    if kind is None:
+        raise OptionError(f"{args.output}: the output must end in {', '.join(FORMATS)}")
+    check_output(args.output, [args.density, args.camera], kind, args.force)  # capture.safeio
+    with replacing(args.output) as tmp:
+        n = render(args.density, tmp, args.camera, args.frames if args.turntable else None, args.timesteps,
+                   _size(args.size), args.fps)
     print(f"render: wrote {n} frame{'s' * (n > 1)} to {args.output}")
     return 0
 

@@ -19,7 +19,6 @@ from pipeline.cli import main
 from pipeline.density import sha256
 from pipeline.take import Take
 from recon.presets import PRESETS
-from pipeline.process import KILL_HOOK
 from pipeline.render_cmd import turntable_cameras
 from recon.geometry import Volume, project
 
@@ -90,8 +89,8 @@ def test_resume_after_kill_gives_the_uninterrupted_data(runs, sim_take, tmp_path
     take, cams = sim_take
     out = tmp_path / "killed.h5"
     argv = process_argv(take, cams, out, "--workers", "1")
-    killed = subprocess.run([sys.executable, "-m", "pipeline.cli", *argv], cwd=ROOT, capture_output=True,
-                            env={**os.environ, KILL_HOOK: "1"}, timeout=120)
+    killed = subprocess.run([sys.executable, "-m", "tests.kill_after", "1", *argv], cwd=ROOT, capture_output=True,
+                            timeout=120)
     assert killed.returncode == -9
     assert main(["inspect", str(out)]) == 0
     assert "1/2 timesteps stored, INCOMPLETE" in capsys.readouterr().out
