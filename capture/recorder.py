@@ -175,6 +175,7 @@ class Recorder:
         self._pool = concurrent.futures.ThreadPoolExecutor(len(self.cams), thread_name_prefix="trigger")
         self.writer: RecordingWriter | None = None
         self._warned_queue = 0.0
+        self._line_open = False  # a live progress line without its newline yet
 
     # -- grab side -------------------------------------------------------------------------------------
     def _fire(self):
@@ -301,6 +302,11 @@ class Recorder:
             for t in threads:
                 t.start()
             summary = self._write_loop()
+        except BaseException:
+            if self._line_open and self.progress is not None:  # the error line starts a line of its own
+                print(file=self.progress, flush=True)
+                self._line_open = False
+            raise
         finally:
             self.stop.set()
             self.writer_done = True
@@ -444,6 +450,7 @@ class Recorder:
     def _say(self, text: str):
         if self.progress is not None:
             print("\r" + text, file=self.progress, flush=True)
+            self._line_open = False
 
     def _tick(self, ticks, st):
         (t0, n0, b0), (t1, n1, b1) = ticks[0], ticks[-1]
@@ -457,6 +464,7 @@ class Recorder:
                 f"queue {qmax} | {(b1 - b0) / dt / 1e6:.1f} MB/s | saved {sum(w.flushed.values())}")
         if self.progress is not None:
             print("\r" + line, end="", file=self.progress, flush=True)
+            self._line_open = True
         if self.preview:
             self._write_preview()
 

@@ -191,7 +191,10 @@ def _finish_progress() -> None:
 def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     parser = build_parser()
-    args = parser.parse_args(argv)
+    try:
+        args = parser.parse_args(argv)
+    except SystemExit as e:  # --help (0) or a usage error (2, its one line printed by Parser.error)
+        return e.code if isinstance(e.code, int) else EXIT_BAD_INPUT
     warnings.simplefilter("ignore", DeprecationWarning)
     warnings.formatwarning = lambda msg, cat, *a, **k: f"firerig: warning: {msg}\n"
     try:

@@ -114,9 +114,9 @@ def cmd_render(args) -> int:
     if not 0 < args.fps <= 1000:
         raise OptionError(f"--fps must be in (0, 1000], got {args.fps}")
     kind = {".png": "PNG image", ".gif": "GIF image", ".mp4": "MP4 video"}.get(pathlib.Path(args.output).suffix.lower())
+    check_output(args.output, [args.density, args.camera], kind, args.force)  # capture.safeio: inputs first
     if kind is None:
         raise OptionError(f"{args.output}: the output must end in {', '.join(FORMATS)}")
-    check_output(args.output, [args.density, args.camera], kind, args.force)  # capture.safeio
     with replacing(args.output) as tmp:
         n = render(args.density, tmp, args.camera, args.frames if args.turntable else None, args.timesteps,
                    _size(args.size), args.fps)

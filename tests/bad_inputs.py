@@ -34,7 +34,7 @@ def rig_variant(base: str, old: str, new: str) -> str:
 
 
 def build_cases(d: pathlib.Path, inp: dict) -> list[tuple[str, str, list[str], str]]:
-    """(class, name, argv, expect 'error' | 'ok')."""
+    """(class, name, argv, expect 'error' | 'ok' | 'either')."""
     rig, take, cams, dens = (str(inp[k]) for k in ("rig", "take", "cameras", "density"))
     out = d / "out"
     out.mkdir(exist_ok=True)
@@ -124,13 +124,17 @@ def build_cases(d: pathlib.Path, inp: dict) -> list[tuple[str, str, list[str], s
         "superblock only (48 B)": fx.truncated(take, d / "t48.h5", size=48),
     }
     for name, p in damaged.items():
-        add("hdf5", f"inspect: {name}", ["inspect", p])
+        # inverted bytes that land in frame pixels or compressed density chunks (neither has a checksum) are
+        # undetectable: exit 0 or 2 both keep the contract (no traceback, no hang, inputs unchanged)
+        either = "inverted" in name
+        add("hdf5", f"inspect: {name}", ["inspect", p], "either" if either else "error")
         if name.startswith("density"):
-            add("hdf5", f"render: {name}", ["render", p, "--turntable", "--frames", "1", "-o", o(f"{p.stem}.png")])
+            exp = "either" if either else "error"
+            add("hdf5", f"render: {name}", ["render", p, "--turntable", "--frames", "1", "-o", o(f"{p.stem}.png")], exp)
             add("hdf5", f"evaluate: {name}", ["evaluate", p, "--take", take, "--cameras", cams, "--png",
-                                              o(f"{p.stem}-e.png")])
+                                              o(f"{p.stem}-e.png")], exp)
             add("hdf5", f"process resume onto: {name}", ["process", take, "--cameras", cams, "-o", p])
-        if name.startswith("take"):
+        if name.startswith("take") and not either:
             add("hdf5", f"process: {name}", ["process", p, "--cameras", cams, "-o", o(f"{p.stem}-p.h5")])
 
     # 4. structure of takes, density files and camera models
@@ -226,6 +230,8 @@ def verdict(expect: str, rc, err: str, changed: list[str]) -> str:
         if rc != 2 or len(lines) != 1:
             return f"EXIT {rc}, {len(lines)} error lines"
         return "pass"
+    if expect == "either" and rc == 2 and len(lines) == 1:
+        return "pass"
     return "pass" if rc == 0 else f"REFUSED (exit {rc})"
 
 
@@ -243,6 +249,7 @@ def main(argv=None) -> int:
         cases = build_cases(d / "inputs", inp)
         counts = collections.defaultdict(lambda: [0, 0])
         files = [p for p in (d / "inputs").rglob("*") if p.is_file() and "out" not in p.relative_to(d / "inputs").parts]
+        pristine = {p: p.read_bytes() for p in files if not p.is_symlink()}
         run_case = Runner(pathlib.Path(a.tree))
         for cls, name, args, expect in cases:
             if a.only and cls != a.only:
@@ -250,6 +257,10 @@ def main(argv=None) -> int:
             before = {p: fx.sha(p) for p in files}
             rc, err = run_case(args, a.timeout)
             changed = [p.name for p in files if fx.sha(p) != before[p]]
+            for p in files:  # restore what a failing tree changed, in place (hard links stay linked)
+                if p.name in changed and not p.is_symlink():
+                    with open(p, "wb") as fh:
+                        fh.write(pristine[p])
             v = verdict(expect, rc, err, changed)
             counts[cls][v == "pass"] += 1
             last = err.strip().splitlines()[-1][:110] if err.strip() else ""

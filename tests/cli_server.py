@@ -18,6 +18,8 @@ def run(argv, timeout):
     with tempfile.TemporaryFile() as err:
         pid = os.fork()
         if pid == 0:
+            os.setpgid(0, 0)  # its own process group: a hang is killed with every worker it started
+            os.dup2(os.open(os.devnull, os.O_RDONLY), 0)  # requests are for the server alone
             os.dup2(err.fileno(), 2)
             devnull = os.open(os.devnull, os.O_WRONLY)
             os.dup2(devnull, 1)
@@ -39,7 +41,7 @@ def run(argv, timeout):
                 rc = os.waitstatus_to_exitcode(status)
                 break
             if time.monotonic() > deadline:
-                os.kill(pid, signal.SIGKILL)
+                os.killpg(pid, signal.SIGKILL)
                 os.waitpid(pid, 0)
                 rc = None
                 break
@@ -48,6 +50,6 @@ def run(argv, timeout):
         return rc, err.read().decode(errors="replace")
 
 
-for line in sys.stdin:
+while line := sys.stdin.readline():
     argv, timeout = json.loads(line)
     print(json.dumps(run(argv, timeout)), flush=True)

@@ -153,6 +153,7 @@ def test_only_firerig_errors_are_one_line(monkeypatch, tiny, capsys):
     monkeypatch.setattr(ic, "inspect_file", lambda path: {}["bug"])
     with pytest.raises(KeyError):  # a bug: not turned into exit 2 (the interpreter prints the traceback, exit 1)
         main(["inspect", str(tiny["take"])])
+    monkeypatch.undo()
     assert main(["--debug", "inspect", "/nonexistent.h5"]) == 2
     err = capsys.readouterr().err
     assert "Traceback" in err and err.strip().splitlines()[-1] == "firerig: error: /nonexistent.h5: no such file"

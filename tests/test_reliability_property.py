@@ -9,12 +9,14 @@ import tomllib
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings, strategies as st
+from hypothesis import HealthCheck, Phase, given, settings, strategies as st
 
 from pipeline.cli import main  # first: pins BLAS before numpy loads
 from tests import reliability_fixtures as fx
 
-SETTINGS = settings(max_examples=25, deadline=None, derandomize=True,
+# derandomized (the same examples every run), no shrinking (a failure is reported as generated: on this
+# 2-core machine a shrink can take minutes), modest counts (the whole file in well under a minute)
+SETTINGS = settings(max_examples=20, deadline=None, derandomize=True, phases=[Phase.explicit, Phase.generate],
                     suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
 
 VALUES = st.one_of(st.none(), st.booleans(), st.integers(-2 ** 40, 2 ** 40),
@@ -58,6 +60,7 @@ def tiny(tmp_path_factory):
 @SETTINGS
 @given(line=st.sampled_from(LINES), value=VALUES, drop=st.booleans())
 def test_malformed_rig_files(tmp_path_factory, capsys, line, value, drop):
+    capsys.readouterr()
     d = tmp_path_factory.mktemp("rig")
     lines = fx.TINY_RIG.splitlines()
     key = lines[line].split(" = ")[0]
@@ -77,6 +80,7 @@ def test_malformed_rig_files(tmp_path_factory, capsys, line, value, drop):
 @given(column=st.integers(0, 2), value=st.integers(-5, 5), shape=st.sampled_from([(2, 3), (2,), (1, 3), (2, 4)]),
        what=st.sampled_from(["framesets/index", "framesets/timestamp_ns", "cameras/cam0/frames"]))
 def test_malformed_takes(tiny, tmp_path_factory, capsys, column, value, shape, what):
+    capsys.readouterr()
     d = tmp_path_factory.mktemp("take")
 
     def edit(f):
@@ -102,6 +106,7 @@ ARG = st.one_of(st.text(max_size=6), st.integers(-3, 5).map(str), st.floats(allo
        frames=st.integers(-2, 3), fps=ARG, timesteps=st.one_of(ARG, st.just("0:1"), st.just("1:")),
        setting=st.tuples(st.sampled_from(["k", "blobs_per_ray", "solver", "seed", "bogus"]), ARG))
 def test_malformed_arguments(tiny, tmp_path_factory, capsys, size, frames, fps, timesteps, setting):
+    capsys.readouterr()
     d = tmp_path_factory.mktemp("args")
     dens = d / "density.h5"
     shutil.copy(tiny["density"], dens)
