@@ -49,7 +49,7 @@ def read_superblock(path) -> Superblock:
                 break
             offset = 512 if offset == 0 else offset * 2
         else:
-            raise InputError(f"{path}: not an HDF5 file (no HDF5 signature)")
+            raise InputError(f"{path}: not a readable HDF5 file (no HDF5 signature)")
         head = fh.read(120)
     try:
         version = head[0]
@@ -64,9 +64,9 @@ def read_superblock(path) -> Superblock:
             fmt = {4: "<I", 8: "<Q", 2: "<H"}[o]
             base, _ext, eof = (struct.unpack_from(fmt, head, 4 + i * o)[0] for i in range(3))
         else:
-            raise InputError(f"{path}: unknown HDF5 superblock version {version}")
+            raise InputError(f"{path}: not a readable HDF5 file (unknown superblock version {version})")
     except (IndexError, KeyError, struct.error):
-        raise InputError(f"{path}: truncated or damaged HDF5 superblock ({size} bytes)") from None
+        raise InputError(f"{path}: not a readable HDF5 file (truncated or damaged superblock, {size} bytes)") from None
     if base == 0 and offset:
         base = offset
     return Superblock(offset, version, base, eof, flags)

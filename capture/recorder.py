@@ -388,6 +388,8 @@ class Recorder:
                 raise
             stopped = "disk full"
             self._say(f"record: disk full: stopped after {sum(w.n.values())} frames ({e.strerror or e})")
+            if not self._target_reached(fs_stats):  # the frames already written still form their framesets
+                self._framesets(asm.finish(), fs_stats)
         except BaseException:
             self.stop.set()
             self._close_writer("error")

@@ -183,7 +183,9 @@ def run(take, cameras, out, timesteps=None, preset="balanced", options=None, wor
     tasks, volume, times, provenance = plan(take, cameras, timesteps, preset, options, n_workers)
     inputs = [provenance["take"], provenance["cameras_dir"],
               *(f"{provenance['cameras_dir']}/{n}.cameramodel" for n in provenance["camera_sha256"])]
-    check_output(out, inputs, "density file", force)
+    # an HDF5 file of another kind is DensityWriter's to refuse (resume semantics), a PNG or text file is ours
+    check_output(out, inputs, "density file", force, same_kinds=("HDF5 file", "damaged HDF5 file", "take",
+                                                                 "chessboard take"))
     log_path = log or f"{out}.log"
     check_log(log_path, inputs + [out])
     plot_path = str(pathlib.Path(out).with_suffix(".summary.png"))

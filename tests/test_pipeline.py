@@ -144,7 +144,7 @@ def test_mismatched_or_truncated_inputs_refused_in_one_line(sim_take, tmp_path, 
     out = tmp_path / "never.h5"
     for argv, needle in ((process_argv(take, small, out), "cam2.cameramodel is 160x120, the take's cam2 frames are 320x240"),
                          (process_argv(take, strangers, out), "none of the take's input cameras"),
-                         (process_argv(truncated, cams, out), "truncated.h5: not a readable HDF5 recording"),
+                         (process_argv(truncated, cams, out), "truncated.h5: truncated HDF5 file"),
                          (process_argv(take, cams, out, "--set", "bogus=1"), "--set 'bogus=1'"),
                          (process_argv(take, cams, out, "--scheduler", "nowhere"), "expected local-dask:N")):
         assert main(argv) == 2

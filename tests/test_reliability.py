@@ -127,7 +127,7 @@ def test_the_superblock_check_and_a_killed_writer(tmp_path):
     with pytest.raises(InputError, match="truncated HDF5 file"):
         open_h5(tmp_path / "cut.h5")
     (tmp_path / "junk.h5").write_bytes(b"x" * 5000)
-    with pytest.raises(InputError, match="no HDF5 signature"):
+    with pytest.raises(InputError, match="not a readable HDF5 file"):
         open_h5(tmp_path / "junk.h5")
 
 
