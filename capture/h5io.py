@@ -38,7 +38,7 @@ class Superblock:
         return self.base + self.eof
 
 
-def read_superblock(path) -> Superblock:
+def read_superblock(path, what: str = "HDF5 file") -> Superblock:
     """The superblock of the HDF5 file at `path`; InputError when there is none or it is cut short."""
     size = os.path.getsize(path)
     with open(path, "rb") as fh:
@@ -49,7 +49,7 @@ def read_superblock(path) -> Superblock:
                 break
             offset = 512 if offset == 0 else offset * 2
         else:
-            raise InputError(f"{path}: not a readable HDF5 file (no HDF5 signature)")
+            raise InputError(f"{path}: not a readable {what} (no HDF5 signature)")
         head = fh.read(120)
     try:
         version = head[0]
@@ -64,17 +64,17 @@ def read_superblock(path) -> Superblock:
             fmt = {4: "<I", 8: "<Q", 2: "<H"}[o]
             base, _ext, eof = (struct.unpack_from(fmt, head, 4 + i * o)[0] for i in range(3))
         else:
-            raise InputError(f"{path}: not a readable HDF5 file (unknown superblock version {version})")
+            raise InputError(f"{path}: not a readable {what} (unknown superblock version {version})")
     except (IndexError, KeyError, struct.error):
-        raise InputError(f"{path}: not a readable HDF5 file (truncated or damaged superblock, {size} bytes)") from None
+        raise InputError(f"{path}: not a readable {what} (truncated or damaged superblock, {size} bytes)") from None
     if base == 0 and offset:
         base = offset
     return Superblock(offset, version, base, eof, flags)
 
 
-def check_complete(path) -> Superblock:
+def check_complete(path, what: str = "HDF5 file") -> Superblock:
     """The superblock, after checking that the file holds every byte it records (InputError if not)."""
-    sb = read_superblock(path)
+    sb = read_superblock(path, what)
     size = os.path.getsize(path)
     if size < sb.end and sb.flags & WRITE_FLAG:
         time.sleep(0.2)  # a live writer may be extending the file right now
@@ -97,7 +97,7 @@ def open_h5(path, what: str = "HDF5 file") -> h5py.File:
     if not os.path.isfile(path):
         raise InputError(f"{path}: not a file (a {what} is expected)")
     try:
-        sb = check_complete(path)
+        sb = check_complete(path, what)
     except InputError:
         raise
     except OSError as e:

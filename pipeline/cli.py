@@ -31,16 +31,6 @@ class Parser(argparse.ArgumentParser):
                                   f"(see {self.prog} --help)\n")
 
 
-def _positive_int(text: str) -> int:
-    try:
-        v = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, not {text!r}") from None
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be >= 1, not {v}")
-    return v
-
-
 def cmd_record(args) -> int:
     """Exit 0, or 1 when a camera was lost, the disk filled up, or frames were dropped (unless --allow-drops)."""
     from .record import record
@@ -123,7 +113,7 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("record", help="record a take (or a background/calibration part of one) from a rig file")
     r.add_argument("rig", help="rig file (rigs/*.toml)")
     n = r.add_mutually_exclusive_group(required=True)
-    n.add_argument("--frames", type=_positive_int, help="number of framesets")
+    n.add_argument("--frames", type=int, help="number of framesets")
     n.add_argument("--seconds", type=float, help="duration")
     r.add_argument("-o", "--output", required=True, help="take file (.h5): created, or the part added to it")
     r.add_argument("--part", default="cameras", help="cameras (the take, default), background, calibration...")

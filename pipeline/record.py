@@ -54,8 +54,8 @@ def record(rig_path, out, frames: int | None = None, seconds: float | None = Non
     only with force (never the rig file: capture.safeio)."""
     progress = None if quiet else sys.stderr
     rig = load_rig(rig_path)  # validated (capture.rigschema) before any camera opens
-    if frames is not None and not 1 <= frames <= 10**9:
-        raise OptionError(f"--frames must be 1..1e9, got {frames}")
+    if frames is not None and frames < 1:
+        raise OptionError(f"--frames must be >= 1, got {frames}")
     if seconds is not None and not (math.isfinite(seconds) and 0 < seconds <= 1e7):
         raise OptionError(f"--seconds must be > 0 and finite, got {seconds}")
     if not (math.isfinite(queue_mb) and 0 < queue_mb <= 1e6):

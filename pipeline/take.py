@@ -51,7 +51,7 @@ class Take:
 
     def __init__(self, path, swmr: bool = False):  # swmr: kept for callers; capture.h5io decides
         self.path = str(path)
-        self.f = open_h5(self.path, "firerig recording")
+        self.f = open_h5(self.path, "HDF5 recording")
         try:
             try:
                 text = self.f.attrs["rig"]

@@ -20,7 +20,6 @@ import subprocess
 import sys
 import tempfile
 
-import h5py
 import numpy as np
 
 from tests import reliability_fixtures as fx

@@ -210,8 +210,7 @@ def test_render_png_gif_mp4(runs, sim_take, tmp_path, capsys):
 
 
 def test_process_offers_recons_presets(capsys):
-    with pytest.raises(SystemExit):
-        main(["process", "--help"])
+    assert main(["process", "--help"]) == 0  # main returns argparse's exit status
     out = capsys.readouterr().out
     assert all(name in out for name in PRESETS)
 
