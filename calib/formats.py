@@ -23,6 +23,8 @@ import pathlib
 import mrcal
 import numpy as np
 
+from recon.errors import InputError
+
 UP_AXES = ("z", "y", "-y")
 # R_zup_from_src: rotation taking the source world's up axis onto +z (proper rotations, det +1).
 _UP_ROTATIONS = {
@@ -30,13 +32,14 @@ _UP_ROTATIONS = {
     "y": np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]]),   # about +x by +90 deg: +y -> +z, +z -> -y
     "-y": np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]]),  # about +x by -90 deg: -y -> +z
 }
+
 # OpenCV/mrcal camera axes expressed in a NeRF (OpenGL) camera's axes: x same, y and z flipped.
 _CV_FROM_GL = np.diag([1.0, -1.0, -1.0])
 OPENCV_LENSMODELS = {0: "LENSMODEL_PINHOLE", 4: "LENSMODEL_OPENCV4", 5: "LENSMODEL_OPENCV5",
                      8: "LENSMODEL_OPENCV8", 12: "LENSMODEL_OPENCV12"}
 
 
-class FormatError(ValueError):
+class FormatError(InputError):
     """A calibration file that cannot be read; one line naming the file and the problem."""
 
 

@@ -123,6 +123,7 @@ class AravisCamera(Camera):
         self.action = dict(action) if action else None  # ACTION_KEYS of the rig's [sync] table
         self._scheduler = self._gvcp_address = None
 
+    frame_gap = staticmethod(gige_frame_gap)  # 16-bit GVSP block ids (capture.sync.DropDetector)
     _OPTIONS = ("n_buffers", "packet_size", "packet_delay_ns", "socket_buffer", "packet_resend", "ptp", "features")
 
     @classmethod

@@ -22,6 +22,7 @@ import numpy as np
 
 from .io import Density, load_density
 from .take import InputError
+from recon.errors import OptionError, OutputError
 
 FORMATS = ("vti", "vdb", "nrrd", "tiff", "zarr")
 NO_VDB = ("vdb: no OpenVDB Python binding installs into this Python (PyPI has no openvdb/pyopenvdb files for "
@@ -55,7 +56,7 @@ def write_vti(d: Density, out: pathlib.Path) -> None:
         writer.SetInputData(image)
         writer.SetCompressorTypeToZLib()
         if writer.Write() != 1:
-            raise OSError(f"{out / _name(int(t), 'vti')}: VTK could not write it")
+            raise OutputError(f"{out / _name(int(t), 'vti')}: VTK could not write it")
         ET.SubElement(collection, "DataSet", timestep=repr(float(time)), part="0", file=_name(int(t), "vti"))
     root = ET.Element("VTKFile", type="Collection", version="0.1", byte_order="LittleEndian")
     root.append(collection)
@@ -128,9 +129,9 @@ WRITERS = {"vti": write_vti, "nrrd": write_nrrd, "tiff": write_tiff, "zarr": wri
 def export(density_path, fmt: str, out, timesteps: slice | None = None, force: bool = False) -> list[str]:
     """Export the stored timesteps (or `timesteps` of them) of a density file; returns the files written."""
     if fmt not in FORMATS:
-        raise ValueError(f"--format {fmt!r}: expected one of {', '.join(FORMATS)}")
+        raise OptionError(f"--format {fmt!r}: expected one of {', '.join(FORMATS)}")
     if fmt == "vdb":
-        raise RuntimeError(NO_VDB)
+        raise OptionError(NO_VDB)
     out = pathlib.Path(out)
     if out.exists() and out.resolve() == pathlib.Path(density_path).resolve():
         raise InputError(f"{out}: the output is the input")

@@ -30,7 +30,9 @@ IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".pgm", ".pp
 GREY_TOLERANCE_DN = 2
 
 
-class ImportInputError(ValueError):
+from recon.errors import InputError
+
+class ImportInputError(InputError):
     """Unusable import input; one line naming it."""
 
 

@@ -142,10 +142,17 @@ def cmd_inspect(args) -> int:
     for line in inspect_file(args.file):
         print(line)
     if args.plot:
-        print(f"  summary plot: {plot_summary(args.file, args.plot)}")
+        from capture.safeio import check_output, replacing
+        check_output(args.plot, [args.file], "PNG image", args.force, option="--plot")
+        with replacing(args.plot) as tmp:
+            plot_summary(args.file, tmp)
+        print(f"  summary plot: {args.plot}")
     if args.slices:
-        png, truth = plot_slices(args.file, args.slices, args.timestep, args.take)
-        print(f"  slices and projections{' beside the truth' if truth else ''}: {png}")
+        from capture.safeio import check_output, replacing
+        check_output(args.slices, [args.file, args.take], "PNG image", args.force, option="--slices")
+        with replacing(args.slices) as tmp:
+            _, truth = plot_slices(args.file, tmp, args.timestep, args.take)
+        print(f"  slices and projections{' beside the truth' if truth else ''}: {args.slices}")
     return 0
 
 

@@ -15,6 +15,7 @@ import io
 import numpy as np
 
 from recon.geometry import Volume, project
+from recon.errors import OptionError
 
 DN_LABEL = "intensity (DN, the recording's scale)"
 RHO_LABEL = "density rho (dimensionless; sigma_t * rho in 1/m)"
@@ -32,7 +33,7 @@ def check_cmap(name: str) -> str:
     from matplotlib import colormaps
     name = {"grey": "gray", "greys": "Greys"}.get(name, name)
     if name not in colormaps:
-        raise ValueError(f"--cmap {name!r}: not a matplotlib colour map (e.g. inferno, magma, viridis, gray)")
+        raise OptionError(f"--cmap {name!r}: not a matplotlib colour map (e.g. inferno, magma, viridis, gray)")
     return name
 
 

@@ -20,11 +20,13 @@ import numpy as np
 from capture.simrig import look_at_rt_cam_ref
 from recon.render import render_image
 
-from .cli import _timesteps
+from .timesteps import parse_timesteps as _timesteps
 from .density import is_density, open_h5, volume_of
 from .pictures import annotated_frame, box_edges_px, check_cmap, grey_frame
 from .reconstruct import backgrounds_used
 from .take import InputError, Take
+from recon.errors import OptionError, ResourceError
+from capture.safeio import check_output, replacing
 
 FORMATS = (".png", ".gif", ".mp4")
 
@@ -64,7 +66,7 @@ def write_frames(frames: list[np.ndarray], path, fps: float) -> None:
     suffix = pathlib.Path(path).suffix.lower()
     if frames[0].ndim == 2 and suffix != ".png":  # grey frames: 8-bit ones as RGB video, 16-bit ones PNG only
         if frames[0].dtype != np.uint8:
-            raise ValueError(f"{path}: 16-bit grey frames can only be written as .png")
+            raise OptionError(f"{path}: 16-bit grey frames can only be written as .png")
         frames = [np.repeat(f[..., None], 3, axis=2) for f in frames]
     if suffix == ".png":
         Image.fromarray(frames[0]).save(path)
@@ -74,14 +76,14 @@ def write_frames(frames: list[np.ndarray], path, fps: float) -> None:
     else:
         ffmpeg = shutil.which("ffmpeg")
         if ffmpeg is None:
-            raise RuntimeError("ffmpeg is not on PATH: write .gif or .png instead")
+            raise ResourceError("ffmpeg is not on PATH: write .gif or .png instead")
         H, W = frames[0].shape[:2]
         cmd = [ffmpeg, "-y", "-loglevel", "error", "-f", "rawvideo", "-pix_fmt", "rgb24", "-s", f"{W}x{H}",
                "-r", str(fps), "-i", "-", "-vf", "pad=ceil(iw/2)*2:ceil(ih/2)*2", "-c:v", "libx264",
                "-pix_fmt", "yuv420p", str(path)]
         done = subprocess.run(cmd, input=b"".join(f.tobytes() for f in frames), capture_output=True)
         if done.returncode:
-            raise RuntimeError(f"ffmpeg failed: {done.stderr.decode(errors='replace').strip()}")
+            raise ResourceError(f"ffmpeg failed: {done.stderr.decode(errors='replace').strip()}")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -123,11 +125,11 @@ def render(density_path, out, camera=None, turntable_frames=None, timesteps=None
     """Render and write `out`; returns the number of frames. Intensities are DN of the recording (Eq. 5.5
     with the reconstruction's I_inf, sigma_t and background), so a frame compares with a recorded image."""
     if pathlib.Path(out).suffix.lower() not in FORMATS:
-        raise ValueError(f"{out}: the output must end in {', '.join(FORMATS)}")
+        raise OptionError(f"{out}: the output must end in {', '.join(FORMATS)}")
     if zoom <= 0:
-        raise ValueError(f"--zoom must be > 0, got {zoom}")
+        raise OptionError(f"--zoom must be > 0, got {zoom}")
     if look.vmax is not None and look.vmax <= 0:
-        raise ValueError(f"--vmax must be > 0 DN, got {look.vmax}")
+        raise OptionError(f"--vmax must be > 0 DN, got {look.vmax}")
     with open_h5(density_path) as f:
         if not is_density(f):
             raise InputError(f"{density_path}: not a firerig density file")
@@ -150,8 +152,8 @@ def render(density_path, out, camera=None, turntable_frames=None, timesteps=None
             n = 1 if str(out).lower().endswith(".png") else len(stored)
             shots = [(models[0], stored[i], f"camera {name}") for i in range(n)]
         else:
-            if turntable_frames < 1:
-                raise ValueError(f"--frames must be >= 1, got {turntable_frames}")
+            if not 1 <= turntable_frames <= 3600:
+                raise OptionError(f"--frames must be 1..3600, got {turntable_frames}")
             ring = turntable_cameras(volume, turntable_frames, size, elevation_deg, zoom)
             shots = [(m, stored[i * len(stored) // len(ring)],
                       f"azimuth {360 * i / len(ring):5.1f} deg, elevation {elevation_deg:.0f} deg")
@@ -169,9 +171,11 @@ def render(density_path, out, camera=None, turntable_frames=None, timesteps=None
 def _size(text: str) -> tuple[int, int]:
     try:
         w, h = (int(v) for v in text.lower().split("x"))
-        return w, h
     except ValueError:
-        raise ValueError(f"--size must be WxH, not {text!r}") from None
+        raise OptionError(f"--size must be WxH, not {text!r}") from None
+    if not (1 <= w <= 8192 and 1 <= h <= 8192):
+        raise OptionError(f"--size {text}: width and height must be 1..8192")
+    return w, h
 
 
 def look_of(args) -> Look:
@@ -180,8 +184,15 @@ def look_of(args) -> Look:
 
 
 def cmd_render(args) -> int:
-    n = render(args.density, args.output, args.camera, args.frames if args.turntable else None, args.timesteps,
-               _size(args.size), args.fps, look=look_of(args), elevation_deg=args.elevation, zoom=args.zoom)
+    if not 0 < args.fps <= 1000:
+        raise OptionError(f"--fps must be in (0, 1000], got {args.fps}")
+    kind = {".png": "PNG image", ".gif": "GIF image", ".mp4": "MP4 video"}.get(pathlib.Path(args.output).suffix.lower())
+    check_output(args.output, [args.density, args.camera], kind, args.force)  # capture.safeio: inputs first
+    if kind is None:
+        raise OptionError(f"{args.output}: the output must end in {', '.join(FORMATS)}")
+    with replacing(args.output) as tmp:
+        n = render(args.density, tmp, args.camera, args.frames if args.turntable else None, args.timesteps,
+                   _size(args.size), args.fps, look=look_of(args), elevation_deg=args.elevation, zoom=args.zoom)
     print(f"render: wrote {n} frame{'s' * (n > 1)} to {args.output}")
     return 0
 

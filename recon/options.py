@@ -15,9 +15,11 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import numbers
 from typing import Any
 
+from .errors import OptionError
 from .resample import RESAMPLE_METHODS, VARIANCE_METHODS
 from .solve import SOLVERS
 from .twoview import METHODS as TWO_VIEW_METHODS
@@ -77,7 +79,7 @@ class ReconOptions:
 
     Raises
     ------
-    ValueError
+    OptionError (a ValueError)
         One line naming the first option of the wrong type, range or choice.
     """
 
@@ -99,19 +101,19 @@ class ReconOptions:
     hull: float = 0.0
 
     def __post_init__(self) -> None:
-        _number(self, "k", positive=True)
+        _number(self, "k", positive=True, maximum=10.0)
         _number(self, "blob_spacing", positive=True, optional=True)
-        _number(self, "blobs_per_ray", positive=True, auto=True)
-        _integer(self, "n_slices", minimum=1, optional=True)
-        _integer(self, "resample_steps", minimum=0, auto=True)
-        _integer(self, "smooth_slices", minimum=0)
-        _integer(self, "refine_iterations", minimum=0)
-        _number(self, "hull")
+        _number(self, "blobs_per_ray", positive=True, auto=True, maximum=4.0)
+        _integer(self, "n_slices", minimum=1, optional=True, maximum=4096)
+        _integer(self, "resample_steps", minimum=0, auto=True, maximum=10)
+        _integer(self, "smooth_slices", minimum=0, maximum=16)
+        _integer(self, "refine_iterations", minimum=0, maximum=10000)
+        _number(self, "hull", maximum=1e3)
         if self.hull < 0:
-            raise ValueError(f"option hull must be >= 0 (0 is off), got {self.hull!r}")
-        _integer(self, "seed", minimum=0)
+            raise OptionError(f"option hull must be >= 0 (0 is off), got {self.hull!r}")
+        _integer(self, "seed", minimum=0, maximum=2**63 - 1)
         if not isinstance(self.resample_neighbours, bool):
-            raise ValueError(f"option resample_neighbours must be true or false, got {self.resample_neighbours!r}")
+            raise OptionError(f"option resample_neighbours must be true or false, got {self.resample_neighbours!r}")
         for name, allowed in (
             ("solver", tuple(SOLVERS)),
             ("resample_by", RESAMPLE_METHODS),
@@ -122,7 +124,7 @@ class ReconOptions:
         ):
             value = getattr(self, name)
             if value not in allowed:
-                raise ValueError(f"unknown {name} {value!r}; choose from {', '.join(allowed)}")
+                raise OptionError(f"unknown {name} {value!r}; choose from {', '.join(allowed)}")
 
     # ------------------------------------------------------------------------------------------ building
     @classmethod
@@ -135,7 +137,7 @@ class ReconOptions:
         """A copy with `changes` (field names; ValueError for an unknown one), validated again."""
         unknown = [k for k in changes if k not in self.keys()]
         if unknown:
-            raise ValueError(f"unknown option {unknown[0]!r}; choose from {', '.join(self.keys())}")
+            raise OptionError(f"unknown option {unknown[0]!r}; choose from {', '.join(self.keys())}")
         return dataclasses.replace(self, **changes)
 
     @classmethod
@@ -169,7 +171,7 @@ class ReconOptions:
 
         Raises
         ------
-        ValueError
+        OptionError (a ValueError)
             "--set 'PAIR': expected KEY=VALUE with KEY one of ..." for a malformed pair or unknown key, or
             the options' own one-line message for a bad value.
         """
@@ -178,7 +180,7 @@ class ReconOptions:
         for pair in pairs or ():
             key, eq, text = pair.partition("=")
             if not eq or key not in known:
-                raise ValueError(f"--set {pair!r}: expected KEY=VALUE with KEY one of {', '.join(known)}")
+                raise OptionError(f"--set {pair!r}: expected KEY=VALUE with KEY one of {', '.join(known)}")
             try:
                 out[key] = json.loads(text)
             except json.JSONDecodeError:
@@ -187,25 +189,38 @@ class ReconOptions:
         return out
 
 
-def _number(o: ReconOptions, name: str, positive: bool = False, optional: bool = False, auto: bool = False) -> None:
+def _number(
+    o: ReconOptions,
+    name: str,
+    positive: bool = False,
+    optional: bool = False,
+    auto: bool = False,
+    maximum: float = math.inf,
+) -> None:
     v = getattr(o, name)
     if (optional and v is None) or (auto and v == AUTO):
         return
     if isinstance(v, bool) or not isinstance(v, numbers.Real) or v != v:
         kinds = "a number" + (" or None" if optional else "") + (" or 'auto'" if auto else "")
-        raise ValueError(f"option {name} must be {kinds}, got {v!r}")
+        raise OptionError(f"option {name} must be {kinds}, got {v!r}")
     if positive and not float(v) > 0:
-        raise ValueError(f"option {name} must be > 0, got {v!r}")
+        raise OptionError(f"option {name} must be > 0, got {v!r}")
+    if not float(v) <= maximum:
+        raise OptionError(f"option {name} must be <= {maximum:g}, got {v!r}")
     object.__setattr__(o, name, float(v))
 
 
-def _integer(o: ReconOptions, name: str, minimum: int, optional: bool = False, auto: bool = False) -> None:
+def _integer(
+    o: ReconOptions, name: str, minimum: int, optional: bool = False, auto: bool = False, maximum: float = math.inf
+) -> None:
     v = getattr(o, name)
     if (optional and v is None) or (auto and v == AUTO):
         return
     if isinstance(v, bool) or not (isinstance(v, numbers.Integral) or isinstance(v, float) and v.is_integer()):
         kinds = "an integer" + (" or None" if optional else "") + (" or 'auto'" if auto else "")
-        raise ValueError(f"option {name} must be {kinds}, got {v!r}")
+        raise OptionError(f"option {name} must be {kinds}, got {v!r}")
     if int(v) < minimum:
-        raise ValueError(f"option {name} must be >= {minimum}, got {v!r}")
+        raise OptionError(f"option {name} must be >= {minimum}, got {v!r}")
+    if int(v) > maximum:
+        raise OptionError(f"option {name} must be <= {maximum:g}, got {v!r}")
     object.__setattr__(o, name, int(v))

@@ -232,7 +232,7 @@ def test_recorder_in_action_mode_one_command_per_frameset(tmp_path):
     sched = ActionScheduler(sender, now, lead_ms=3.0)
     cams = [_ActionCamera(n, sched) for n in ("a", "b", "c")]
     sync = SyncConfig.from_rig({"mode": "action", "frame_rate_hz": 50.0}, True)
-    assert (sync.match, sync.clock) == ("index", "device")
+    assert (sync.match, sync.clock) == ("timestamp", "device")  # matched by the scheduled PTP times
 
     def open_writer(shapes):
         return RecordingWriter(tmp_path / "t.h5", "", shapes, clock="device")

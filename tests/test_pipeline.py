@@ -19,7 +19,6 @@ from pipeline.cli import main
 from pipeline.density import sha256
 from pipeline.take import Take
 from recon.presets import PRESETS
-from pipeline.process import KILL_HOOK
 from pipeline.render_cmd import turntable_cameras
 from recon.geometry import Volume, project
 
@@ -90,8 +89,8 @@ def test_resume_after_kill_gives_the_uninterrupted_data(runs, sim_take, tmp_path
     take, cams = sim_take
     out = tmp_path / "killed.h5"
     argv = process_argv(take, cams, out, "--workers", "1")
-    killed = subprocess.run([sys.executable, "-m", "pipeline.cli", *argv], cwd=ROOT, capture_output=True,
-                            env={**os.environ, KILL_HOOK: "1"}, timeout=120)
+    killed = subprocess.run([sys.executable, "-m", "tests.kill_after", "1", *argv], cwd=ROOT, capture_output=True,
+                            timeout=120)
     assert killed.returncode == -9
     assert main(["inspect", str(out)]) == 0
     assert "1/2 timesteps stored, INCOMPLETE" in capsys.readouterr().out
@@ -145,7 +144,7 @@ def test_mismatched_or_truncated_inputs_refused_in_one_line(sim_take, tmp_path, 
     out = tmp_path / "never.h5"
     for argv, needle in ((process_argv(take, small, out), "cam2.cameramodel is 160x120, the take's cam2 frames are 320x240"),
                          (process_argv(take, strangers, out), "none of the take's input cameras"),
-                         (process_argv(truncated, cams, out), "truncated.h5: not a readable HDF5 recording"),
+                         (process_argv(truncated, cams, out), "truncated.h5: truncated HDF5 file"),
                          (process_argv(take, cams, out, "--set", "bogus=1"), "--set 'bogus=1'"),
                          (process_argv(take, cams, out, "--scheduler", "nowhere"), "expected local-dask:N")):
         assert main(argv) == 2
@@ -211,8 +210,7 @@ def test_render_png_gif_mp4(runs, sim_take, tmp_path, capsys):
 
 
 def test_process_offers_recons_presets(capsys):
-    with pytest.raises(SystemExit):
-        main(["process", "--help"])
+    assert main(["process", "--help"]) == 0  # main returns argparse's exit status
     out = capsys.readouterr().out
     assert all(name in out for name in PRESETS)
 
