@@ -38,6 +38,8 @@ import zlib
 import numpy as np
 import scipy.sparse
 
+from recon.resolution import bin_image, binned_model  # noqa: F401  (the bench's binning, issue 12)
+
 
 def limit_blas_threads(n: int = 1) -> list[str]:
     """Set every loaded OpenBLAS (numpy's and scipy's) to n threads; returns the libraries set.
@@ -154,28 +156,6 @@ def make_scene(preset: str, rig, azimuths, seed: int | None = None, models: dict
     return Scene(preset, volume, truth, sigma_t, I_inf, bg, {n: models[n] for n in images}, images, clean)
 
 
-def bin_image(image, f: int = 2) -> np.ndarray:
-    """f x f binning (block mean, rounded) of an integer image; odd edges are cropped."""
-    a = np.asarray(image)
-    H, W = (a.shape[0] // f) * f, (a.shape[1] // f) * f
-    m = a[:H, :W].astype(float).reshape(H // f, f, W // f, f).mean(axis=(1, 3))
-    return np.rint(m).astype(a.dtype)
-
-
-def binned_model(model, f: int = 2):
-    """The mrcal model of an f x f binned image: focal lengths / f, centre to the binned pixel grid, same
-    distortion (it acts on normalized coordinates) and pose."""
-    import mrcal
-
-    lensmodel, intr = model.intrinsics()
-    intr = np.array(intr, float)
-    intr[:2] /= f
-    intr[2:4] = (intr[2:4] + 0.5) / f - 0.5
-    W, H = (int(v) for v in model.imagersize())
-    return mrcal.cameramodel(intrinsics=(lensmodel, intr), imagersize=np.array([W // f, H // f]),
-                             rt_cam_ref=model.rt_cam_ref())
-
-
 # -------------------------------------------------------------------------------------------- scoring
 
 class Projector:
@@ -187,16 +167,15 @@ class Projector:
         self.volume, self.models = volume, models
         self._P: dict = {}
 
-    def matrix(self, name: str) -> scipy.sparse.csr_matrix:
-        from recon.render import ray_matrix
+    def matrix(self, name: str):
+        from recon.render import ray_operator  # ray_matrix's rows, matrix-free for large cameras (issue 12)
 
         if name not in self._P:
-            self._P[name] = ray_matrix(self.volume, self.models[name])
+            self._P[name] = ray_operator(self.volume, self.models[name])
         return self._P[name]
 
     def line_integrals(self, rho, name: str) -> np.ndarray:
-        W, H = (int(v) for v in self.models[name].imagersize())
-        return (self.matrix(name) @ np.asarray(rho, np.float32).ravel()).astype(np.float64).reshape(H, W)
+        return self.matrix(name).image(np.asarray(rho, np.float32))
 
     def render(self, rho, name: str, sigma_t: float, I_inf: float, background: float = 0.0) -> np.ndarray:
         from recon.imaging import forward

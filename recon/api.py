@@ -20,7 +20,7 @@ import mrcal
 import numpy as np
 import scipy.sparse
 
-from . import blobs, imaging, refine, render, resample, select, slices, solve, twoview
+from . import blobs, imaging, refine, render, resample, resolution, select, slices, solve, twoview
 from .geometry import Volume, camera_center
 
 COLOUR_MODES = ("shared", "per-channel")
@@ -184,12 +184,13 @@ def reconstruct(images: dict, cameras: dict, volume: Volume, *, I_inf=None, back
                 resample_steps: int = 1, resample_by: str = "variance", variance: str = "delaunay",
                 smooth_slices: int = 0, resample_neighbours: bool = True, colour: str = "shared",
                 saturated: str = "clamp", seed: int = 0, validation: dict | None = None,
-                method: str = "blobs", refine_iterations: int = 15) -> Reconstruction:
+                method: str = "blobs", refine_iterations: int = 15, binning="auto") -> Reconstruction:
     """Reconstruct a density from synchronized images (one timestep) by Algorithm 2.
 
     images: name -> (H, W) or (H, W, 3) array as captured (uint8, uint16 or float, intensity units).
     cameras: name -> mrcal.cameramodel in the world frame (metres, z up), same names.
-    volume: the box; slices are its z voxel centres unless n_slices is given.
+    volume: the box; slices are its z voxel centres (fewer where the images are coarser than the voxels:
+      recon.resolution.slice_count) unless n_slices is given.
     I_inf: intensity of infinitely thick fire, scalar or per channel (default: full scale + 1).
     background: scalar or name -> background image (Eq. 5.6); 0 (black) adds no background term.
     sigma_t: extinction per unit density (1/m); the density is returned as rho, not sigma_t * rho.
@@ -209,6 +210,9 @@ def reconstruct(images: dict, cameras: dict, volume: Volume, *, I_inf=None, back
     refine_iterations: L-BFGS-B iterations of the exact-ray refinement (beyond the thesis, recon.refine):
       every blob's weight re-fitted jointly against every pixel's exact ray, which tilts through
       neighbouring slices; 0 keeps the thesis's slice solution.
+    binning: integer f x f binning of the images (and their models) before anything else, one int, or
+      camera name -> int; 'auto' matches each camera's pixel at the box centre to the voxel size
+      (recon.resolution). The factors are in the result's options ('binning').
     blobs_per_ray and resample_steps may be 'auto': chosen by held-out-camera cross-validation
       (recon.select) on the `validation` cameras (name -> (image, model)) or leave-one-camera-out.
     """
@@ -217,7 +221,7 @@ def reconstruct(images: dict, cameras: dict, volume: Volume, *, I_inf=None, back
                 blobs_per_ray=blobs_per_ray, n_slices=n_slices, solver=solver, resample_steps=resample_steps,
                 resample_by=resample_by, variance=variance, smooth_slices=smooth_slices,
                 resample_neighbours=resample_neighbours, colour=colour, saturated=saturated, seed=seed,
-                method=method, refine_iterations=refine_iterations)
+                method=method, refine_iterations=refine_iterations, binning=binning)
     candidates = select.candidate_grid(args, n_cameras=len(images))
     if candidates:
         quick = {**args, "n_slices": min(n_slices or volume.shape[0], 16)}
@@ -264,12 +268,15 @@ def reconstruct(images: dict, cameras: dict, volume: Volume, *, I_inf=None, back
                              solver=solver, resample_steps=resample_steps, resample_by=resample_by,
                              variance=variance, smooth_slices=smooth_slices,
                              resample_neighbours=resample_neighbours, saturated=saturated, seed=seed,
-                             refine_iterations=refine_iterations)
+                             refine_iterations=refine_iterations, binning=binning)
                  for c in range(n_channels)]
         return _merge_channels(parts, time.perf_counter() - t_start)
     I_inf = default_I_inf(first) if I_inf is None else I_inf
     I_c = np.broadcast_to(np.asarray(I_inf, float), (n_channels,))
     eps = default_eps(first, float(I_c.min())) if eps is None else eps
+    images, cams, background, binned = resolution.match(images, cams, volume, binning, background)  # issue 12
+    if n_slices is None and resolution.slice_count(cams, volume) < volume.shape[0]:
+        n_slices = resolution.slice_count(cams, volume)
     zs = volume.axis("z") if n_slices is None else np.linspace(volume.lo[2], volume.hi[2], n_slices + 2)[1:-1]
 
     # Step 1 (Eqs. 5.4 / 5.6): optical depth per pixel; saturated pixels per `saturated`.
@@ -359,6 +366,7 @@ def reconstruct(images: dict, cameras: dict, volume: Volume, *, I_inf=None, back
                    eps=eps, resample_steps=resample_steps, resample_by=resample_by, variance=variance,
                    smooth_slices=smooth_slices, resample_neighbours=resample_neighbours, colour=colour,
                    saturated=saturated, refine_iterations=refine_iterations, cameras=names, saturated_pixels=n_sat,
+                   binning=binned, image_sizes={n: [int(v) for v in cams[n].imagersize()] for n in names},
                    **refined)
     bg_scalar = 0.0 if isinstance(background, dict) or np.ndim(background) else float(background)
     I_out = float(I_c[0]) if n_channels == 1 else I_c.copy()

@@ -11,8 +11,9 @@ jointly against every pixel's exact ray:
 
     minimize 1/2 || P E w - b ||^2  subject to  w >= 0
 
-with P the cameras' stacked recon.render.ray_matrix (midpoint rule, trilinear voxels: the operator that
-renders a reconstruction), E the blob-to-voxel operator of Reconstruction.density (each slice's 2D
+with P the cameras' stacked exact-ray operators (recon.render.ray_operator: ray_matrix's midpoint-rule
+trilinear rows, as a sparse matrix for cameras of matched size, recomputed ray by ray for large ones, so
+memory stays bounded; the operator that renders a reconstruction), E the blob-to-voxel operator of Reconstruction.density (each slice's 2D
 Gaussians on its voxel plane, linear between slice planes), b every pixel's optical depth (Eqs. 5.4 /
 5.6, the same saturation rule as the slices) and w all blobs' weights (sigma_t * rho units). Solved by
 L-BFGS-B (scipy.optimize) warm-started from the slice weights, for a fixed number of iterations: each
@@ -94,32 +95,156 @@ def _plane_entries(centres, sigmas, xs, ys, truncate):
     return pix, blob, val
 
 
+def _plane_weights(slices, volume: Volume):
+    """interpolate_planes' weights: voxel plane k = (1 - f[k]) slice i[k] + f[k] slice i[k] + 1."""
+    Z = volume.shape[0]
+    zs = volume.axis("z")
+    plane_z = np.array([s.z for s in slices])
+    if len(slices) == 1:
+        return np.zeros(Z, np.int64), np.zeros(Z)
+    i = np.clip(np.searchsorted(plane_z, zs) - 1, 0, len(slices) - 2)
+    return i.astype(np.int64), np.clip((zs - plane_z[i]) / (plane_z[i + 1] - plane_z[i]), 0.0, 1.0)
+
+
+class BlobVoxelOperator:
+    """blob_voxel_matrix's E (Z * Y * X, r) without the matrix: E @ w and E^T g by numba kernels that
+    evaluate each blob's truncated Gaussian from its separable 1D factors (x and y), parallel over slices.
+
+    The matrix holds ~20-60 entries per voxel (1 GB for a 96x64x64 grid after a Delaunay resample), more
+    than the matched-resolution cameras' ray operators together; this keeps two short factors per blob.
+    Results do not depend on the thread count (each slice's plane is summed by one thread, blob by blob).
+    """
+
+    def __init__(self, slices, volume: Volume, dtype=np.float32):
+        self.volume, self.dtype = volume, np.dtype(dtype)
+        xs, ys = volume.axis("x"), volume.axis("y")
+        self.i, self.f = _plane_weights(slices, volume)
+        counts = np.array([len(s.sigmas) for s in slices], np.int64)
+        self.offsets = np.concatenate([[0], np.cumsum(counts)])
+        c = np.concatenate([np.asarray(s.centres, float).reshape(-1, 2) for s in slices]) if counts.sum() else np.zeros((0, 2))
+        sig = np.concatenate([np.asarray(s.sigmas, float) for s in slices]) if counts.sum() else np.zeros(0)
+        self.box, self.gx, self.gy, self.px, self.py = _blob_factors(c, sig, xs, ys, blobs.TRUNCATE)
+        self.n_slices, self.r = len(slices), int(counts.sum())
+
+    def apply(self, w) -> np.ndarray:
+        """E @ w: (Z * Y * X,) sigma_t * rho of blob weights w (r,)."""
+        Z, Y, X = self.volume.shape
+        planes = np.zeros((self.n_slices, Y, X), self.dtype)
+        _blob_planes(self.offsets, self.box, self.gx, self.gy, self.px, self.py, np.asarray(w, self.dtype), planes)
+        if self.n_slices == 1:
+            out = np.repeat(planes, Z, axis=0)
+        else:
+            f = self.f.astype(self.dtype)[:, None, None]
+            out = (1 - f) * planes[self.i] + f * planes[self.i + 1]
+        return out.reshape(-1)
+
+    def adjoint(self, g) -> np.ndarray:
+        """E^T g: (r,) for g (Z * Y * X,) on the voxels."""
+        Z, Y, X = self.volume.shape
+        g = np.asarray(g, self.dtype).reshape(Z, Y, X)
+        planes = np.zeros((self.n_slices, Y, X), self.dtype)
+        if self.n_slices == 1:
+            planes[0] = g.sum(axis=0)
+        else:
+            for k, (i, f) in enumerate(zip(self.i, self.f.astype(self.dtype))):
+                if f < 1:
+                    planes[i] += (1 - f) * g[k]
+                if f > 0:
+                    planes[i + 1] += f * g[k]
+        out = np.zeros(self.r, self.dtype)
+        _blob_gather(self.offsets, self.box, self.gx, self.gy, self.px, self.py, planes, out)
+        return out
+
+
+@numba.njit(cache=True)
+def _blob_factors(centres, sigmas, xs, ys, truncate):
+    """Per blob: box (r, 4) = lo_x, hi_x, lo_y, hi_y voxel indices within `truncate` sigmas (as
+    _plane_entries), its factors gx = norm * exp(-(x - cx)^2 / 2 sigma^2) over lo_x..hi_x and gy over
+    lo_y..hi_y (float64, concatenated), and their start offsets px, py (r + 1,)."""
+    nx, ny, r = len(xs), len(ys), len(sigmas)
+    dx, dy = xs[1] - xs[0] if nx > 1 else 1.0, ys[1] - ys[0] if ny > 1 else 1.0
+    box = np.empty((r, 4), np.int64)
+    px, py = np.zeros(r + 1, np.int64), np.zeros(r + 1, np.int64)
+    for b in range(r):
+        rr = truncate * sigmas[b]
+        box[b, 0] = max(int(np.ceil((centres[b, 0] - rr - xs[0]) / dx)), 0)
+        box[b, 1] = min(int(np.floor((centres[b, 0] + rr - xs[0]) / dx)), nx - 1)
+        box[b, 2] = max(int(np.ceil((centres[b, 1] - rr - ys[0]) / dy)), 0)
+        box[b, 3] = min(int(np.floor((centres[b, 1] + rr - ys[0]) / dy)), ny - 1)
+        empty = box[b, 1] < box[b, 0] or box[b, 3] < box[b, 2]
+        px[b + 1] = px[b] + (0 if empty else box[b, 1] - box[b, 0] + 1)
+        py[b + 1] = py[b] + (0 if empty else box[b, 3] - box[b, 2] + 1)
+    gx, gy = np.empty(px[r]), np.empty(py[r])
+    for b in range(r):
+        norm = 1.0 / (2.0 * np.pi * sigmas[b] ** 2)
+        for k in range(px[b + 1] - px[b]):
+            gx[px[b] + k] = norm * np.exp(-0.5 * ((xs[box[b, 0] + k] - centres[b, 0]) / sigmas[b]) ** 2)
+        for k in range(py[b + 1] - py[b]):
+            gy[py[b] + k] = np.exp(-0.5 * ((ys[box[b, 2] + k] - centres[b, 1]) / sigmas[b]) ** 2)
+    return box, gx, gy, px, py
+
+
+@numba.njit(cache=True, parallel=True)
+def _blob_planes(offsets, box, gx, gy, px, py, w, planes):
+    """planes[s] += w[b] * gy (outer) gx for the blobs b of slice s (offsets[s] .. offsets[s + 1])."""
+    for s in numba.prange(len(offsets) - 1):
+        P = planes[s]
+        for b in range(offsets[s], offsets[s + 1]):
+            if w[b] == 0 or px[b + 1] == px[b]:
+                continue
+            x0, y0 = box[b, 0], box[b, 2]
+            for j in range(py[b + 1] - py[b]):
+                a = w[b] * gy[py[b] + j]
+                row = P[y0 + j]
+                for k in range(px[b + 1] - px[b]):
+                    row[x0 + k] += a * gx[px[b] + k]
+
+
+@numba.njit(cache=True, parallel=True)
+def _blob_gather(offsets, box, gx, gy, px, py, planes, out):
+    """out[b] = sum over blob b's box of gy (outer) gx times its slice's plane (the transpose)."""
+    for s in numba.prange(len(offsets) - 1):
+        P = planes[s]
+        for b in range(offsets[s], offsets[s + 1]):
+            x0, y0 = box[b, 0], box[b, 2]
+            acc = 0.0
+            for j in range(py[b + 1] - py[b]):
+                row = P[y0 + j]
+                t = 0.0
+                for k in range(px[b + 1] - px[b]):
+                    t += gx[px[b] + k] * row[x0 + k]
+                acc += gy[py[b] + j] * t
+            out[b] = acc
+
+
 def refine_weights(slices, depth: dict, cameras: dict, volume: Volume, iterations: int,
-                   dropped: dict | None = None) -> dict:
+                   dropped: dict | None = None, dtype=np.float32) -> dict:
     """Re-fit the weights of `slices` in place against every pixel's exact ray (module docstring).
 
     slices: recon.api.SliceSolution list (weights (r, C)); depth: name -> (H, W, C) optical depth
-    (sigma_t * integral of rho, the right-hand side); cameras: name -> mrcal.cameramodel; dropped:
-    name -> (H, W) bool pixels to leave out (saturated='drop'), or None. Returns the exact-ray residual
-    RMS (optical depth) over the pixels that see the box, before and after, per channel.
+    (sigma_t * integral of rho, the right-hand side); cameras: name -> mrcal.cameramodel (any image size:
+    the operators are matrix-free beyond recon.render.RAY_OPERATOR_MATRIX_BYTES); dropped: name -> (H, W)
+    bool pixels to leave out (saturated='drop'), or None. dtype: of the projections (float32: within
+    1e-4 relative of float64, tests/test_resolution.py). Returns the exact-ray residual RMS (optical
+    depth) over the pixels that see the box, before and after, per channel.
     """
     names = sorted(depth)
-    Ps = [render.ray_matrix(volume, cameras[n]) for n in names]
-    seen = [np.diff(P.indptr) > 0 for P in Ps]  # rays that cross the box
-    if dropped is not None:
-        seen = [m & ~np.asarray(dropped[n]).ravel() for m, n in zip(seen, names)]
-    E = blob_voxel_matrix(slices, volume)
+    ops = [render.ray_operator(volume, cameras[n]) for n in names]
+    keep = [np.ones(len(op.rays), bool) if dropped is None else ~np.asarray(dropped[n]).ravel()[op.rays]
+            for op, n in zip(ops, names)]  # of each operator's rays (those that cross the box)
+    E = BlobVoxelOperator(slices, volume, dtype)
     sizes = np.cumsum([0] + [len(s.sigmas) for s in slices])
     W0 = np.concatenate([s.weights for s in slices])  # (r_total, C)
-    n_seen = max(sum(int(m.sum()) for m in seen), 1)
+    n_seen = max(sum(int(k.sum()) for k in keep), 1)
     before, after = [], []
     for c in range(W0.shape[1]):
-        bs = [np.where(m, np.asarray(depth[n])[..., c].ravel(), 0.0).astype(np.float32) for m, n in zip(seen, names)]
+        bs = [np.where(k, np.asarray(depth[n])[..., c].ravel()[op.rays], 0.0).astype(dtype)
+              for op, k, n in zip(ops, keep, names)]
 
         def cost(w, bs=bs):
-            v = E @ w.astype(np.float32)
-            res = [np.where(m, P @ v - b, 0.0).astype(np.float32) for P, m, b in zip(Ps, seen, bs)]
-            g = E.T @ sum(P.T @ r for P, r in zip(Ps, res))
+            v = E.apply(w)
+            res = [np.where(k, op.project(v) - b, 0.0).astype(dtype) for op, k, b in zip(ops, keep, bs)]
+            g = E.adjoint(sum(op.backproject(r) for op, r in zip(ops, res)))
             return 0.5 * float(sum(r.astype(float) @ r for r in res)), g.astype(np.float64)
         w0 = np.maximum(W0[:, c], 0.0)
         before.append(np.sqrt(2 * cost(w0)[0] / n_seen))

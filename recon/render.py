@@ -2,12 +2,17 @@
 
 The same function renders the simulator's flame and a reconstruction, so the physics of image
 formation has one implementation (recon.imaging). `ray_line_integrals` samples the density on the fly;
-`ray_matrix` is the same midpoint-rule trilinear operator as one sparse matrix per camera (for
-repeated projections: recon.refine's exact-ray solve, the bench's scoring), cached per camera and box.
+`ray_matrix` is the same midpoint-rule trilinear operator as one sparse matrix per camera, cached per
+camera and box. `ray_operator` is that operator again without the matrix (recon.refine's exact-ray solve,
+the renders of large images): it keeps each ray's chord (about 40 bytes a ray, against ~4 kB a ray for
+ray_matrix's row on a 96x64x64 box) and recomputes the samples in numba kernels, parallel over rays, for
+P @ rho and P^T r. Its results do not depend on the number of threads (P^T r sums fixed blocks of rays in
+a fixed order), so a process's output is the same on one core or many.
 """
 from __future__ import annotations
 
 import collections
+import dataclasses
 
 import mrcal
 import numba
@@ -163,8 +168,209 @@ def _ray_matrix_csr(origin, dirs, t0, t1, n, lo, voxel, Z, Y, X):
     return indptr, indices[:nnz].copy(), data[:nnz].copy()
 
 
+@numba.njit(cache=True, inline="always")
+def _start(origin, dirs, t0, t1, n, lo, voxel, l):
+    """Ray l's first midpoint sample as a fractional voxel index (z, y, x) (voxel centres at integers) and
+    the step between samples, in voxels; its segment length (m)."""
+    seg = (t1[l] - t0[l]) / n[l]
+    t = t0[l] + 0.5 * seg
+    cz = (origin[2] + t * dirs[l, 2] - lo[2]) / voxel[2] - 0.5
+    cy = (origin[1] + t * dirs[l, 1] - lo[1]) / voxel[1] - 0.5
+    cx = (origin[0] + t * dirs[l, 0] - lo[0]) / voxel[0] - 0.5
+    return cz, cy, cx, seg * dirs[l, 2] / voxel[2], seg * dirs[l, 1] / voxel[1], seg * dirs[l, 0] / voxel[0], seg
+
+
+@numba.njit(cache=True, parallel=True, fastmath={"contract"})
+def _project(origin, dirs, t0, t1, n, lo, voxel, Z, Y, X, rho, out):
+    """out[l] = sum over ray l's samples of trilinear rho (0 beyond the outer voxel centres) times the
+    segment length; sums in float64."""
+    ez, ey, ex = min(Z - 1, 1) * Y * X, min(Y - 1, 1) * X, min(X - 1, 1)  # a one-voxel axis has one plane
+    mz, my, mx = max(Z - 2, 0), max(Y - 2, 0), max(X - 2, 0)
+    for l in numba.prange(len(n)):
+        cz, cy, cx, dz, dy, dx, seg = _start(origin, dirs, t0, t1, n, lo, voxel, l)
+        acc = 0.0
+        for j in range(n[l]):
+            z, y, x = cz + j * dz, cy + j * dy, cx + j * dx
+            if z < 0 or y < 0 or x < 0 or z > Z - 1 or y > Y - 1 or x > X - 1:
+                continue
+            iz, iy, ix = min(int(z), mz), min(int(y), my), min(int(x), mx)
+            fz, fy, fx = z - iz, y - iy, x - ix
+            b = (iz * Y + iy) * X + ix
+            gy, gx = 1.0 - fy, 1.0 - fx
+            lo_ = gy * (gx * rho[b] + fx * rho[b + ex]) + fy * (gx * rho[b + ey] + fx * rho[b + ey + ex])
+            hi_ = gy * (gx * rho[b + ez] + fx * rho[b + ez + ex]) + fy * (gx * rho[b + ez + ey] + fx * rho[b + ez + ey + ex])
+            acc += lo_ + fz * (hi_ - lo_)
+        out[l] = acc * seg
+
+
+@numba.njit(cache=True, parallel=True, fastmath={"contract"})
+def _backproject(origin, dirs, t0, t1, n, lo, voxel, Z, Y, X, r, blocks):
+    """P^T r into blocks (B, Z * Y * X): block k sums rays k * m / B .. (k + 1) * m / B; then their sum,
+    block by block in order, into blocks[0]. The partition depends on B only, never on the thread count."""
+    ez, ey, ex = min(Z - 1, 1) * Y * X, min(Y - 1, 1) * X, min(X - 1, 1)
+    mz, my, mx = max(Z - 2, 0), max(Y - 2, 0), max(X - 2, 0)
+    B, m = blocks.shape[0], len(n)
+    for k in numba.prange(B):
+        acc = blocks[k]
+        acc[:] = 0.0
+        for l in range(k * m // B, (k + 1) * m // B):
+            if r[l] == 0.0:
+                continue
+            cz, cy, cx, dz, dy, dx, seg = _start(origin, dirs, t0, t1, n, lo, voxel, l)
+            w = r[l] * seg
+            for j in range(n[l]):
+                z, y, x = cz + j * dz, cy + j * dy, cx + j * dx
+                if z < 0 or y < 0 or x < 0 or z > Z - 1 or y > Y - 1 or x > X - 1:
+                    continue
+                iz, iy, ix = min(int(z), mz), min(int(y), my), min(int(x), mx)
+                fz, fy, fx = z - iz, y - iy, x - ix
+                b = (iz * Y + iy) * X + ix
+                wz1 = fz * w
+                wz0 = w - wz1
+                w00, w01, w10, w11 = wz0 * (1.0 - fy), wz0 * fy, wz1 * (1.0 - fy), wz1 * fy
+                acc[b] += w00 - w00 * fx
+                acc[b + ex] += w00 * fx
+                acc[b + ey] += w01 - w01 * fx
+                acc[b + ey + ex] += w01 * fx
+                acc[b + ez] += w10 - w10 * fx
+                acc[b + ez + ex] += w10 * fx
+                acc[b + ez + ey] += w11 - w11 * fx
+                acc[b + ez + ey + ex] += w11 * fx
+    nv = blocks.shape[1]
+    for v in numba.prange(nv):
+        s = blocks[0, v]
+        for k in range(1, B):
+            s += blocks[k, v]
+        blocks[0, v] = s
+
+
+@numba.njit(cache=True, parallel=True)
+def _support(origin, dirs, t0, t1, n, lo, voxel, Z, Y, X, out):
+    """out[l] = True where ray l has a sample inside the outer voxel centres (a non-empty row of P)."""
+    for l in numba.prange(len(n)):
+        cz, cy, cx, dz, dy, dx, seg = _start(origin, dirs, t0, t1, n, lo, voxel, l)
+        hit = False
+        for j in range(n[l]):
+            z, y, x = cz + j * dz, cy + j * dy, cx + j * dx
+            if not (z < 0 or y < 0 or x < 0 or z > Z - 1 or y > Y - 1 or x > X - 1):
+                hit = True
+                break
+        out[l] = hit
+
+
+BACKPROJECT_BLOCK_BYTES = 64 << 20  # P^T r's scratch: at most 16 blocks of the volume, at most this in all
+RAY_OPERATOR_MATRIX_BYTES = 128 << 20  # a camera's operator keeps its rows as a matrix up to this size
+RAY_OPERATOR_CACHE_BYTES = 2 << 30  # operators (chords and matrices) kept per process
+BYTES_PER_SAMPLE = 14.0  # CSR bytes per midpoint sample (float32 + int32, ~1.7 distinct voxels a sample)
+_ray_operator_cache: collections.OrderedDict = collections.OrderedDict()
+
+
+@dataclasses.dataclass(eq=False)
+class RayOperator:
+    """ray_matrix's P (H * W, Z * Y * X) restricted to its non-empty rows, with or without the matrix.
+
+    rays (m,) flat pixel indices (row-major (H, W)) of the rays whose rows are non-empty; origin (3,) m;
+    dirs (m, 3) unit; t0, t1 (m,) m; n (m,) midpoint segments per ray (_ray_chords). matrix: those rows
+    of ray_matrix (m, Z * Y * X) float32 where they fit RAY_OPERATOR_MATRIX_BYTES (a sparse product is
+    ~5x faster than recomputing the samples), else None and the numba kernels recompute the samples.
+    `project` and `backproject` take and return float32 or float64 as given.
+    """
+
+    volume: Volume
+    shape: tuple  # (H, W) of the camera
+    rays: np.ndarray
+    origin: np.ndarray
+    dirs: np.ndarray
+    t0: np.ndarray
+    t1: np.ndarray
+    n: np.ndarray
+    matrix: scipy.sparse.csr_matrix | None = None
+
+    def _args(self):
+        Z, Y, X = self.volume.shape
+        return (self.origin, self.dirs, self.t0, self.t1, self.n, np.asarray(self.volume.lo, float),
+                np.asarray(self.volume.voxel, float), Z, Y, X)
+
+    @property
+    def nbytes(self) -> int:
+        m = self.matrix
+        extra = 0 if m is None else m.data.nbytes + m.indices.nbytes + m.indptr.nbytes
+        return extra + sum(a.nbytes for a in (self.rays, self.dirs, self.t0, self.t1, self.n))
+
+    def project(self, rho, matrix_free: bool = False) -> np.ndarray:
+        """(P @ rho.ravel())[rays]: (m,) line integrals of rho (Z, Y, X) (or flat) along the rays."""
+        rho = np.asarray(rho)
+        rho = np.ascontiguousarray(rho if rho.dtype in (np.float32, np.float64) else rho.astype(np.float64)).ravel()
+        if rho.size != int(np.prod(self.volume.shape)):
+            raise ValueError(f"density of {rho.size} values does not match the volume {self.volume.shape}")
+        if self.matrix is not None and not matrix_free:
+            return (self.matrix @ rho).astype(rho.dtype, copy=False)
+        out = np.empty(len(self.n), rho.dtype)
+        _project(*self._args(), rho, out)
+        return out
+
+    def image(self, rho) -> np.ndarray:
+        """The (H, W) float64 image of line integrals, 0 on rays that miss (ray_line_integrals)."""
+        out = np.zeros(self.shape[0] * self.shape[1])
+        out[self.rays] = self.project(rho)
+        return out.reshape(self.shape)
+
+    def backproject(self, r, matrix_free: bool = False) -> np.ndarray:
+        """P^T r: (Z * Y * X,) for r (m,) on the rays, in r's dtype (float32 or float64)."""
+        r = np.ascontiguousarray(r)
+        if r.dtype not in (np.float32, np.float64):
+            r = r.astype(np.float64)
+        if r.shape != self.n.shape:
+            raise ValueError(f"{r.shape} residuals for {len(self.n)} rays")
+        if self.matrix is not None and not matrix_free:
+            return (self.matrix.T @ r).astype(r.dtype, copy=False)
+        nv = int(np.prod(self.volume.shape))
+        B = int(np.clip(BACKPROJECT_BLOCK_BYTES // (nv * r.itemsize), 1, 16))
+        blocks = np.empty((B, nv), r.dtype)
+        _backproject(*self._args(), r, blocks)
+        return blocks[0].copy() if B > 1 else blocks[0]
+
+
+def ray_operator(volume: Volume, model: mrcal.cameramodel, step: float | None = None, chunk: int = 8192,
+                 max_matrix_bytes: int | None = None) -> RayOperator:
+    """The RayOperator of `model` on `volume` (ray_matrix's rays and samples), kept in a per-process LRU
+    cache of at most RAY_OPERATOR_CACHE_BYTES keyed as ray_matrix's, so a recording's timesteps share it.
+    max_matrix_bytes: keep the matrix if its estimated size is at most this (default
+    RAY_OPERATOR_MATRIX_BYTES; 0: always matrix-free)."""
+    cap = RAY_OPERATOR_MATRIX_BYTES if max_matrix_bytes is None else int(max_matrix_bytes)
+    key = _model_key(volume, model, step) + (cap,)
+    if key in _ray_operator_cache:
+        _ray_operator_cache.move_to_end(key)
+        return _ray_operator_cache[key]
+    W, H = (int(v) for v in model.imagersize())
+    origin, dirs, t0, t1, n = _ray_chords(volume, model, step, chunk)
+    hit = np.flatnonzero(n)
+    Z, Y, X = volume.shape
+    lo, voxel = np.asarray(volume.lo, float), np.asarray(volume.voxel, float)
+    args = (origin, np.ascontiguousarray(dirs[hit]), t0[hit], t1[hit], n[hit])
+    live = np.zeros(len(hit), np.bool_)
+    _support(*args, lo, voxel, Z, Y, X, live)
+    args = (origin,) + tuple(np.ascontiguousarray(a[live]) for a in args[1:])
+    del dirs, t0, t1, n
+    matrix = None
+    if BYTES_PER_SAMPLE * float(args[4].sum()) <= cap:
+        indptr, indices, data = _ray_matrix_csr(*args, lo, volume.voxel, Z, Y, X)
+        matrix = scipy.sparse.csr_matrix((data, indices, indptr), shape=(len(args[4]), Z * Y * X))
+    op = RayOperator(volume, (H, W), hit[live], *args, matrix=matrix)
+    _ray_operator_cache[key] = op
+    while len(_ray_operator_cache) > 1 and sum(o.nbytes for o in _ray_operator_cache.values()) > RAY_OPERATOR_CACHE_BYTES:
+        _ray_operator_cache.popitem(last=False)
+    return op
+
+
 def render_image(density, volume: Volume, model: mrcal.cameramodel, sigma_t: float, I_inf: float,
                  background=0.0, step: float | None = None) -> np.ndarray:
-    """Noise-free image (H, W) float64 in intensity units (Eq. 5.5) of `density` seen by `model`."""
-    L = sigma_t * ray_line_integrals(density, volume, model, step)
+    """Noise-free image (H, W) float64 in intensity units (Eq. 5.5) of `density` seen by `model`.
+
+    Any image size: the line integrals are ray_operator's matrix-free kernels (its chords cached per
+    camera), equal to ray_line_integrals' to float rounding."""
+    rho = np.asarray(density, dtype=np.float32)
+    if rho.shape != volume.shape:
+        raise ValueError(f"density shape {rho.shape} does not match the volume's {volume.shape}")
+    L = sigma_t * ray_operator(volume, model, step, max_matrix_bytes=0).image(rho)
     return forward(L, I_inf, background)
