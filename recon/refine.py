@@ -200,7 +200,7 @@ def _blob_planes(offsets, box, gx, gy, px, py, w, planes):
                     row[x0 + k] += a * gx[px[b] + k]
 
 
-@numba.njit(cache=True, parallel=True)
+@numba.njit(cache=True, parallel=True, fastmath={"reassoc"})
 def _blob_gather(offsets, box, gx, gy, px, py, planes, out):
     """out[b] = sum over blob b's box of gy (outer) gx times its slice's plane (the transpose)."""
     for s in numba.prange(len(offsets) - 1):

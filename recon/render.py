@@ -303,7 +303,7 @@ class RayOperator:
         rho = np.ascontiguousarray(rho if rho.dtype in (np.float32, np.float64) else rho.astype(np.float64)).ravel()
         if rho.size != int(np.prod(self.volume.shape)):
             raise ValueError(f"density of {rho.size} values does not match the volume {self.volume.shape}")
-        if self.matrix is not None and not matrix_free:
+        if self.matrix is not None and not matrix_free:  # scipy's CSR product: single-threaded, deterministic
             return (self.matrix @ rho).astype(rho.dtype, copy=False)
         out = np.empty(len(self.n), rho.dtype)
         _project(*self._args(), rho, out)

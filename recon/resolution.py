@@ -2,8 +2,10 @@
 
 A voxel of the box spans `voxel / footprint` pixels of a camera, footprint being the size of one pixel at
 the box's centre (recon.api.pixel_footprint's figure, per camera). Rays finer than the grid add cost and
-memory (the exact-ray operators grow with the pixel count) but no information the grid can hold: on four
-real ScalarFlow views a 96x64x64 grid gave the same held-out error from 135x240 as from 270x480 images.
+memory (the exact-ray operators grow with the pixel count) but little information the grid can hold: on
+four real ScalarFlow views (frame 41, train02 held out) a 96x64x64 grid of 7.7 mm voxels gave held-out
+relative RMSE 0.3129 from 270x480 images (3.9 pixels a voxel), 0.3159 from 135x240 (2.0) at a ninth of
+the time, and 0.3309 from 68x120 (1.0) (`firerig bench scale --scene real --quick --set binning=F`).
 So `recon.reconstruct(binning="auto")` bins each camera by the integer factor
 
     f = max(1, round(voxel / (PIXELS_PER_VOXEL * footprint)))
@@ -21,7 +23,7 @@ import numpy as np
 
 from .geometry import Volume, camera_center
 
-PIXELS_PER_VOXEL = 1.0  # the binned pixel's footprint at the box centre, per voxel (see docs/scale.md)
+PIXELS_PER_VOXEL = 2.0  # binned pixels across one voxel at the box centre (two samples a voxel: Nyquist)
 MIN_BINNED_PIXELS = 16  # a binned image keeps at least this many pixels along its shorter side
 
 
