@@ -234,6 +234,9 @@ def run(args) -> int:
             continue
         for width in SIZES[scene][:1 if args.quick else None]:
             for label, tree in trees:
+                if label == "baseline" and scene == "real" and width > 540:
+                    log(f"baseline real {width}: skipped (its full-resolution exact-ray matrices need ~20 GB)")
+                    continue
                 spec = dict(scene=scene, width=width, preset=args.preset, options=options, root=str(SCALARFLOW))
                 r = {"tree": label, **_child(spec, tree)}
                 rows.append(r)
