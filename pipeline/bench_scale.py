@@ -185,6 +185,61 @@ def measure(spec: dict) -> dict:
                 peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, options=opts, **info)
 
 
+# ---------------------------------------------------------------------------------------------- presets
+
+PRESET_CANDIDATES = [  # (label, options, input binning by the bench): the options this issue adds, around the presets
+    ("balanced (before)", {"blobs_per_ray": 0.25, "resample_steps": 1, "resample_neighbours": True, "refine_iterations": 15}, 1),
+    ("bpr .25 rs 1 ref 15 bin 2", {"blobs_per_ray": 0.25, "resample_steps": 1, "resample_neighbours": True, "refine_iterations": 15, "binning": 2}, 1),
+    ("bpr .5 rs 1 ref 15 bin 2", {"blobs_per_ray": 0.5, "resample_steps": 1, "resample_neighbours": True, "refine_iterations": 15, "binning": 2}, 1),
+    ("bpr .5 rs 1 ref 5 bin 2", {"blobs_per_ray": 0.5, "resample_steps": 1, "resample_neighbours": True, "refine_iterations": 5, "binning": 2}, 1),
+    ("bpr .25 rs 1 ref 5 bin 2", {"blobs_per_ray": 0.25, "resample_steps": 1, "resample_neighbours": True, "refine_iterations": 5, "binning": 2}, 1),
+    ("fast (before)", {"blobs_per_ray": 0.15, "resample_steps": 1, "refine_iterations": 0}, 1),
+    ("bpr .15 rs 1 bin 2", {"blobs_per_ray": 0.15, "resample_steps": 1, "refine_iterations": 0, "binning": 2}, 1),
+    ("bpr .25 rs 1 bin 2", {"blobs_per_ray": 0.25, "resample_steps": 1, "refine_iterations": 0, "binning": 2}, 1),
+    ("bpr .5 rs 0 bin 2", {"blobs_per_ray": 0.5, "resample_steps": 0, "refine_iterations": 0, "binning": 2}, 1),
+    ("preview at 80x60", None, 4),
+]
+
+
+def preset_study(log, repeats: int = 3) -> list[dict]:
+    """PRESET_CANDIDATES and the current presets on the sim rig's plume (5 cameras, 4 held out, 320x240): each
+    reconstructed `repeats` times, the median of all but the first timed (the caches a recording warms once),
+    scored by pipeline.bench_recon.score at the held-out cameras' full 320x240."""
+    import warnings
+
+    import recon
+    from capture.rig import load_rig
+    from recon import presets
+
+    from . import bench_recon as B
+
+    rig = load_rig(B.SIM_RIG)
+    az = B.all_azimuths((5,))
+    scene = B.make_scene("plume", rig, az)
+    proj = B.Projector(scene.volume, scene.models)
+    for n in scene.models:
+        proj.matrix(n)
+    cands = [(lab, presets.options("preview") if o is None else o, f) for lab, o, f in PRESET_CANDIDATES]
+    cands += [(f"preset {p}", presets.options(p), 4 if p == "preview" else 1) for p in presets.PRESETS]
+    rows = []
+    for label, opts, f in cands:
+        images, models = scene.inputs(5, f)
+        ts = []
+        for _ in range(repeats):
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                res = recon.reconstruct(images, models, scene.volume, I_inf=scene.I_inf, sigma_t=scene.sigma_t,
+                                        background=scene.background, **opts)
+            ts.append(res.seconds)
+        sec = float(np.median(ts[1:])) if repeats > 1 else ts[0]
+        row = dict(label=label, options=opts, input_binning=f, seconds=sec, first_s=ts[0], timesteps_per_s=1 / sec,
+                   **B.score(scene, proj, res.density(), list(images)))
+        rows.append(row)
+        log(f"  {label:28s} {sec:7.3f} s/timestep ({1 / sec:6.1f}/s; first {ts[0]:6.2f} s)  held-out "
+            f"{row['heldout_rel_rmse']:.4f}  3D {row['nrmse_3d']:.4f}  input 1/{f}")
+    return rows
+
+
 # ------------------------------------------------------------------------------------------------ CLI
 
 def add_arguments(p) -> None:
@@ -194,6 +249,8 @@ def add_arguments(p) -> None:
     p.add_argument("--preset", default=None, help="a recon.presets name (default: reconstruct's defaults)")
     p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
                    help="a reconstruct option (VALUE as JSON), repeatable")
+    p.add_argument("--presets", action="store_true",
+                   help="only the preset study: candidate options on the sim rig (in this process, one core)")
     p.add_argument("--baseline-tree", default=None, metavar="DIR",
                    help="also run every size against DIR's recon package (an older checkout)")
 
@@ -225,6 +282,18 @@ def run(args) -> int:
             options[key] = json.loads(text)
         except json.JSONDecodeError:
             options[key] = text
+    if args.presets:
+        import numba
+
+        from .bench_recon import limit_blas_threads
+
+        limit_blas_threads(1)
+        numba.set_num_threads(1)
+        log("preset study (sim rig plume, 5 cameras at 320x240, 4 held out; one BLAS and numba thread)")
+        rows = preset_study(log)
+        (out / "presets.json").write_text(json.dumps(rows, indent=1, default=str))
+        (out / "summary-presets.txt").write_text("\n".join(lines) + "\n")
+        return 0
     scenes = ("sim", "real") if args.scene == "both" else (args.scene,)
     trees = [("this", ROOT)] + ([("baseline", pathlib.Path(args.baseline_tree).resolve())] if args.baseline_tree else [])
     rows = []

@@ -20,7 +20,7 @@ import mrcal
 import numpy as np
 import scipy.sparse
 
-from . import blobs, imaging, refine, render, resample, resolution, select, slices, solve, twoview
+from . import blobs, imaging, refine, render, resample, resolution, reuse, select, slices, solve, twoview
 from .geometry import Volume, camera_center
 
 COLOUR_MODES = ("shared", "per-channel")
@@ -137,8 +137,8 @@ def _gather(depth: dict, saturated: dict, cameras: dict, volume: Volume, zs, smo
     names = sorted(depth)
     per_cam = {}
     for ci, n in enumerate(names):
-        angles = slices.fan_angles(cameras[n], volume)
-        rays = [slices.slice_rays(cameras[n], volume, z, angles) for z in zs]
+        rays = reuse.slice_rays(cameras[n], volume, zs)  # cached per camera, box and slices (issue 12)
+        angles = rays[0].directions if rays else []
         C = depth[n].shape[2]
         b = np.full((len(zs), len(angles), C), np.nan)
         for s, r in enumerate(rays):
@@ -321,7 +321,7 @@ def reconstruct(images: dict, cameras: dict, volume: Volume, *, I_inf=None, back
         set, so solve.solve_many warm-starts each slice from the one below and shares the Gram matrix.
         Returns the slices' solutions and their matrices (slice index -> A)."""
         live = [i for i, (sys_, (c, _)) in enumerate(zip(systems, config)) if len(sys_.b) and len(c)]
-        mats = {i: systems[i].matrix(*config[i]) for i in live}  # step 3
+        mats = {i: reuse.line_matrix(systems[i], *config[i]) for i in live}  # step 3 (cached, issue 12)
         X = {i: np.zeros((len(config[i][0]), n_channels)) for i in live}
         if len({id(config[i][0]) for i in live}) <= 1:  # step 4, one stack per channel
             for ch in range(n_channels):

@@ -29,6 +29,8 @@ PRESETS: dict[str, dict] = {
     "fast": {"blobs_per_ray": 0.15, "resample_steps": 1, "refine_iterations": 0},
     "balanced": {"blobs_per_ray": 0.25, "resample_steps": 1, "resample_neighbours": True, "refine_iterations": 15},
     "accurate": {"blobs_per_ray": 0.5, "resample_steps": 1, "resample_neighbours": True, "refine_iterations": 30},
+    # live use (pipeline.live): the thesis's coarse pass alone on 16 slices, for images of ~80x60 pixels
+    "preview": {"blobs_per_ray": 0.5, "resample_steps": 0, "refine_iterations": 0, "n_slices": 16},
 }
 
 

@@ -25,13 +25,13 @@ def test_pareto_front_marks_exactly_the_non_dominated_points():
 
 
 def test_preset_options():
-    assert set(presets.PRESETS) == {"fast", "balanced", "accurate"}
+    assert set(presets.PRESETS) == {"fast", "balanced", "accurate", "preview"}
     fast = presets.options("fast", I_inf=240.0)
     assert fast["I_inf"] == 240.0 and {k: v for k, v in fast.items() if k != "I_inf"} == presets.PRESETS["fast"]
     fast["blobs_per_ray"] = -1  # a copy: the registry is untouched
     assert presets.PRESETS["fast"].get("blobs_per_ray") != -1
     assert presets.options("accurate", blobs_per_ray=0.3)["blobs_per_ray"] == 0.3
-    with pytest.raises(ValueError, match="unknown preset 'bogus'.*fast, balanced, accurate"):
+    with pytest.raises(ValueError, match="unknown preset 'bogus'.*fast, balanced, accurate, preview"):
         presets.options("bogus")
 
 

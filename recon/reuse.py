@@ -1,0 +1,65 @@
+"""Per-process caches of what stays the same from one timestep to the next (issue 12's throughput).
+
+A recording's timesteps share cameras, box and slice heights, so each camera's slice rays (recon.slices'
+fans: fan_angles and one mrcal.project per slice) and the coarse pass's slice matrices (one uniform blob
+tiling for every timestep, Eq. 5.9) are the same every time: computed once here and reused. The exact
+rays' operators have their own cache (recon.render.ray_operator). Keys hash the inputs' bytes, so a
+changed camera, box or blob set is never served a stale entry.
+"""
+from __future__ import annotations
+
+import collections
+import hashlib
+
+import mrcal
+import numpy as np
+
+from . import blobs, slices
+from .geometry import Volume
+
+CACHE_ENTRIES = 4096  # slice matrices kept (about 0.3 MB each on the sim rig; LRU)
+_rays: collections.OrderedDict = collections.OrderedDict()
+_matrices: collections.OrderedDict = collections.OrderedDict()
+
+
+def _digest(*arrays) -> bytes:
+    h = hashlib.blake2b(digest_size=16)
+    for a in arrays:
+        a = np.ascontiguousarray(a)
+        h.update(str((a.dtype, a.shape)).encode())
+        h.update(a.tobytes())
+    return h.digest()
+
+
+def _model_digest(model: mrcal.cameramodel) -> bytes:
+    lensmodel, intrinsics = model.intrinsics()
+    return _digest(np.frombuffer(lensmodel.encode(), np.uint8), np.asarray(intrinsics, float),
+                   np.asarray(model.rt_cam_ref(), float), np.asarray(model.imagersize(), np.int64))
+
+
+def _remember(cache: collections.OrderedDict, key, make, limit: int):
+    if key in cache:
+        cache.move_to_end(key)
+        return cache[key]
+    value = cache[key] = make()
+    while len(cache) > limit:
+        cache.popitem(last=False)
+    return value
+
+
+def slice_rays(model: mrcal.cameramodel, volume: Volume, zs) -> list[slices.SliceRays]:
+    """[recon.slices.slice_rays(model, volume, z, fan_angles(model, volume)) for z in zs], cached."""
+    zs = np.asarray(zs, float)
+    key = (_model_digest(model), volume.lo, volume.hi, volume.shape, _digest(zs))
+
+    def make():
+        angles = slices.fan_angles(model, volume)
+        return [slices.slice_rays(model, volume, z, angles) for z in zs]
+    return _remember(_rays, key, make, 64)
+
+
+def line_matrix(system, centres, sigmas):
+    """blobs.line_matrix of a slice system's rays (recon.api._SliceSystem) and a blob set, cached."""
+    key = _digest(system.origins, system.directions, system.scale, centres, sigmas)
+    return _remember(_matrices, key, lambda: blobs.line_matrix(system.origins, system.directions, centres, sigmas,
+                                                               system.scale), CACHE_ENTRIES)
