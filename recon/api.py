@@ -196,7 +196,8 @@ def reconstruct(images: dict, cameras: dict, volume: Volume, *, I_inf=None, back
     sigma_t: extinction per unit density (1/m); the density is returned as rho, not sigma_t * rho.
     eps: saturation margin, I_max = I_inf - eps (thesis: 1 DN); default 1 DN for integer images and
       I_inf / 256 for float images (the thesis's 8-bit ratio).
-    The defaults are recon.presets' "balanced" (chosen by `firerig bench recon`); see that module.
+    The defaults are recon.presets' "balanced" as chosen by `firerig bench recon` before image binning was
+      an option (blobs_per_ray 0.25), with binning 'auto'; see that module.
     k: neighbouring blobs k sigma apart (thesis: 2). blob_spacing (m) or blobs_per_ray: blobs per slice
       as a fraction of the slice's rays (the thesis keeps r <= q).
     resample_steps: resample-then-solve repetitions (thesis: 1), by 'variance' or 'density', sigmas by

@@ -17,17 +17,37 @@ reconstruct option, and n_slices depends on the grid). Seconds are one run's; er
   (non-negative SART, recon.peers astra_sart 100       7.28 / 0.1179        6.86 / 0.1793)
   (exact-ray SIRT, recon.peers sirt3d 100              10.53 / 0.0856       8.55 / 0.1568)
 
-Balanced is 0.757 x SART's held-out error on the plume at 0.60 x its time (same run). The refinement is the
-largest gain on the front: the thesis's method alone reaches 0.1170 at best (blobs_per_ray 0.5, 1.6 s).
-blobs_per_ray 0.5 with 5 refinement iterations ties balanced (4.50 s / 0.0877) but its 3D NRMSE is
-worse (0.444 against 0.357), so balanced keeps 0.25 and 15. Two or three resamples, image smoothing and
-refinement without a resample are dominated (Figures 5.11, Table 5.2; 0.1463 at 2.85 s).
+Balanced was 0.757 x SART's held-out error on the plume at 0.60 x its time (same run). The refinement is
+the largest gain on the front: the thesis's method alone reaches 0.1170 at best (blobs_per_ray 0.5, 1.6 s).
+Two or three resamples, image smoothing and refinement without a resample are dominated (Figures 5.11,
+Table 5.2; 0.1463 at 2.85 s).
+
+Issue 12 (image binning as an option, `binning`; recon.resolution) re-picked balanced from `firerig bench
+scale --presets` (the sim plume, 5 cameras at 320x240, 4 held out, one thread, each configuration run three
+times and the later runs' median taken: the caches a recording warms once are warm; 2 heavily shared
+cores, so read the ratios, not the seconds):
+
+  configuration                                      s / timestep   held-out   3D NRMSE
+  balanced before (bpr 0.25, 1 resample + nb, ref 15)   21.89        0.0892     0.3574
+  bpr 0.5, 1 resample + nb, ref 15, binning 2            8.44        0.0873     0.3434   <- balanced
+  bpr 0.5, 1 resample + nb, ref 5, binning 2             5.25        0.0939     0.3571
+  bpr 0.25, 1 resample + nb, ref 15, binning 2           7.75        0.1132     0.3735
+  fast (bpr 0.15, 1 resample)                            2.26        0.1325     0.3861   <- fast, unchanged
+  bpr 0.25, 1 resample, binning 2                        1.47        0.1429     0.3914
+  bpr 0.5, no resample, binning 2                        0.32        0.1679     0.4154
+  preview at 80x60 inputs                                0.023       0.2510     0.5472
+
+So balanced now bins to one pixel a voxel ('auto:1': 2x2 on the sim rig's 320x240 cameras) with twice the
+blobs: a lower held-out and 3D error at 0.39 x the time. No binned configuration reached fast's held-out
+error faster, so fast is unchanged. preview (the coarse pass alone on 16 slices, for ~80x60 images:
+pipeline.live) ran 43 timesteps per second on one thread.
 """
 from __future__ import annotations
 
 PRESETS: dict[str, dict] = {
     "fast": {"blobs_per_ray": 0.15, "resample_steps": 1, "refine_iterations": 0},
-    "balanced": {"blobs_per_ray": 0.25, "resample_steps": 1, "resample_neighbours": True, "refine_iterations": 15},
+    "balanced": {"blobs_per_ray": 0.5, "resample_steps": 1, "resample_neighbours": True, "refine_iterations": 15,
+                 "binning": "auto:1"},
     "accurate": {"blobs_per_ray": 0.5, "resample_steps": 1, "resample_neighbours": True, "refine_iterations": 30},
     # live use (pipeline.live): the thesis's coarse pass alone on 16 slices, for images of ~80x60 pixels
     "preview": {"blobs_per_ray": 0.5, "resample_steps": 0, "refine_iterations": 0, "n_slices": 16},

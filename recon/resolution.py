@@ -69,11 +69,18 @@ def auto_factor(model: mrcal.cameramodel, volume: Volume, pixels_per_voxel: floa
 
 
 def factors(binning, cameras: dict, volume: Volume) -> dict[str, int]:
-    """Per-camera factors from reconstruct's `binning`: 'auto', one int for every camera, or name -> int."""
+    """Per-camera factors from reconstruct's `binning`: 'auto' (PIXELS_PER_VOXEL), 'auto:P' (P binned pixels
+    a voxel, P > 0), one int for every camera, or name -> int."""
     if isinstance(binning, str):
-        if binning != "auto":
-            raise ValueError(f"binning {binning!r}: expected 'auto', an integer >= 1 or camera name -> integer")
-        return {n: auto_factor(m, volume) for n, m in cameras.items()}
+        head, _, ppv = binning.partition(":")
+        try:
+            ppv = float(ppv) if ppv else PIXELS_PER_VOXEL
+        except ValueError:
+            ppv = -1.0
+        if head != "auto" or not ppv > 0:
+            raise ValueError(f"binning {binning!r}: expected 'auto', 'auto:P' (P > 0 pixels a voxel), an integer >= 1 "
+                             "or camera name -> integer")
+        return {n: auto_factor(m, volume, ppv) for n, m in cameras.items()}
     given = binning if isinstance(binning, dict) else {n: binning for n in cameras}
     out = {}
     for n, m in cameras.items():

@@ -50,9 +50,10 @@ def test_auto_factor_matches_two_pixels_a_voxel():
     assert resolution.factors("auto", CAMS, Volume(VOL.lo, VOL.hi, (96, 64, 64)))["cam0"] == 1
     big = {n: scaled_camera(n, 2) for n in ("cam0", "cam2")}
     assert resolution.factors("auto", big, Volume(VOL.lo, VOL.hi, (96, 64, 64))) == {"cam0": 2, "cam2": 2}
+    assert resolution.factors("auto:1", {"cam0": CAMS["cam0"]}, Volume(VOL.lo, VOL.hi, (96, 64, 64))) == {"cam0": 2}
     assert resolution.factors(3, big, VOL) == {"cam0": 3, "cam2": 3}
     assert resolution.factors({"cam0": 2}, big, VOL) == {"cam0": 2, "cam2": 1}
-    for bad in (0, 2.5, "fine", True):
+    for bad in (0, 2.5, "fine", True, "auto:0", "auto:x"):
         with pytest.raises(ValueError, match="binning"):
             resolution.factors(bad, big, VOL)
     with pytest.raises(ValueError, match="larger than its image"):
