@@ -119,7 +119,8 @@ def check_execution(workers: int | None, scheduler: str | None) -> None:
 @contextlib.contextmanager
 def executor(workers: int | None, scheduler: str | None):
     """Yields (results(fn, items) -> iterator in completion order, description); workers are started and warm."""
-    with _env(ONE_THREAD):  # inherited by every worker process started in here
+    alone = scheduler is None and workers == 1  # one worker alone may run numba's kernels on every core (issue 12)
+    with _env({**ONE_THREAD, **({} if alone else {"NUMBA_NUM_THREADS": "1"})}):  # inherited by every worker
         if scheduler is None:
             with concurrent.futures.ProcessPoolExecutor(workers, multiprocessing.get_context("spawn"),
                                                         initializer=_exit_with, initargs=(os.getpid(),)) as pool:

@@ -3,11 +3,13 @@
 The same function renders the simulator's flame and a reconstruction, so the physics of image
 formation has one implementation (recon.imaging). `ray_line_integrals` samples the density on the fly;
 `ray_matrix` is the same midpoint-rule trilinear operator as one sparse matrix per camera, cached per
-camera and box. `ray_operator` is that operator again without the matrix (recon.refine's exact-ray solve,
-the renders of large images): it keeps each ray's chord (about 40 bytes a ray, against ~4 kB a ray for
-ray_matrix's row on a 96x64x64 box) and recomputes the samples in numba kernels, parallel over rays, for
-P @ rho and P^T r. Its results do not depend on the number of threads (P^T r sums fixed blocks of rays in
-a fixed order), so a process's output is the same on one core or many.
+camera and box. `ray_operator` is that operator in bounded memory (recon.refine's exact-ray solve,
+render_image, the bench's scoring): it keeps each ray's chord (about 40 bytes a ray, against ~4 kB a ray
+for ray_matrix's row on a 96x64x64 box), plus the rows as a matrix where they fit
+RAY_OPERATOR_MATRIX_BYTES (cameras binned to the grid: recon.resolution); beyond that it recomputes the
+samples in numba kernels, parallel over rays, for P @ rho and P^T r. Its results do not depend on the
+number of threads (P^T r sums fixed blocks of rays in a fixed order), so a process's output is the same
+on one core or many.
 """
 from __future__ import annotations
 
