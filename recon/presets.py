@@ -5,7 +5,8 @@
 Chosen from `firerig bench recon` (full run, both scenes, 5 cameras on the sim rig's 90-degree arc,
 held-out relative RMSE over 4 held-out cameras, single-threaded BLAS on 2 shared cores; study 'pareto' of
 out/bench-recon/results.csv), among the points reachable by options alone (image binning is not a
-reconstruct option, and n_slices depends on the grid). Seconds are one run's; errors are deterministic:
+reconstruct option then, and n_slices depends on the grid). Seconds are one run's; errors are deterministic.
+The first landed version's table (balanced has since been re-picked: see below):
 
   preset    options                                   plume s / held-out   torch s / held-out
   fast      blobs_per_ray 0.15, 1 resample from        0.60 / 0.1325        0.54 / 0.2537
