@@ -130,7 +130,7 @@ class Config:
     peers: tuple = PEERS
     variants: tuple = ()  # (label, options)
     flame: str = "plume"
-    image_bin: int = 1  # cameras binned image_bin x image_bin (bench.bench_scenes.binned_model)
+    image_bin: int = 1  # cameras binned image_bin x image_bin (recon.resolution.binned_model)
 
     @property
     def shape(self) -> tuple[int, int, int]:

@@ -29,7 +29,7 @@ from typing import Any, cast
 import mrcal
 import numpy as np
 
-from . import blobs, hull as visual_hull, imaging, refine, render, resample, select, slices, solve, twoview
+from . import blobs, hull as visual_hull, imaging, refine, render, resample, resolution, select, slices, solve, twoview
 from .geometry import Volume, camera_center
 from .imaging import default_eps, default_I_inf
 from .options import COLOUR_MODES, ReconOptions
@@ -332,7 +332,8 @@ def _reconstruct_blobs(
     t_start: float,
 ) -> Reconstruction:
     """Algorithm 2 on checked (H, W, C) images with concrete I_inf (C,) and eps: the stages in order."""
-    zs = slice_heights(volume, opts.n_slices)
+    images, cams, background, binned = resolution.match(images, cams, volume, opts.binning, background)
+    zs = slice_heights(volume, opts.n_slices, cams)
     depth, sat = transform(images, I_c, background, eps)
     systems = slices.build_slice_systems(
         depth, cams, volume, zs, opts.smooth_slices, dropped=sat if opts.saturated == "drop" else None
@@ -363,6 +364,8 @@ def _reconstruct_blobs(
         cameras=sorted(cams),
         saturated_pixels=sum(int(s.sum()) for s in sat.values()),
         coarse_blobs=n_candidates,
+        binning=binned,
+        image_sizes={n: [int(v) for v in cams[n].imagersize()] for n in sorted(cams)},
         **refined,
     )
     bg_scalar = 0.0 if isinstance(background, dict) or np.ndim(background) else float(background)
@@ -373,8 +376,11 @@ def _reconstruct_blobs(
 # ---------------------------------------------------------------------------------------------- stages
 
 
-def slice_heights(volume: Volume, n_slices: int | None) -> np.ndarray:
-    """(S,) slice heights z (m): the volume's z voxel centres, or n_slices evenly inside the box."""
+def slice_heights(volume: Volume, n_slices: int | None, cameras: dict | None = None) -> np.ndarray:
+    """(S,) slice heights z (m): n_slices evenly inside the box, else the volume's z voxel centres, or fewer
+    (recon.resolution.slice_count) where the (binned) cameras' pixels are taller than a voxel."""
+    if n_slices is None and cameras is not None and resolution.slice_count(cameras, volume) < volume.shape[0]:
+        n_slices = resolution.slice_count(cameras, volume)
     return volume.axis("z") if n_slices is None else np.linspace(volume.lo[2], volume.hi[2], n_slices + 2)[1:-1]
 
 

@@ -76,6 +76,10 @@ class ReconOptions:
         independent scenes of `firerig bench independent` it neither helps nor hurts (about 1 % held-out either
         way), on ScalarFlow (`firerig bench real`) it helps at 135 x 240 and not at 270 x 480
         (docs/real-data.md).
+    binning : int, str or dict
+        f x f image binning before anything else (recon.resolution): 'auto:P' bins each camera so P binned
+        pixels span a voxel at the box centre ('auto' = 'auto:2'), an integer >= 1 for every camera, or
+        camera name -> integer. Balanced: 'auto:1'.
 
     Raises
     ------
@@ -85,7 +89,7 @@ class ReconOptions:
 
     k: float = 2.0
     blob_spacing: float | None = None
-    blobs_per_ray: float | str = 0.25
+    blobs_per_ray: float | str = 0.5
     n_slices: int | None = None
     solver: str = "nnls_ws"
     resample_steps: int | str = 1
@@ -99,6 +103,7 @@ class ReconOptions:
     method: str = "blobs"
     refine_iterations: int = 15
     hull: float = 0.0
+    binning: int | str | dict = "auto:1"
 
     def __post_init__(self) -> None:
         _number(self, "k", positive=True, maximum=10.0)
@@ -109,6 +114,7 @@ class ReconOptions:
         _integer(self, "smooth_slices", minimum=0, maximum=16)
         _integer(self, "refine_iterations", minimum=0, maximum=10000)
         _number(self, "hull", maximum=1e3)
+        _binning(self)
         if self.hull < 0:
             raise OptionError(f"option hull must be >= 0 (0 is off), got {self.hull!r}")
         _integer(self, "seed", minimum=0, maximum=2**63 - 1)
@@ -224,3 +230,20 @@ def _integer(
     if int(v) > maximum:
         raise OptionError(f"option {name} must be <= {maximum:g}, got {v!r}")
     object.__setattr__(o, name, int(v))
+
+
+def _binning(o: ReconOptions) -> None:
+    v = o.binning
+    if isinstance(v, str):
+        head, _, ppv = v.partition(":")
+        try:
+            ok = head == "auto" and (not ppv or 0 < float(ppv) <= 1e3)
+        except ValueError:
+            ok = False
+        if not ok:
+            raise OptionError(f"option binning must be 'auto', 'auto:P' (P > 0), an integer >= 1 or name -> integer, got {v!r}")
+        return
+    values = v.values() if isinstance(v, dict) else [v]
+    for f in values:
+        if isinstance(f, bool) or not isinstance(f, numbers.Integral) or not 1 <= int(f) <= 4096:
+            raise OptionError(f"option binning must be 'auto', 'auto:P', an integer 1..4096 or name -> integer, got {v!r}")

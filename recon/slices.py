@@ -17,6 +17,7 @@ import mrcal
 import numpy as np
 import scipy.ndimage
 
+from . import reuse
 from .geometry import Volume, camera_center, project
 
 
@@ -111,10 +112,9 @@ class SliceSystem:
     pixels: np.ndarray
 
     def matrix(self, centres: np.ndarray, sigmas: np.ndarray):
-        """The slice's system matrix (q, r) for blobs at centres (r, 2) m with sigmas (r,) m (Eq. 5.9)."""
-        from .blobs import line_matrix
-
-        return line_matrix(self.origins, self.directions, centres, sigmas, self.scale)
+        """The slice's system matrix (q, r) for blobs at centres (r, 2) m with sigmas (r,) m (Eq. 5.9); cached
+        per process (recon.reuse), so the coarse pass's shared tiling is built once per recording."""
+        return reuse.line_matrix(self, centres, sigmas)
 
     def camera_rays(self, index: int) -> tuple[SliceRays, np.ndarray]:
         """Camera `index`'s rows as (SliceRays with every ray valid, b (q_j, C)) for per-camera methods."""
@@ -124,6 +124,16 @@ class SliceSystem:
         return SliceRays(origin, self.directions[rows], self.pixels[rows], self.scale[rows], np.ones(n, bool)), self.b[
             rows
         ]
+
+
+def _camera_slice_rays(model: mrcal.cameramodel, volume: Volume, zs) -> list[SliceRays]:
+    """slice_rays of every height, the same fan (fan_angles) in each; cached per camera, box and heights."""
+
+    def make() -> list[SliceRays]:
+        angles = fan_angles(model, volume)
+        return [slice_rays(model, volume, z, angles) for z in zs]
+
+    return reuse.slice_rays(model, volume, zs, make)
 
 
 def build_slice_systems(
@@ -156,8 +166,8 @@ def build_slice_systems(
     per_cam = {}
     for n in names:
         d = depth[n] if np.ndim(depth[n]) == 3 else np.asarray(depth[n])[..., None]
-        angles = fan_angles(cameras[n], volume)
-        rays = [slice_rays(cameras[n], volume, z, angles) for z in zs]
+        rays = _camera_slice_rays(cameras[n], volume, zs)
+        angles = rays[0].directions if rays else np.zeros((0, 2))
         C = d.shape[2]
         b = np.full((len(zs), len(angles), C), np.nan)
         for s, r in enumerate(rays):

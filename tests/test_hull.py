@@ -56,8 +56,8 @@ def test_reconstruct_with_hull_keeps_blobs_in_the_hull():
     vol, rho, cams, imgs = _ball_scene()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        off = recon.reconstruct(imgs, cams, vol, I_inf=240.0, sigma_t=10.0, refine_iterations=3)
-        on = recon.reconstruct(imgs, cams, vol, I_inf=240.0, sigma_t=10.0, refine_iterations=3, hull=3.0)
+        off = recon.reconstruct(imgs, cams, vol, I_inf=240.0, sigma_t=10.0, refine_iterations=3, binning=1)
+        on = recon.reconstruct(imgs, cams, vol, I_inf=240.0, sigma_t=10.0, refine_iterations=3, hull=3.0, binning=1)
     assert on.options["coarse_blobs"] < 0.6 * off.options["coarse_blobs"]
     depth = {n: recon.imaging.to_line_integral(im.astype(float), 240.0, 0.0, 1.0)[0][..., None]
              for n, im in imgs.items()}
