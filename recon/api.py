@@ -20,7 +20,7 @@ import mrcal
 import numpy as np
 import scipy.sparse
 
-from . import blobs, imaging, refine, render, resample, select, slices, solve, twoview
+from . import blobs, ibr, imaging, refine, render, resample, select, slices, solve, twoview
 from .geometry import Volume, camera_center
 
 COLOUR_MODES = ("shared", "per-channel")
@@ -46,6 +46,7 @@ class Reconstruction:
     background: float
     seconds: float
     options: dict
+    inputs: object = dataclasses.field(default=None, repr=False, compare=False)  # recon.ibr.InputViews
 
     @property
     def channels(self) -> int:
@@ -60,8 +61,13 @@ class Reconstruction:
         out = slices.interpolate_planes(planes, [s.z for s in self.slices], zs)
         return np.clip(out / self.sigma_t, 0, None).astype(np.float32)
 
-    def render(self, model: mrcal.cameramodel, shape=None, background=None) -> np.ndarray:
-        """Ray-traced image (H, W) [, C] of the reconstruction in `model`, in the input's intensity units."""
+    def render(self, model: mrcal.cameramodel, shape=None, background=None, method: str = "ray",
+               layers: int | None = None) -> np.ndarray:
+        """Image (H, W) [, C] of the reconstruction in `model`, in the input's intensity units: ray-traced, or
+        method 'mlvr' / 'ldi' (with `layers`) warps the input images through the density (recon.ibr, §5.4)."""
+        if method != "ray" or layers is not None:
+            from . import ibr
+            return ibr.render_reconstruction(self, model, method, layers, shape, background)
         bg = self.background if background is None else background
         vol = self.volume if shape is None else self.volume.with_shape(shape)
         rho = self.density(vol.shape)
@@ -266,7 +272,9 @@ def reconstruct(images: dict, cameras: dict, volume: Volume, *, I_inf=None, back
                              resample_neighbours=resample_neighbours, saturated=saturated, seed=seed,
                              refine_iterations=refine_iterations)
                  for c in range(n_channels)]
-        return _merge_channels(parts, time.perf_counter() - t_start)
+        merged = _merge_channels(parts, time.perf_counter() - t_start)
+        merged.inputs = ibr.InputViews({n: images[n] for n in names}, cams, background, merged.I_inf, eps)
+        return merged
     I_inf = default_I_inf(first) if I_inf is None else I_inf
     I_c = np.broadcast_to(np.asarray(I_inf, float), (n_channels,))
     eps = default_eps(first, float(I_c.min())) if eps is None else eps
@@ -362,7 +370,8 @@ def reconstruct(images: dict, cameras: dict, volume: Volume, *, I_inf=None, back
                    **refined)
     bg_scalar = 0.0 if isinstance(background, dict) or np.ndim(background) else float(background)
     I_out = float(I_c[0]) if n_channels == 1 else I_c.copy()
-    return Reconstruction(volume, solution, float(sigma_t), I_out, bg_scalar, time.perf_counter() - t_start, options)
+    return Reconstruction(volume, solution, float(sigma_t), I_out, bg_scalar, time.perf_counter() - t_start, options,
+                          ibr.InputViews({n: images[n] for n in names}, cams, background, I_out, eps))
 
 
 def _channel(background, c):
