@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import importlib
 
-TARGETS = ("recon", "capture", "pipeline")
+TARGETS = ("recon", "capture", "pipeline", "render")
 
 
 def register(sub) -> None:
