@@ -77,7 +77,7 @@ def cmd_reconstruct(args) -> int:
 
 def cmd_evaluate(args) -> int:
     from .report import compare_heldout
-    for line in compare_heldout(args.density, args.take, args.cameras, args.png, args.timestep):
+    for line in compare_heldout(args.density, args.take, args.cameras, args.png, args.timestep, args.method, args.layers):
         print(line)
     return 0
 
@@ -128,6 +128,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--cameras", required=True)
     e.add_argument("--png", required=True, help="side-by-side comparison image to write")
     e.add_argument("--timestep", type=int, default=0)
+    from .render_cmd import add_method_arguments
+    add_method_arguments(e)  # --method ray|mlvr|ldi, --layers (recon.ibr)
     e.set_defaults(func=cmd_evaluate)
 
     for module in ("capture.cli", "calib.cli", "pipeline.process", "pipeline.inspect_cmd", "pipeline.render_cmd", "pipeline.bench"):

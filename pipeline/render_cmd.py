@@ -1,4 +1,5 @@
-"""`firerig render`: ray-traced views of a density sequence (recon.render) as PNG, GIF or MP4.
+"""`firerig render`: views of a density sequence as PNG, GIF or MP4, ray-traced (recon.render) or, with
+--method mlvr|ldi, the take's input images warped through it (recon.ibr, thesis §5.4).
 
 --camera MODEL: one frame per timestep seen by that mrcal model. --turntable: a ring of pinhole cameras
 around the volume, one frame per step of the ring, while the sequence plays once.
@@ -67,9 +68,35 @@ def write_frames(frames: list[np.ndarray], path, fps: float) -> None:
             raise RuntimeError(f"ffmpeg failed: {done.stderr.decode(errors='replace').strip()}")
 
 
+def take_renderer(f, t: int, take_path=None, cameras_dir=None):
+    """recon.ibr renderer of stored timestep t of the open density file f: it warps the reconstruction's own
+    inputs, frameset timesteps[0] + t of the take (the provenance's, or take_path) seen by the provenance's
+    input cameras, with their models from cameras_dir (default the provenance's) and the take's backgrounds."""
+    from recon.ibr import ImageBasedRenderer, InputViews
+
+    from .take import Take, load_camera_models
+
+    prov = json.loads(f.attrs["provenance"])
+    params = prov["parameters"]
+    models = load_camera_models(cameras_dir or prov["cameras_dir"])
+    missing = [n for n in prov["cameras"] if n not in models]
+    if missing:
+        raise InputError(f"{cameras_dir or prov['cameras_dir']}: no model of input camera {', '.join(missing)}")
+    with Take(take_path or prov["take"]) as take:
+        images = take.images(prov["timesteps"][0] + t, prov["cameras"])
+        bgs = {n: take.background(n) for n in images}
+    bg = {n: params.get("background", 0.0) if b is None else b for n, b in bgs.items()}
+    views = InputViews(images, {n: models[n] for n in images}, bg, params.get("I_inf"), params.get("eps"))
+    return ImageBasedRenderer(f["density"][t], volume_of(f), params.get("sigma_t", 1.0), views)
+
+
 def render(density_path, out, camera=None, turntable_frames=None, timesteps=None, size=(320, 240),
-           fps: float = 10.0) -> int:
-    """Render and write `out`; returns the number of frames."""
+           fps: float = 10.0, method: str = "ray", layers=None, take=None, cameras=None) -> int:
+    """Render and write `out` by ray tracing or recon.ibr's `method` (its inputs from the take); returns the
+    number of frames."""
+    from recon.ibr import check_method
+
+    check_method(method, layers)
     if pathlib.Path(out).suffix.lower() not in FORMATS:
         raise ValueError(f"{out}: the output must end in {', '.join(FORMATS)}")
     with open_h5(density_path) as f:
@@ -93,7 +120,16 @@ def render(density_path, out, camera=None, turntable_frames=None, timesteps=None
             ring = turntable_cameras(volume, turntable_frames, size)
             shots = [(m, stored[i * len(stored) // len(ring)]) for i, m in enumerate(ring)]
         sigma_t, I_inf = params.get("sigma_t", 1.0), params.get("I_inf", 256.0)
-        frames = [to_rgb(render_image(f["density"][t], volume, m, sigma_t, I_inf), I_inf) for m, t in shots]
+        warp = {}  # timestep -> its recon.ibr renderer, built once
+
+        def draw(m, t):
+            if method == "ray":
+                return render_image(f["density"][t], volume, m, sigma_t, I_inf)
+            if t not in warp:
+                warp.clear()
+                warp[t] = take_renderer(f, t, take, cameras)
+            return warp[t].render(m, method, layers, params.get("background", 0.0))
+        frames = [to_rgb(draw(m, t), I_inf) for m, t in shots]
     write_frames(frames, out, fps)
     return len(frames)
 
@@ -108,7 +144,7 @@ def _size(text: str) -> tuple[int, int]:
 
 def cmd_render(args) -> int:
     n = render(args.density, args.output, args.camera, args.frames if args.turntable else None, args.timesteps,
-               _size(args.size), args.fps)
+               _size(args.size), args.fps, args.method, args.layers, args.take, args.cameras)
     print(f"render: wrote {n} frame{'s' * (n > 1)} to {args.output}")
     return 0
 
@@ -124,4 +160,15 @@ def register(sub) -> None:
     p.add_argument("--frames", type=int, default=36, help="turntable: frames in one turn")
     p.add_argument("--size", default="320x240", help="turntable: image size WxH")
     p.add_argument("--fps", type=float, default=10.0)
+    add_method_arguments(p)
+    p.add_argument("--take", default=None, help="mlvr/ldi: the take the density was made from (default: its provenance's)")
+    p.add_argument("--cameras", default=None, help="mlvr/ldi: folder of the input cameras' models (default: provenance's)")
     p.set_defaults(func=cmd_render)
+
+
+def add_method_arguments(p) -> None:
+    """--method and --layers (recon.ibr), for render and evaluate."""
+    p.add_argument("--method", choices=("ray", "mlvr", "ldi"), default="ray",
+                   help="ray tracing (default), or warp the input images: mlvr, ldi (thesis 5.4)")
+    p.add_argument("--layers", type=int, default=None, help="mlvr: planes per input view (default: the box's depth "
+                                                            "in pixels); ldi: billboards per pixel (default 10)")

@@ -32,8 +32,15 @@ def open_density(path) -> h5py.File:
     return f
 
 
-def compare_heldout(density_path, take_path, cameras_dir, png, t: int = 0) -> list[str]:
-    """Render timestep t of the density into each held-out camera beside the recorded image; write PNG."""
+def compare_heldout(density_path, take_path, cameras_dir, png, t: int = 0, method: str = "ray",
+                    layers=None) -> list[str]:
+    """Render timestep t of the density into each held-out camera beside the recorded image; write PNG.
+    method: ray tracing, or recon.ibr's 'mlvr' / 'ldi' (warping the take's input images of that frameset)."""
+    from recon.ibr import check_method
+
+    from .render_cmd import take_renderer
+
+    check_method(method, layers)
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -51,14 +58,20 @@ def compare_heldout(density_path, take_path, cameras_dir, png, t: int = 0) -> li
         frameset = prov["timesteps"][0] + t
         rho = f["density"][t]
         imgs = take.images(frameset, held)
+        warp = None if method == "ray" else take_renderer(f, t, take_path, cameras_dir)
         fig, axes = plt.subplots(len(held), 3, figsize=(11, 3.4 * len(held)), squeeze=False)
         lines = []
         for row, h in zip(axes, held):
             sigma_t = params.get("sigma_t", 1.0)
             I_inf = params.get("I_inf", recon.api.default_I_inf(imgs[h]))
-            rendered = recon.render.render_image(rho, volume, models[h], sigma_t, I_inf)
+            if warp is None:
+                rendered = recon.render.render_image(rho, volume, models[h], sigma_t, I_inf)
+            else:
+                bg = take.background(h)
+                rendered = warp.render(models[h], method, layers, params.get("background", 0.0) if bg is None else bg)
             err = relative_rmse(rendered, imgs[h])
-            lines.append(f"  held-out camera {h}, frameset {frameset}: relative RMSE {err:.4f}")
+            lines.append(f"  held-out camera {h}, frameset {frameset}: relative RMSE {err:.4f}"
+                         + ("" if method == "ray" else f" ({method}{'' if layers is None else f', {layers} layers'})"))
             vmax = max(float(imgs[h].max()), 1.0)
             for ax, im, title in ((row[0], imgs[h], f"{h}: recorded"), (row[1], rendered, f"{h}: reconstruction"),
                                   (row[2], rendered - imgs[h], f"difference (rel. RMSE {err:.3f})")):

@@ -182,3 +182,43 @@ def test_reconstruction_render_keeps_its_inputs_and_checks_its_arguments():
         rec.render(novel, method="mlvr")
     with pytest.raises(ValueError, match="does not match"):
         ibr.ImageBasedRenderer(RECON[:10], VOL, SIGMA_T, ibr.InputViews(IMAGES, CAMS, 0.0, I_INF, 1.0))
+
+
+def test_cli_render_and_evaluate_by_method(sim_take, tmp_path, capsys):
+    """`firerig render` / `evaluate --method ldi|mlvr` warp the take's own input images of that frameset."""
+    from PIL import Image
+
+    from pipeline.cli import main
+    from pipeline.take import Take
+
+    take, cams = sim_take
+    dens = tmp_path / "d.h5"
+    assert main(["process", str(take), "--cameras", str(cams), "-o", str(dens), "--preset", "fast", "--timesteps", "0",
+                 "--workers", "1"]) == 0
+    capsys.readouterr()
+    errs = {}
+    for method in ("ray", "ldi"):
+        assert main(["evaluate", str(dens), "--take", str(take), "--cameras", str(cams), "--png",
+                     str(tmp_path / f"{method}.png"), "--method", method]) == 0
+        line = [s for s in capsys.readouterr().out.splitlines() if s.startswith("  held-out camera val0")][0]
+        errs[method] = float(line.split("relative RMSE ")[1].split()[0])
+    assert errs["ldi"] < 0.8 * errs["ray"], errs  # the held-out val0, between cam1 and cam2
+    png = tmp_path / "cam2.png"
+    assert main(["render", str(dens), "--camera", str(cams / "cam2.cameramodel"), "-o", str(png), "--method", "ldi",
+                 "--layers", "5"]) == 0
+    with Take(take) as t:
+        recorded = t.images(0, ["cam2"])["cam2"]
+    from pipeline.render_cmd import to_rgb  # an input camera: its own image, through the colour map
+    assert np.abs(np.asarray(Image.open(png)).astype(int) - to_rgb(np.clip(recorded, 0, 239.0), 240.0)).max() <= 1
+    gif = tmp_path / "t.gif"
+    assert main(["render", str(dens), "--turntable", "--frames", "2", "--size", "48x36", "-o", str(gif),
+                 "--method", "mlvr", "--layers", "8"]) == 0
+    assert Image.open(gif).n_frames == 2
+    capsys.readouterr()
+    for argv, needle in ((["render", str(dens), "--turntable", "-o", str(gif), "--method", "ldi", "--layers", "0"],
+                          "layers must be a positive integer"),
+                         (["evaluate", str(dens), "--take", str(take), "--cameras", str(cams), "--png", str(png),
+                           "--method", "ray", "--layers", "3"], "not to ray tracing")):
+        assert main(argv) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and err[0].startswith("firerig: error:") and needle in err[0], err
