@@ -24,9 +24,10 @@ their rays in proportion to the reconstructed density, and a novel ray sums the 
   Delaunay triangulation of the camera directions seen from the box's centre, parametrized by
   (azimuth about the world z axis, elevation), with azimuths unwrapped around the novel view's so that a
   ring of cameras needs no seam. The novel direction's triangle gives three views; outside the hull, the
-  nearest hull edge gives two; when the directions are collinear in that plane (one ring at one height) or
-  there are two inputs, the two views bracketing the novel azimuth (or, beyond the ends of an arc, the
-  end view and its neighbour). Weights are inverse angular distances (normalized); a view at angle 0
+  hull edge whose farther end is nearest (in angle) gives two; when the directions are (nearly) one ring --
+  their elevations spread less than a quarter of the median azimuth gap, where Delaunay would make slivers
+  -- or there are two inputs, the two views bracketing the novel azimuth (or, beyond the ends of an arc,
+  the end view and its neighbour). Weights are inverse angular distances (normalized); a view at angle 0
   gets weight 1 alone, so an input view is reproduced exactly. The warped line integrals are blended and
   converted back to intensity by Eq. 5.5 over the novel view's background.
 
@@ -234,7 +235,9 @@ def blend_weights(directions, novel) -> tuple[np.ndarray, np.ndarray]:
     pts = np.stack([az, el], axis=1)
     x = np.array([0.0, np.arcsin(np.clip(u[2], -1, 1))])
     chosen = None
-    if n >= 3 and np.ptp(el) > 1e-6:
+    gaps = np.diff(np.sort(az))
+    ring = np.ptp(el) <= 0.25 * float(np.median(gaps)) if n >= 3 else True  # slivers: treat as one ring
+    if not ring:
         try:
             tri = scipy.spatial.Delaunay(pts)
         except scipy.spatial.QhullError:  # collinear in (azimuth, elevation)
@@ -243,13 +246,9 @@ def blend_weights(directions, novel) -> tuple[np.ndarray, np.ndarray]:
             s = int(tri.find_simplex(x))
             if s >= 0:
                 chosen = tri.simplices[s]
-            else:  # the nearest edge of the hull
+            else:  # the nearest edge of the hull: the one whose farther end is nearest
                 edges = tri.convex_hull
-                a, b = pts[edges[:, 0]], pts[edges[:, 1]]
-                t = np.clip(np.einsum("ij,ij->i", x - a, b - a) / np.maximum(np.einsum("ij,ij->i", b - a, b - a),
-                                                                            1e-300), 0, 1)
-                dist = np.linalg.norm(a + t[:, None] * (b - a) - x, axis=1)
-                chosen = edges[int(np.argmin(dist))]
+                chosen = edges[int(np.argmin(np.maximum(ang[edges[:, 0]], ang[edges[:, 1]])))]
     if chosen is None:  # two views, or one ring: the two bracketing the novel azimuth
         left, right = np.flatnonzero(az <= 0), np.flatnonzero(az > 0)
         if len(left) and len(right):

@@ -150,6 +150,9 @@ def test_blend_weights_delaunay_and_its_fallbacks():
     arc = dirs([(0, 0), (45, 0), (90, 0)])
     idx, w = ibr.blend_weights(arc, dirs([(120, 0)])[0])  # beyond an arc's end: the end view and its neighbour
     assert sorted(idx) == [1, 2] and w[list(idx).index(2)] > 0.5
+    near_ring = dirs([(-152.3, -14.07), (-124.2, -13.74), (-62.2, -13.64), (-37.7, -13.74)])  # ScalarFlow's rig
+    idx, _ = ibr.blend_weights(near_ring, dirs([(-92.0, -14.15)])[0])  # slivers: bracketing, not the hull's long edge
+    assert sorted(idx) == [1, 2]
     idx, w = ibr.blend_weights(arc[:2], dirs([(20, 10)])[0])  # two inputs
     assert sorted(idx) == [0, 1] and np.isclose(w.sum(), 1)
     idx, w = ibr.blend_weights(dome, dome[3])  # an input view itself: weight 1 on it alone
