@@ -66,7 +66,6 @@ class Reconstruction:
         """Image (H, W) [, C] of the reconstruction in `model`, in the input's intensity units: ray-traced, or
         method 'mlvr' / 'ldi' (with `layers`) warps the input images through the density (recon.ibr, §5.4)."""
         if method != "ray" or layers is not None:
-            from . import ibr
             return ibr.render_reconstruction(self, model, method, layers, shape, background)
         bg = self.background if background is None else background
         vol = self.volume if shape is None else self.volume.with_shape(shape)
