@@ -238,7 +238,7 @@ def turntable(scene: RenderScene, rec, path, frames: int, log=print) -> float:
     return sec
 
 
-def summarize(rows: list[dict], quick: bool, log=print) -> list[str]:
+def summarize(rows: list[dict], log=print) -> list[str]:
     """Tables per scene and the issue's target verdicts."""
     verdicts = []
     for sc in dict.fromkeys(r["scene"] for r in rows):
@@ -334,7 +334,7 @@ def run(args) -> int:
             written.append(gif)
     write_csv(out / "results.csv", rows)
     log()
-    summarize(rows, args.quick, log)
+    summarize(rows, log)
     log(f"wrote {out / 'results.csv'}, {', '.join(p.name for p in written)}, summary.txt in {time.perf_counter() - t0:.0f} s")
     (out / "summary.txt").write_text("\n".join(lines) + "\n")
     return 0
