@@ -227,3 +227,26 @@ def test_cli_render_and_evaluate_by_method(sim_take, tmp_path, capsys):
         assert main(argv) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and err[0].startswith("firerig: error:") and needle in err[0], err
+
+
+def test_the_benchs_scalarflow_loader():
+    """pipeline.bench_render's private ScalarFlow loader: the box lies in front of every camera and inside
+    its picture, the frames decode at 270 x 480."""
+    from pipeline import bench_render
+
+    folder = bench_render.SCALARFLOW_DIR
+    if not (folder / "info.json").is_file():
+        pytest.skip(f"no ScalarFlow data at {folder}")
+    import json
+
+    from recon.geometry import project
+    info = json.loads((folder / "info.json").read_text())
+    lo, hi = bench_render.scalarflow_box(info)
+    assert np.all(hi > lo) and np.isclose(hi[2] - lo[2], 0.73635, atol=1e-4)  # voxel_scale's y is the height
+    centre = (lo + hi) / 2
+    for cam in info["train_videos"] + info["test_videos"]:
+        m = bench_render.scalarflow_model(cam, (270, 480))
+        assert mrcal.transform_point_rt(m.rt_cam_ref(), centre)[2] > 0.5  # in front, about 1.3 m away
+        assert np.all((project(m, centre) > 0) & (project(m, centre) < [270, 480]))
+    img = bench_render.read_frame(folder / "train02.mp4", 59, (270, 480))
+    assert img.shape == (480, 270) and img.dtype == np.uint8 and img.max() > 100
