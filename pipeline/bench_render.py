@@ -290,6 +290,8 @@ def add_arguments(p) -> None:
                                                    "--quick: fast)")
     p.add_argument("--scalarflow", default=str(SCALARFLOW_DIR), help="the ScalarFlow folder (info.json, train0*.mp4)")
     p.add_argument("--frame", type=int, default=59, help="ScalarFlow frame (default 59, the last)")
+    p.add_argument("--methods", default=None, help="comma-separated subset, e.g. ray,ldi10,mlvr (default: all; "
+                                                    "--quick: ray,ldi3,ldi10,ldi100,mlvr)")
     p.add_argument("--quick", action="store_true", help="plume only, small grid and images, fewer methods (tests)")
 
 
@@ -317,6 +319,12 @@ def run(args) -> int:
         lines.append(msg)
     t0 = time.perf_counter()
     methods = QUICK_METHODS if args.quick else METHODS
+    if args.methods:
+        known = {f"{m}{'' if k is None else k}": (m, k) for m, k in METHODS}
+        bad = [m for m in args.methods.split(",") if m not in known]
+        if bad:
+            raise ValueError(f"--methods: unknown method {bad[0]!r}; choose from {', '.join(known)}")
+        methods = [known[m] for m in args.methods.split(",")]
     log(f"bench render: scenes {', '.join(scenes)}; {preset} reconstructions; methods "
         f"{', '.join(label(*m) for m in methods)}; one BLAS thread")
     rows, written = [], []
