@@ -98,7 +98,8 @@ def cmd_evaluate(args) -> int:
     from .report import compare_heldout
     check_output(args.png, [args.density, args.take, args.cameras], "PNG image", args.force, option="--png")
     with replacing(args.png) as tmp:
-        lines = compare_heldout(args.density, args.take, args.cameras, tmp, args.timestep)
+        lines = compare_heldout(args.density, args.take, args.cameras, tmp, args.timestep, args.method,
+                                args.layers)
     for line in lines:
         print(line.replace(tmp, str(args.png)))
     return 0
@@ -152,6 +153,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--cameras", required=True)
     e.add_argument("--png", required=True, help="side-by-side comparison image to write")
     e.add_argument("--timestep", type=int, default=0)
+    from .render_cmd import add_method_arguments
+    add_method_arguments(e)  # --method ray|mlvr|ldi, --layers (recon.ibr)
     e.set_defaults(func=cmd_evaluate)
 
     for module in ("capture.cli", "calib.cli", "pipeline.process", "pipeline.inspect_cmd", "pipeline.render_cmd", "pipeline.bench",

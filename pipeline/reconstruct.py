@@ -80,12 +80,15 @@ def backgrounds_used(take: Take, names, scalar=0.0) -> dict:
 
 
 def heldout_renders(rho, volume: Volume, models: dict, images: dict, backgrounds: dict, sigma_t: float,
-                    I_inf: float) -> dict:
+                    I_inf: float, renderer=None) -> dict:
     """name -> (rendered (H, W) DN, relative RMSE against images[name]) for every camera of `images`:
-    the one held-out figure of `process` (quality/heldout_rel_rmse) and `evaluate`."""
+    the one held-out figure of `process` (quality/heldout_rel_rmse) and `evaluate`. renderer(model,
+    background) -> image replaces ray tracing (e.g. recon.ibr's warps)."""
     out = {}
     for h, recorded in images.items():
-        rendered = recon.render.render_image(rho, volume, models[h], sigma_t, I_inf, backgrounds.get(h, 0.0))
+        bg = backgrounds.get(h, 0.0)
+        rendered = (recon.render.render_image(rho, volume, models[h], sigma_t, I_inf, bg) if renderer is None
+                    else renderer(models[h], bg))
         out[h] = (rendered, relative_rmse(rendered, recorded))
     return out
 

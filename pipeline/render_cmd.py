@@ -1,4 +1,5 @@
-"""`firerig render`: ray-traced views of a density sequence (recon.render) as PNG, GIF or MP4.
+"""`firerig render`: views of a density sequence as PNG, GIF or MP4, ray-traced (recon.render) or, with
+--method mlvr|ldi, the take's input images warped through it (recon.ibr, thesis §5.4).
 
 --camera MODEL: one frame per timestep seen by that mrcal model. --turntable: a ring of pinhole cameras
 around the volume, one frame per step of the ring, while the sequence plays once. Frames carry a colour bar
@@ -120,10 +121,37 @@ def _background(prov: dict, name: str, scalar: float, model):
     return scalar
 
 
+def take_renderer(f, t: int, take_path=None, cameras_dir=None):
+    """recon.ibr renderer of stored timestep t of the open density file f: it warps the reconstruction's own
+    inputs, frameset timesteps[0] + t of the take (the provenance's, or take_path) seen by the provenance's
+    input cameras, with their models from cameras_dir (default the provenance's) and the take's backgrounds."""
+    from recon.ibr import ImageBasedRenderer, InputViews
+
+    from .take import Take, load_camera_models
+
+    prov = json.loads(f.attrs["provenance"])
+    params = prov["parameters"]
+    models = load_camera_models(cameras_dir or prov["cameras_dir"])
+    missing = [n for n in prov["cameras"] if n not in models]
+    if missing:
+        raise InputError(f"{cameras_dir or prov['cameras_dir']}: no model of input camera {', '.join(missing)}")
+    with Take(take_path or prov["take"]) as take:
+        images = take.images(prov["timesteps"][0] + t, prov["cameras"])
+        bgs = {n: take.background(n) for n in images}
+    bg = {n: params.get("background", 0.0) if b is None else b for n, b in bgs.items()}
+    views = InputViews(images, {n: models[n] for n in images}, bg, params.get("I_inf"), params.get("eps"))
+    return ImageBasedRenderer(f["density"][t], volume_of(f), params.get("sigma_t", 1.0), views)
+
+
 def render(density_path, out, camera=None, turntable_frames=None, timesteps=None, size=(320, 240),
-           fps: float = 10.0, *, look: Look = Look(), elevation_deg: float = 15.0, zoom: float = 1.0) -> int:
+           fps: float = 10.0, *, look: Look = Look(), elevation_deg: float = 15.0, zoom: float = 1.0,
+           method: str = "ray", layers=None, take=None, cameras=None) -> int:
     """Render and write `out`; returns the number of frames. Intensities are DN of the recording (Eq. 5.5
-    with the reconstruction's I_inf, sigma_t and background), so a frame compares with a recorded image."""
+    with the reconstruction's I_inf, sigma_t and background), so a frame compares with a recorded image.
+    method: ray tracing, or recon.ibr's 'mlvr' / 'ldi' (`layers`) warping the take's input images."""
+    from recon.ibr import check_method
+
+    check_method(method, layers)
     if pathlib.Path(out).suffix.lower() not in FORMATS:
         raise OptionError(f"{out}: the output must end in {', '.join(FORMATS)}")
     if zoom <= 0:
@@ -160,9 +188,20 @@ def render(density_path, out, camera=None, turntable_frames=None, timesteps=None
                      for i, m in enumerate(ring)][:1 if str(out).lower().endswith(".png") else None]
         full_scale = I_inf - 1.0  # the recording's I_max = I_inf - eps (eps = 1 DN, thesis section 5.1)
         frames = []
+        warp = {}  # timestep -> its recon.ibr renderer, built once
+
+        def draw(m, t):
+            if method == "ray":
+                return render_image(f["density"][t], volume, m, sigma_t, I_inf, background)
+            if t not in warp:
+                warp.clear()
+                warp[t] = take_renderer(f, t, take, cameras)
+            return warp[t].render(m, method, layers, background)
+
         for m, t, where in shots:
-            image = render_image(f["density"][t], volume, m, sigma_t, I_inf, background)
-            caption = f"{pathlib.Path(density_path).name}  timestep {t}  t = {times[t]:.3f} s\n{where}"
+            image = draw(m, t)
+            caption = (f"{pathlib.Path(density_path).name}  timestep {t}  t = {times[t]:.3f} s"
+                       f"{'' if method == 'ray' else f'  ({method})'}\n{where}")
             frames.append(_frame(image, m, volume, look, full_scale, caption))
     write_frames(frames, out, fps)
     return len(frames)
@@ -187,18 +226,19 @@ def cmd_render(args) -> int:
     if not 0 < args.fps <= 1000:
         raise OptionError(f"--fps must be in (0, 1000], got {args.fps}")
     kind = {".png": "PNG image", ".gif": "GIF image", ".mp4": "MP4 video"}.get(pathlib.Path(args.output).suffix.lower())
-    check_output(args.output, [args.density, args.camera], kind, args.force)  # capture.safeio: inputs first
+    check_output(args.output, [args.density, args.camera, args.take], kind, args.force)  # capture.safeio: inputs first
     if kind is None:
         raise OptionError(f"{args.output}: the output must end in {', '.join(FORMATS)}")
     with replacing(args.output) as tmp:
         n = render(args.density, tmp, args.camera, args.frames if args.turntable else None, args.timesteps,
-                   _size(args.size), args.fps, look=look_of(args), elevation_deg=args.elevation, zoom=args.zoom)
+                   _size(args.size), args.fps, look=look_of(args), elevation_deg=args.elevation, zoom=args.zoom,
+                   method=args.method, layers=args.layers, take=args.take, cameras=args.cameras)
     print(f"render: wrote {n} frame{'s' * (n > 1)} to {args.output}")
     return 0
 
 
 def register(sub) -> None:
-    p = sub.add_parser("render", help="ray-trace a density sequence into an image or a video")
+    p = sub.add_parser("render", help="render a density sequence into an image or a video (ray tracing or --method mlvr|ldi)")
     p.add_argument("density")
     g = p.add_mutually_exclusive_group(required=True)
     g.add_argument("--camera", metavar="MODEL", help="an mrcal .cameramodel to look through")
@@ -213,6 +253,9 @@ def register(sub) -> None:
     p.add_argument("--zoom", type=float, default=1.0, help="turntable: > 1 closer, < 1 wider (1: the box fills it)")
     p.add_argument("--fps", type=float, default=10.0)
     add_look_arguments(p)
+    add_method_arguments(p)
+    p.add_argument("--take", default=None, help="mlvr/ldi: the take the density was made from (default: its provenance's)")
+    p.add_argument("--cameras", default=None, help="mlvr/ldi: folder of the input cameras' models (default: provenance's)")
     p.set_defaults(func=cmd_render)
 
 
@@ -224,3 +267,11 @@ def add_look_arguments(p) -> None:
     g.add_argument("--grey", action="store_true", help="the bare image, pixel value = DN (compare with the recording)")
     g.add_argument("--plain", action="store_true", help="the colour-mapped image alone, no colour bar or caption")
     p.add_argument("--no-box", action="store_true", help="leave out the box outline")
+
+
+def add_method_arguments(p) -> None:
+    """--method and --layers (recon.ibr), for render and evaluate."""
+    p.add_argument("--method", choices=("ray", "mlvr", "ldi"), default="ray",
+                   help="ray tracing (default), or warp the input images: mlvr, ldi (thesis 5.4)")
+    p.add_argument("--layers", type=int, default=None, help="mlvr: planes per input view (default: the box's depth "
+                                                            "in pixels); ldi: billboards per pixel (default 10)")

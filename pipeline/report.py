@@ -33,13 +33,20 @@ def open_density(path) -> h5py.File:
     return f
 
 
-def compare_heldout(density_path, take_path, cameras_dir, png, t: int = 0) -> list[str]:
+def compare_heldout(density_path, take_path, cameras_dir, png, t: int = 0, method: str = "ray",
+                    layers=None) -> list[str]:
     """Render timestep t of the density into each held-out camera beside the recorded image; write PNG.
 
     The error is pipeline.reconstruct.heldout_renders over the backgrounds the reconstruction used, the
     function `process` stores as quality/heldout_rel_rmse, so the two print the same number.
-    `png`: a path or a binary file object.
+    `png`: a path or a binary file object. method: ray tracing, or recon.ibr's 'mlvr' / 'ldi' (`layers`),
+    warping the take's input images of that frameset.
     """
+    from recon.ibr import check_method
+
+    from .render_cmd import take_renderer
+
+    check_method(method, layers)
     import matplotlib
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
@@ -59,12 +66,15 @@ def compare_heldout(density_path, take_path, cameras_dir, png, t: int = 0) -> li
         imgs = take.images(frameset, held)
         sigma_t = params.get("sigma_t", 1.0)
         I_inf = params.get("I_inf", recon.api.default_I_inf(next(iter(imgs.values()))))
+        warp = None if method == "ray" else take_renderer(f, t, take_path, cameras_dir)
+        renderer = None if warp is None else (lambda m, bg: warp.render(m, method, layers, bg))
         renders = heldout_renders(rho, volume, models, imgs, backgrounds_used(take, imgs, params.get("background", 0.0)),
-                                  sigma_t, I_inf)
+                                  sigma_t, I_inf, renderer)
     fig, axes = plt.subplots(len(renders), 3, figsize=(11, 3.4 * len(renders)), squeeze=False)
     lines = []
     for row, (h, (rendered, err)) in zip(axes, renders.items()):
-        lines.append(f"  held-out camera {h}, frameset {frameset}: relative RMSE {err:.4f}")
+        lines.append(f"  held-out camera {h}, frameset {frameset}: relative RMSE {err:.4f}"
+                     + ("" if method == "ray" else f" ({method}{'' if layers is None else f', {layers} layers'})"))
         vmax = max(float(imgs[h].max()), 1.0)
         for ax, im, title in ((row[0], imgs[h], f"{h}: recorded"), (row[1], rendered, f"{h}: reconstruction"),
                               (row[2], rendered - imgs[h], f"difference (rel. RMSE {err:.3f})")):

@@ -29,7 +29,7 @@ from typing import Any, cast
 import mrcal
 import numpy as np
 
-from . import blobs, hull as visual_hull, imaging, refine, render, resample, resolution, select, slices, solve, twoview
+from . import blobs, hull as visual_hull, ibr, imaging, refine, render, resample, resolution, select, slices, solve, twoview
 from .geometry import Volume, camera_center
 from .imaging import default_eps, default_I_inf
 from .options import COLOUR_MODES, ReconOptions
@@ -99,6 +99,7 @@ class Reconstruction:
     seconds: float
     options: dict
     resolved: ReconOptions | None = None
+    inputs: ibr.InputViews | None = dataclasses.field(default=None, repr=False, compare=False)
 
     @property
     def channels(self) -> int:
@@ -131,8 +132,11 @@ class Reconstruction:
         model: mrcal.cameramodel,
         shape: tuple[int, int, int] | None = None,
         background: float | np.ndarray | None = None,
+        method: str = "ray",
+        layers: int | None = None,
     ) -> np.ndarray:
-        """Ray-trace the reconstruction into a camera (recon.render.render_image per channel).
+        """Image of the reconstruction in a camera: ray-traced (recon.render.render_image per channel), or
+        the input images warped through the density (recon.ibr: 'mlvr' or 'ldi', thesis section 5.4).
 
         Parameters
         ----------
@@ -142,12 +146,20 @@ class Reconstruction:
             (Z, Y, X) of the density grid traced; default the volume's.
         background : float or ndarray, optional
             I_bg (scalar or (H, W)); default the reconstruction's scalar background.
+        method : str, optional
+            'ray' (default), 'mlvr' (multi-layer volume rendering, §5.4.1) or 'ldi' (volumetric layered
+            depth images, §5.4.2); the image-based methods warp self.inputs and reproduce an input view.
+        layers : int, optional
+            Layers per input view: 'ldi' billboards per pixel (default 10), 'mlvr' planes (default: as many
+            as the box is deep in the view's pixels).
 
         Returns
         -------
         ndarray
             (H, W) or (H, W, C) float64 intensities in the input's units (thesis Eq. 5.5).
         """
+        if method != "ray" or layers is not None:
+            return ibr.render_reconstruction(self, model, method, layers, shape, background)
         bg = self.background if background is None else background
         vol = self.volume if shape is None else self.volume.with_shape(shape)
         rho = self.density(vol.shape)
@@ -270,12 +282,16 @@ def reconstruct(
     first = np.asarray(images[names[0]])
     n_channels = 1 if first.ndim == 2 else first.shape[2]
     if opts.colour == "per-channel" and n_channels > 1:
-        return _reconstruct_per_channel(images, cams, volume, opts, scene, n_channels, t_start)
-    I_c = np.broadcast_to(np.asarray(default_I_inf(first) if I_inf is None else I_inf, float), (n_channels,))
-    eps = default_eps(first, float(I_c.min())) if eps is None else eps
-    return _reconstruct_blobs(
-        check_images(images, cams), cams, volume, opts, I_c, background, float(sigma_t), eps, t_start
-    )
+        result = _reconstruct_per_channel(images, cams, volume, opts, scene, n_channels, t_start)
+    else:
+        I_c = np.broadcast_to(np.asarray(default_I_inf(first) if I_inf is None else I_inf, float), (n_channels,))
+        eps = default_eps(first, float(I_c.min())) if eps is None else eps
+        result = _reconstruct_blobs(
+            check_images(images, cams), cams, volume, opts, I_c, background, float(sigma_t), eps, t_start
+        )
+    # what recon.ibr warps: the images as given (before any binning), at their own models
+    result.inputs = ibr.InputViews({n: images[n] for n in names}, cams, background, result.I_inf, eps)
+    return result
 
 
 def _reconstruct_auto(
