@@ -17,6 +17,7 @@ the fine truth's block mean on the reconstruction grid, and seconds; then per-sc
 default to non-negative SART (ASTRA, recon.peers astra_sart) and to sirt3d, measured in the same run, and the
 issue-10 targets (held-out <= 0.75 x SART and <= 0.85 x sirt3d, 3D NRMSE <= SART's).
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -35,8 +36,22 @@ from recon.options import ReconOptions
 from . import harness, recon
 from . import scenes as bench_scenes
 
-COLUMNS = ("scene", "seed", "timestep", "label", "method", "options", "n_blobs", "seconds", "mse_input",
-           "mse_heldout", "mse_all", "heldout_rel_rmse", "heldout_clean_rel_rmse", "nrmse_3d")
+COLUMNS = (
+    "scene",
+    "seed",
+    "timestep",
+    "label",
+    "method",
+    "options",
+    "n_blobs",
+    "seconds",
+    "mse_input",
+    "mse_heldout",
+    "mse_all",
+    "heldout_rel_rmse",
+    "heldout_clean_rel_rmse",
+    "nrmse_3d",
+)
 PRESET_ROWS = ("default", "fast", "balanced", "accurate")
 PEERS = ("astra_sart", "sirt3d")
 TARGETS = {"sart_heldout": 0.75, "sirt3d_heldout": 0.85, "sart_nrmse": 1.0}
@@ -53,8 +68,9 @@ def _box_chords(origin, dirs, lo, hi):
     return np.maximum(near, 0.0), far
 
 
-def supersampled_line_integrals(density, lo, hi, model, samples_per_voxel: int = 4, subpixels: int = 2,
-                                chunk: int = 2048) -> np.ndarray:
+def supersampled_line_integrals(
+    density, lo, hi, model, samples_per_voxel: int = 4, subpixels: int = 2, chunk: int = 2048
+) -> np.ndarray:
     """Optical paths (subpixels^2, H, W) in density x m of the grid `density` (Z, Y, X), voxel centres on the
     box lo..hi (m), along rays through subpixel centres (offsets (k + 0.5)/subpixels - 0.5 px) of `model`.
 
@@ -73,8 +89,9 @@ def supersampled_line_integrals(density, lo, hi, model, samples_per_voxel: int =
     origin = Rt_ref_cam[3]
     out = np.zeros((subpixels * subpixels, H * W))
     # only the pixels inside the box's projected outline (plus 2 px) can see it: unproject those
-    corners = np.array([[(lo, hi)[i][0], (lo, hi)[j][1], (lo, hi)[k][2]] for i in (0, 1) for j in (0, 1)
-                        for k in (0, 1)])
+    corners = np.array(
+        [[(lo, hi)[i][0], (lo, hi)[j][1], (lo, hi)[k][2]] for i in (0, 1) for j in (0, 1) for k in (0, 1)]
+    )
     pc = mrcal.project(mrcal.transform_point_Rt(Rt_cam_ref, corners), *model.intrinsics())
     u0, v0 = np.maximum(np.floor(pc.min(axis=0)) - 2, 0).astype(int)
     u1, v1 = np.minimum(np.ceil(pc.max(axis=0)) + 2, [W - 1, H - 1]).astype(int)
@@ -100,7 +117,7 @@ def supersampled_line_integrals(density, lo, hi, model, samples_per_voxel: int =
             M = int(nn.max())
             step = (length[sl] / nn).astype(np.float32)
             k = np.arange(M, dtype=np.float32)[None, :]
-            t = (t0[idx].astype(np.float32)[:, None] + (k + 0.5) * step[:, None])  # (R, M) m
+            t = t0[idx].astype(np.float32)[:, None] + (k + 0.5) * step[:, None]  # (R, M) m
             coords = a_all.astype(np.float32)[:, None, None] + b_all[idx].T.astype(np.float32)[:, :, None] * t
             vals = map_coordinates(rho, coords.reshape(3, -1), order=1, mode="nearest").reshape(t.shape)
             vals[k >= nn[:, None]] = 0.0
@@ -108,8 +125,17 @@ def supersampled_line_integrals(density, lo, hi, model, samples_per_voxel: int =
     return out.reshape(subpixels * subpixels, H, W)
 
 
-def supersampled_render(density, lo, hi, model, sigma_t: float, I_inf: float, background: float = 0.0,
-                        samples_per_voxel: int = 4, subpixels: int = 2) -> np.ndarray:
+def supersampled_render(
+    density,
+    lo,
+    hi,
+    model,
+    sigma_t: float,
+    I_inf: float,
+    background: float = 0.0,
+    samples_per_voxel: int = 4,
+    subpixels: int = 2,
+) -> np.ndarray:
     """The image (H, W) in DN: per subpixel ray I = tau I_bg + (1 - tau) I_inf with tau = exp(-sigma_t L)
     (thesis Eqs. 5.1-5.5), averaged over the subpixels."""
     L = supersampled_line_integrals(density, lo, hi, model, samples_per_voxel, subpixels)
@@ -157,18 +183,22 @@ def scenes(rig, models: dict, cfg: Config, log=print):
             t_r = time.perf_counter()
             clean, images = {}, {}
             for n, m in models.items():
-                clean[n] = supersampled_render(fine, coarse.lo, coarse.hi, m, sigma_t, I_inf, bg,
-                                               cfg.samples_per_voxel, cfg.subpixels)
+                clean[n] = supersampled_render(
+                    fine, coarse.lo, coarse.hi, m, sigma_t, I_inf, bg, cfg.samples_per_voxel, cfg.subpixels
+                )
                 rng = np.random.default_rng([seed, ts, zlib.crc32(n.encode())])
-                images[n] = add_noise(clean[n], np.uint8, float(o.get("full_well_e", 6000.0)),
-                                      float(o.get("read_noise_dn", 1.0)), rng)
+                images[n] = add_noise(
+                    clean[n], np.uint8, float(o.get("full_well_e", 6000.0)), float(o.get("read_noise_dn", 1.0)), rng
+                )
             Z, Y, X = cfg.shape
             f = cfg.fine
             truth = fine.reshape(Z, f, Y, f, X, f).mean(axis=(1, 3, 5))
             name = f"{cfg.flame}-s{seed}-t{ts}"
-            log(f"[{name}] truth {fine_shape} (simulated {time.perf_counter() - t_sim:.0f} s), "
+            log(
+                f"[{name}] truth {fine_shape} (simulated {time.perf_counter() - t_sim:.0f} s), "
                 f"{len(models)} cameras rendered by the supersampled march in {time.perf_counter() - t_r:.0f} s; "
-                f"reconstructed on {cfg.shape}")
+                f"reconstructed on {cfg.shape}"
+            )
             t_sim = time.perf_counter()
             yield seed, ts, bench_scenes.Scene(name, coarse, truth, sigma_t, I_inf, bg, models, images, clean)
 
@@ -207,9 +237,13 @@ def summarize(rows: list[dict], log=print) -> dict:
         for lab in ["truth"] + labels:
             r = by.get((s, lab))
             if r is not None:
-                log(f"{s:16s} {lab:16s} " + " ".join(f"{float(r[k]):{w}.4f}" if k != "mse_input" and k != "mse_all"
-                                                     else f"{float(r[k]):{w}.2f}"
-                                                     for k, w in zip(keys, (9, 8, 8, 9, 7))))
+                log(
+                    f"{s:16s} {lab:16s} "
+                    + " ".join(
+                        f"{float(r[k]):{w}.4f}" if k != "mse_input" and k != "mse_all" else f"{float(r[k]):{w}.2f}"
+                        for k, w in zip(keys, (9, 8, 8, 9, 7))
+                    )
+                )
     log("mean over scenes:")
     means = {}
     for lab in labels:
@@ -219,19 +253,29 @@ def summarize(rows: list[dict], log=print) -> dict:
     out = {}
     for lab in [lab for lab in labels if lab not in PEERS]:
         for peer in PEERS:
-            ratios = [float(by[(s, lab)]["heldout_rel_rmse"]) / float(by[(s, peer)]["heldout_rel_rmse"])
-                      for s in scene_names if (s, lab) in by and (s, peer) in by]
-            nr = [float(by[(s, lab)]["nrmse_3d"]) / float(by[(s, peer)]["nrmse_3d"])
-                  for s in scene_names if (s, lab) in by and (s, peer) in by]
+            ratios = [
+                float(by[(s, lab)]["heldout_rel_rmse"]) / float(by[(s, peer)]["heldout_rel_rmse"])
+                for s in scene_names
+                if (s, lab) in by and (s, peer) in by
+            ]
+            nr = [
+                float(by[(s, lab)]["nrmse_3d"]) / float(by[(s, peer)]["nrmse_3d"])
+                for s in scene_names
+                if (s, lab) in by and (s, peer) in by
+            ]
             if ratios:
                 out[(lab, peer)] = (float(np.mean(ratios)), float(np.mean(nr)))
-                log(f"  {lab}/{peer}: held-out ratio mean {np.mean(ratios):.3f} (range {min(ratios):.3f}-"
-                    f"{max(ratios):.3f}), 3D NRMSE ratio mean {np.mean(nr):.3f} (range {min(nr):.3f}-{max(nr):.3f})")
+                log(
+                    f"  {lab}/{peer}: held-out ratio mean {np.mean(ratios):.3f} (range {min(ratios):.3f}-"
+                    f"{max(ratios):.3f}), 3D NRMSE ratio mean {np.mean(nr):.3f} (range {min(nr):.3f}-{max(nr):.3f})"
+                )
     d_sart, d_sirt = out.get(("default", "astra_sart")), out.get(("default", "sirt3d"))
     if d_sart and d_sirt:
-        checks = [("held-out <= 0.75 x SART", d_sart[0], TARGETS["sart_heldout"]),
-                  ("held-out <= 0.85 x sirt3d", d_sirt[0], TARGETS["sirt3d_heldout"]),
-                  ("3D NRMSE <= SART's", d_sart[1], TARGETS["sart_nrmse"])]
+        checks = [
+            ("held-out <= 0.75 x SART", d_sart[0], TARGETS["sart_heldout"]),
+            ("held-out <= 0.85 x sirt3d", d_sirt[0], TARGETS["sirt3d_heldout"]),
+            ("3D NRMSE <= SART's", d_sart[1], TARGETS["sart_nrmse"]),
+        ]
         for what, ratio, target in checks:
             log(f"  target {what}: {ratio:.3f} -> {'met' if ratio <= target else 'NOT met'}")
     return out
@@ -270,17 +314,26 @@ def _ints(text: str, what: str) -> tuple[int, ...]:
 
 def add_arguments(p) -> None:
     p.add_argument("--out", default="out/bench-scenes", help="folder for results.csv and summary.txt")
-    p.add_argument("--quick", action="store_true",
-                   help="one seed, one timestep, a 24 x 16 x 16 grid, 80 x 60 images, default and peers only (for tests)")
+    p.add_argument(
+        "--quick",
+        action="store_true",
+        help="one seed, one timestep, a 24 x 16 x 16 grid, 80 x 60 images, default and peers only (for tests)",
+    )
     p.add_argument("--grid", type=int, default=None, help="reconstruction grid Z (Y = X = 2Z/3; default 96)")
-    p.add_argument("--image-bin", type=int, default=None,
-                   help="bin the rig's 320 x 240 cameras N x N (default 1; --quick 4)")
+    p.add_argument(
+        "--image-bin", type=int, default=None, help="bin the rig's 320 x 240 cameras N x N (default 1; --quick 4)"
+    )
     p.add_argument("--fine", type=int, default=2, help="truth grid = FINE x the reconstruction's per axis (>= 2)")
     p.add_argument("--seeds", default=None, help="flame seeds (default 1,2,3)")
     p.add_argument("--timesteps", default=None, help="frames after the warm-up (default 0,8)")
     p.add_argument("--presets", default=None, help="preset rows (default default,fast,accurate)")
-    p.add_argument("--variant", action="append", default=[], metavar="LABEL:K=V,...",
-                   help="an extra row: recon.reconstruct options (repeatable)")
+    p.add_argument(
+        "--variant",
+        action="append",
+        default=[],
+        metavar="LABEL:K=V,...",
+        help="an extra row: recon.reconstruct options (repeatable)",
+    )
     p.add_argument("--blas-threads", type=int, default=1)
 
 
@@ -323,6 +376,7 @@ def run(args) -> int:
     def log(msg=""):
         print(msg, flush=True)
         lines.append(msg)
+
     t0 = time.perf_counter()
     harness.limit_blas_threads(args.blas_threads)
     rig = load_rig(harness.SIM_RIG)
@@ -331,10 +385,12 @@ def run(args) -> int:
     if cfg.image_bin > 1:
         models = {n: bench_scenes.binned_model(m, cfg.image_bin) for n, m in models.items()}
     W, H = (int(v) for v in next(iter(models.values())).imagersize())
-    log(f"bench independent: {W}x{H} images; {cfg.flame} seeds {list(cfg.seeds)} timesteps {list(cfg.timesteps)}; reconstruction grid "
+    log(
+        f"bench independent: {W}x{H} images; {cfg.flame} seeds {list(cfg.seeds)} timesteps {list(cfg.timesteps)}; reconstruction grid "
         f"{cfg.shape}, truth {cfg.fine}x finer, rendered by a {cfg.samples_per_voxel}-samples-per-fine-voxel "
         f"trilinear march with {cfg.subpixels}x{cfg.subpixels} rays per pixel; 5 input cameras, held out at "
-        f"{', '.join(f'{a:g}' for a in bench_scenes.HELDOUT_AZ)} deg")
+        f"{', '.join(f'{a:g}' for a in bench_scenes.HELDOUT_AZ)} deg"
+    )
     projector = None
     rows = []
     with warnings.catch_warnings():
@@ -345,8 +401,10 @@ def run(args) -> int:
                 projector = bench_scenes.Projector(scene.volume, models)
                 for n in models:
                     projector.matrix(n)
-                log(f"exact-ray matrices (recon.render, for scoring and the fits; not in the times): "
-                    f"{time.perf_counter() - t:.0f} s")
+                log(
+                    f"exact-ray matrices (recon.render, for scoring and the fits; not in the times): "
+                    f"{time.perf_counter() - t:.0f} s"
+                )
             rows += run_scene(scene, projector, cfg, seed, ts, log)
     harness.write_csv(out / "results.csv", rows, COLUMNS)
     log()

@@ -18,6 +18,7 @@ Methods: the default options, the fast and accurate presets, ASTRA non-negative 
 (recon.peers), and any --variant; ratios default/SART and default/sirt3d from the same run, and the issue-10
 target (held-out <= 0.75 x sirt3d). A picture: held-out image | default's render | sirt3d's render.
 """
+
 from __future__ import annotations
 
 import json
@@ -27,16 +28,23 @@ import warnings
 
 import numpy as np
 
-from recon.options import ReconOptions
-
-from . import harness, recon
-from . import scenes as bench_scenes
+from . import harness
 from .independent import parse_variant
 
 DATA = harness.ROOT.parent / "shared" / "data" / "scalarflow"
 PEERS = ("astra_sart", "sirt3d")
-COLUMNS = ("frame", "label", "method", "options", "seconds", "heldout_rel_rmse", "mse_input", "banding_image",
-           "banding_3d", "n_blobs")
+COLUMNS = (
+    "frame",
+    "label",
+    "method",
+    "options",
+    "seconds",
+    "heldout_rel_rmse",
+    "mse_input",
+    "banding_image",
+    "banding_3d",
+    "n_blobs",
+)
 
 
 def banding_image(render, recorded, threshold: float = 4.0) -> float:
@@ -50,7 +58,8 @@ def banding_image(render, recorded, threshold: float = 4.0) -> float:
         a = np.asarray(img, float)
         dv = (a[1:, :] - a[:-1, :])[smoke[1:, :] & smoke[:-1, :]]
         dh = (a[:, 1:] - a[:, :-1])[smoke[:, 1:] & smoke[:, :-1]]
-        return np.sqrt(np.mean(dv ** 2)) / max(np.sqrt(np.mean(dh ** 2)), 1e-12)
+        return np.sqrt(np.mean(dv**2)) / max(np.sqrt(np.mean(dh**2)), 1e-12)
+
     return float(ratio(render) / max(ratio(recorded), 1e-12))
 
 
@@ -59,7 +68,7 @@ def banding_3d(rho) -> float:
     r = np.asarray(rho, float)
     dz = np.diff(r, axis=0)
     dxy = np.concatenate([np.diff(r, axis=1).ravel(), np.diff(r, axis=2).ravel()])
-    return float(np.sqrt(np.mean(dz ** 2)) / max(np.sqrt(np.mean(dxy ** 2)), 1e-12))
+    return float(np.sqrt(np.mean(dz**2)) / max(np.sqrt(np.mean(dxy**2)), 1e-12))
 
 
 def import_capture(data: pathlib.Path, out: pathlib.Path, frames, downscale: int, log=print):
@@ -71,8 +80,7 @@ def import_capture(data: pathlib.Path, out: pathlib.Path, frames, downscale: int
     take, cams = out / f"scalarflow-{tag}.h5", out / f"cameras-{tag}"
     if not take.exists() or not cams.is_dir():
         t = time.perf_counter()
-        import_take(data, data / "info.json", take, cams, downscale=downscale, first=first, stop=stop,
-                    log=log)
+        import_take(data, data / "info.json", take, cams, downscale=downscale, first=first, stop=stop, log=log)
         log(f"imported {data} frames {first}..{stop - 1} at 1/{downscale} in {time.perf_counter() - t:.1f} s")
     return take, cams, first
 
@@ -86,7 +94,9 @@ def add_arguments(p) -> None:
     p.add_argument("--presets", default="default,fast,accurate", help="preset rows")
     p.add_argument("--peers", default=",".join(PEERS), help="peer rows (recon.peers methods)")
     p.add_argument("--variant", action="append", default=[], metavar="LABEL:K=V,...")
-    p.add_argument("--quick", action="store_true", help="one frame, downscale 8, a 48 x 32 x 32 grid, default and peers")
+    p.add_argument(
+        "--quick", action="store_true", help="one frame, downscale 8, a 48 x 32 x 32 grid, default and peers"
+    )
     p.add_argument("--blas-threads", type=int, default=1)
 
 
@@ -119,6 +129,7 @@ def run(args) -> int:
     def log(msg=""):
         print(msg, flush=True)
         lines.append(msg)
+
     t0 = time.perf_counter()
     harness.limit_blas_threads(args.blas_threads)
     take_path, cams_dir, first = import_capture(data, out, frames, downscale, log)
@@ -131,24 +142,37 @@ def run(args) -> int:
             volume = volume.with_shape(tuple(int(v) for v in grid.split(",")))
         inputs, held = take.input_cameras(), take.holdout_cameras()[0]
         W, H = (int(v) for v in models[held].imagersize())
-        log(f"bench real: ScalarFlow frames {frames}, {W}x{H} images, inputs {', '.join(inputs)}, held out {held}, "
-            f"grid {volume.shape}")
+        log(
+            f"bench real: ScalarFlow frames {frames}, {W}x{H} images, inputs {', '.join(inputs)}, held out {held}, "
+            f"grid {volume.shape}"
+        )
         for frame in frames:
             imgs = take.images(frame - first)
             I_inf = recon.api.default_I_inf(imgs[held])
 
             def score(label, method, rho, seconds, opts=None, n_blobs=None):
                 ren = render_image(rho, volume, models[held], 1.0, I_inf, 0.0)
-                row = {"frame": frame, "label": label, "method": method, "options": json.dumps(opts or {}),
-                       "seconds": seconds, "heldout_rel_rmse": relative_rmse(ren, imgs[held]),
-                       "mse_input": float(np.mean([mse(render_image(rho, volume, models[n], 1.0, I_inf, 0.0),
-                                                       imgs[n]) for n in inputs])),
-                       "banding_image": banding_image(ren, imgs[held]), "banding_3d": banding_3d(rho),
-                       "n_blobs": n_blobs}
+                row = {
+                    "frame": frame,
+                    "label": label,
+                    "method": method,
+                    "options": json.dumps(opts or {}),
+                    "seconds": seconds,
+                    "heldout_rel_rmse": relative_rmse(ren, imgs[held]),
+                    "mse_input": float(
+                        np.mean([mse(render_image(rho, volume, models[n], 1.0, I_inf, 0.0), imgs[n]) for n in inputs])
+                    ),
+                    "banding_image": banding_image(ren, imgs[held]),
+                    "banding_3d": banding_3d(rho),
+                    "n_blobs": n_blobs,
+                }
                 rows.append(row)
                 pictures.setdefault(frame, {})[label] = ren
-                log(f"  frame {frame:3d} {label:20s} {seconds:7.1f} s  held-out {row['heldout_rel_rmse']:.4f}  "
-                    f"MSE in {row['mse_input']:7.2f}  banding image {row['banding_image']:.2f} 3D {row['banding_3d']:.2f}")
+                log(
+                    f"  frame {frame:3d} {label:20s} {seconds:7.1f} s  held-out {row['heldout_rel_rmse']:.4f}  "
+                    f"MSE in {row['mse_input']:7.2f}  banding image {row['banding_image']:.2f} 3D {row['banding_3d']:.2f}"
+                )
+
             for label, opts in [(p, {} if p == "default" else preset_options(p)) for p in presets] + variants:
                 res = recon.reconstruct({n: imgs[n] for n in inputs}, {n: models[n] for n in inputs}, volume, **opts)
                 score(label, "blobs", res.density(), res.seconds, opts, res.n_blobs)
@@ -157,8 +181,9 @@ def run(args) -> int:
                     log("  astra_sart: ASTRA not importable, skipped")
                     continue
                 t = time.perf_counter()
-                rho = recon_peers.peer_reconstruct({n: imgs[n] for n in inputs}, {n: models[n] for n in inputs},
-                                                   volume, method=m)
+                rho = recon_peers.peer_reconstruct(
+                    {n: imgs[n] for n in inputs}, {n: models[n] for n in inputs}, volume, method=m
+                )
                 score(m, m, rho, time.perf_counter() - t)
             pictures[frame]["recorded"] = imgs[held]
     harness.write_csv(out / "results.csv", rows, COLUMNS)
@@ -172,20 +197,33 @@ def run(args) -> int:
 
 def summarize(rows, log=print) -> dict:
     labels = list(dict.fromkeys(r["label"] for r in rows))
-    means = {lab: {k: float(np.mean([r[k] for r in rows if r["label"] == lab]))
-                   for k in ("heldout_rel_rmse", "mse_input", "banding_image", "banding_3d", "seconds")}
-             for lab in labels}
+    means = {
+        lab: {
+            k: float(np.mean([r[k] for r in rows if r["label"] == lab]))
+            for k in ("heldout_rel_rmse", "mse_input", "banding_image", "banding_3d", "seconds")
+        }
+        for lab in labels
+    }
     log(f"mean over {len({r['frame'] for r in rows})} frames: {'method':18s} held-out  MSE in  banding img/3D  s")
     for lab, m in means.items():
-        log(f"  {lab:20s} {m['heldout_rel_rmse']:.4f}  {m['mse_input']:7.2f}  {m['banding_image']:.2f} / "
-            f"{m['banding_3d']:.2f}  {m['seconds']:7.1f}")
+        log(
+            f"  {lab:20s} {m['heldout_rel_rmse']:.4f}  {m['mse_input']:7.2f}  {m['banding_image']:.2f} / "
+            f"{m['banding_3d']:.2f}  {m['seconds']:7.1f}"
+        )
     for lab in labels:
         for peer in PEERS:
             if lab in PEERS or peer not in means:
                 continue
-            ratios = [a["heldout_rel_rmse"] / b["heldout_rel_rmse"] for a in rows if a["label"] == lab
-                      for b in rows if b["label"] == peer and b["frame"] == a["frame"]]
-            log(f"  {lab}/{peer}: held-out ratio mean {np.mean(ratios):.3f} (range {min(ratios):.3f}-{max(ratios):.3f})")
+            ratios = [
+                a["heldout_rel_rmse"] / b["heldout_rel_rmse"]
+                for a in rows
+                if a["label"] == lab
+                for b in rows
+                if b["label"] == peer and b["frame"] == a["frame"]
+            ]
+            log(
+                f"  {lab}/{peer}: held-out ratio mean {np.mean(ratios):.3f} (range {min(ratios):.3f}-{max(ratios):.3f})"
+            )
     if "default" in means and "sirt3d" in means:
         r = means["default"]["heldout_rel_rmse"] / means["sirt3d"]["heldout_rel_rmse"]
         log(f"  target held-out <= 0.75 x sirt3d: {r:.3f} (ratio of the means) -> {'met' if r <= 0.75 else 'NOT met'}")
@@ -195,6 +233,7 @@ def summarize(rows, log=print) -> dict:
 def picture(renders: dict, frame: int, held: str, path: pathlib.Path) -> pathlib.Path:
     """held-out image | default's render | sirt3d's render (same grey scale) as a PNG."""
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 

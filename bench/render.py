@@ -24,6 +24,7 @@ Scenes:
   turntable GIF of it by LDI(10).
 --quick: plume only, a (48, 32, 32) grid, 160 x 120 images, the fast preset, fewer LDI sizes (for tests).
 """
+
 from __future__ import annotations
 
 import csv
@@ -40,8 +41,22 @@ SCALARFLOW_DIR = ROOT.parent / "shared" / "data" / "scalarflow"
 SCENES = ("plume", "plume-2x", "scalarflow")
 METHODS = (("ray", None), ("ldi", 3), ("ldi", 5), ("ldi", 10), ("ldi", 25), ("ldi", 100), ("mlvr", None))
 QUICK_METHODS = (("ray", None), ("ldi", 3), ("ldi", 10), ("ldi", 100), ("mlvr", None))
-COLUMNS = ("scene", "label", "method", "layers", "preset", "width", "height", "mse_input", "mse_all",
-           "heldout_rel_rmse", "heldout_clean_rel_rmse", "seconds_per_frame", "first_seconds", "reconstruct_seconds")
+COLUMNS = (
+    "scene",
+    "label",
+    "method",
+    "layers",
+    "preset",
+    "width",
+    "height",
+    "mse_input",
+    "mse_all",
+    "heldout_rel_rmse",
+    "heldout_clean_rel_rmse",
+    "seconds_per_frame",
+    "first_seconds",
+    "reconstruct_seconds",
+)
 SCALARFLOW_INPUTS = ("train00", "train01", "train03", "train04")
 SCALARFLOW_HELDOUT = ("train02",)
 _Y_UP_TO_Z_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
@@ -69,6 +84,7 @@ class RenderScene:
 
 # ------------------------------------------------------------------------------------- simulated scenes
 
+
 def sim_scene(kind: str, quick: bool, log=print) -> RenderScene:
     """'plume' or 'plume-2x' from bench.scenes' scenes (see the module docstring)."""
     from capture.rig import load_rig
@@ -83,20 +99,37 @@ def sim_scene(kind: str, quick: bool, log=print) -> RenderScene:
     fine = kind == "plume-2x"
     scene = B.make_scene("plume", rig, azimuths, shape=tuple(2 * n for n in shape) if fine else shape)
     volume = scene.volume.with_shape(shape)
-    log(f"[{kind}] simulated {scene.truth.shape} and rendered {len(azimuths)} cameras in {time.perf_counter() - t:.0f} s")
+    log(
+        f"[{kind}] simulated {scene.truth.shape} and rendered {len(azimuths)} cameras in {time.perf_counter() - t:.0f} s"
+    )
     f = 2 if quick else 1
     models = {n: (B.binned_model(m, f) if f > 1 else m) for n, m in scene.models.items()}
     images = {n: (B.bin_image(im, f) if f > 1 else im) for n, im in scene.images.items()}
-    clean = {n: (scene.clean[n][:(scene.clean[n].shape[0] // f) * f, :(scene.clean[n].shape[1] // f) * f]
-                 .reshape(scene.clean[n].shape[0] // f, f, scene.clean[n].shape[1] // f, f).mean(axis=(1, 3)))
-             for n in scene.clean}
+    clean = {
+        n: (
+            scene.clean[n][: (scene.clean[n].shape[0] // f) * f, : (scene.clean[n].shape[1] // f) * f]
+            .reshape(scene.clean[n].shape[0] // f, f, scene.clean[n].shape[1] // f, f)
+            .mean(axis=(1, 3))
+        )
+        for n in scene.clean
+    }
     ins = [B.cam_name(a) for a in B.CAMERA_SETS[5]]
     held = [B.cam_name(a) for a in (B.HELDOUT_AZ[:2] if quick else B.HELDOUT_AZ)]
-    return RenderScene(kind, volume, scene.sigma_t, scene.I_inf, {n: images[n] for n in ins}, {n: models[n] for n in ins},
-                       {n: images[n] for n in held}, {n: models[n] for n in held}, {n: clean[n] for n in held})
+    return RenderScene(
+        kind,
+        volume,
+        scene.sigma_t,
+        scene.I_inf,
+        {n: images[n] for n in ins},
+        {n: models[n] for n in ins},
+        {n: images[n] for n in held},
+        {n: models[n] for n in held},
+        {n: clean[n] for n in held},
+    )
 
 
 # ----------------------------------------------------------------------------------------- ScalarFlow
+
 
 def scalarflow_model(camera: dict, size: tuple[int, int]):
     """Pinhole mrcal model (world z up) of one info.json camera at image size (W, H): NeRF camera-to-world
@@ -108,8 +141,11 @@ def scalarflow_model(camera: dict, size: tuple[int, int]):
     R = _Y_UP_TO_Z_UP @ c2w[:3, :3] @ np.diag([1.0, -1.0, -1.0])
     t = _Y_UP_TO_Z_UP @ c2w[:3, 3]
     f = 0.5 * W / np.tan(0.5 * float(camera["camera_angle_x"]))
-    return mrcal.cameramodel(intrinsics=("LENSMODEL_PINHOLE", np.array([f, f, (W - 1) / 2, (H - 1) / 2])),
-                             imagersize=np.array([W, H]), rt_cam_ref=mrcal.rt_from_Rt(np.vstack([R.T, -R.T @ t])))
+    return mrcal.cameramodel(
+        intrinsics=("LENSMODEL_PINHOLE", np.array([f, f, (W - 1) / 2, (H - 1) / 2])),
+        imagersize=np.array([W, H]),
+        rt_cam_ref=mrcal.rt_from_Rt(np.vstack([R.T, -R.T @ t])),
+    )
 
 
 def scalarflow_box(info: dict) -> tuple[np.ndarray, np.ndarray]:
@@ -148,13 +184,24 @@ def scalarflow_scene(folder, frame: int, quick: bool, log=print) -> RenderScene:
     volume = Volume(tuple(lo), tuple(hi), (48, 32, 32) if quick else (96, 64, 64))
     models = {n: scalarflow_model(cams[n], size) for n in SCALARFLOW_INPUTS + SCALARFLOW_HELDOUT}
     images = {n: read_frame(folder / cams[n]["file_name"], frame, size) for n in models}
-    log(f"[scalarflow] frame {frame} of {', '.join(models)} at {size[0]} x {size[1]}; box {np.round(lo, 3)}..{np.round(hi, 3)} m")
-    return RenderScene("scalarflow", volume, 1.0, 256.0, {n: images[n] for n in SCALARFLOW_INPUTS},
-                       {n: models[n] for n in SCALARFLOW_INPUTS}, {n: images[n] for n in SCALARFLOW_HELDOUT},
-                       {n: models[n] for n in SCALARFLOW_HELDOUT}, {})
+    log(
+        f"[scalarflow] frame {frame} of {', '.join(models)} at {size[0]} x {size[1]}; box {np.round(lo, 3)}..{np.round(hi, 3)} m"
+    )
+    return RenderScene(
+        "scalarflow",
+        volume,
+        1.0,
+        256.0,
+        {n: images[n] for n in SCALARFLOW_INPUTS},
+        {n: models[n] for n in SCALARFLOW_INPUTS},
+        {n: images[n] for n in SCALARFLOW_HELDOUT},
+        {n: models[n] for n in SCALARFLOW_HELDOUT},
+        {},
+    )
 
 
 # -------------------------------------------------------------------------------------------- figures
+
 
 def evaluate(scene: RenderScene, preset: str, methods, log=print):
     """Reconstruct the scene and score every method: (rows, renders {label: held-out image of the first
@@ -165,8 +212,14 @@ def evaluate(scene: RenderScene, preset: str, methods, log=print):
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        rec = recon.reconstruct(scene.inputs, scene.models, scene.volume, I_inf=scene.I_inf, sigma_t=scene.sigma_t,
-                                **presets.options(preset))
+        rec = recon.reconstruct(
+            scene.inputs,
+            scene.models,
+            scene.volume,
+            I_inf=scene.I_inf,
+            sigma_t=scene.sigma_t,
+            **presets.options(preset),
+        )
     log(f"[{scene.name}] {preset} reconstruction in {rec.seconds:.1f} s ({rec.n_blobs} blobs)")
     rows, pictures = [], {}
     first_held = next(iter(scene.held))
@@ -186,17 +239,32 @@ def evaluate(scene: RenderScene, preset: str, methods, log=print):
         ins = {n: rec.render(m, method=method, layers=layers) for n, m in scene.models.items()}
         e_in = [mse(ins[n], scene.inputs[n]) for n in scene.inputs]
         e_held = [mse(held[n], scene.held[n]) for n in scene.held]
-        row = dict(scene=scene.name, label=name, method=method, layers=layers, preset=preset, width=W, height=H,
-                   mse_input=float(np.mean(e_in)), mse_all=float(np.mean(e_in + e_held)),
-                   heldout_rel_rmse=float(np.mean([relative_rmse(held[n], scene.held[n]) for n in scene.held])),
-                   heldout_clean_rel_rmse=(float(np.mean([relative_rmse(held[n], scene.clean[n]) for n in scene.held]))
-                                           if scene.clean else None),
-                   seconds_per_frame=float(np.mean(times)), first_seconds=first, reconstruct_seconds=rec.seconds)
+        row = dict(
+            scene=scene.name,
+            label=name,
+            method=method,
+            layers=layers,
+            preset=preset,
+            width=W,
+            height=H,
+            mse_input=float(np.mean(e_in)),
+            mse_all=float(np.mean(e_in + e_held)),
+            heldout_rel_rmse=float(np.mean([relative_rmse(held[n], scene.held[n]) for n in scene.held])),
+            heldout_clean_rel_rmse=(
+                float(np.mean([relative_rmse(held[n], scene.clean[n]) for n in scene.held])) if scene.clean else None
+            ),
+            seconds_per_frame=float(np.mean(times)),
+            first_seconds=first,
+            reconstruct_seconds=rec.seconds,
+        )
         rows.append(row)
         pictures[name] = held[first_held]
-        log(f"  {scene.name:10s} {name:12s} MSE in {row['mse_input']:8.3f} all {row['mse_all']:8.3f}  held-out "
-            f"{row['heldout_rel_rmse']:.4f}" + (f" (clean {row['heldout_clean_rel_rmse']:.4f})" if scene.clean else "")
-            + f"  {row['seconds_per_frame']:7.3f} s/frame (first {first:.2f} s)")
+        log(
+            f"  {scene.name:10s} {name:12s} MSE in {row['mse_input']:8.3f} all {row['mse_all']:8.3f}  held-out "
+            f"{row['heldout_rel_rmse']:.4f}"
+            + (f" (clean {row['heldout_clean_rel_rmse']:.4f})" if scene.clean else "")
+            + f"  {row['seconds_per_frame']:7.3f} s/frame (first {first:.2f} s)"
+        )
     return rows, pictures, rec
 
 
@@ -228,7 +296,7 @@ def turntable(scene: RenderScene, rec, path, frames: int, log=print) -> float:
     the box's centre, rendered by LDI(10) to a GIF; returns seconds per frame."""
     from recon.ibr import view_directions
 
-    from .render_cmd import turntable_cameras, to_rgb, write_frames
+    from .render_cmd import to_rgb, turntable_cameras, write_frames
 
     el = float(np.degrees(np.mean(np.arcsin(view_directions(list(scene.models.values()), scene.volume)[:, 2]))))
     W, H = (int(v) for v in next(iter(scene.models.values())).imagersize())
@@ -248,28 +316,38 @@ def summarize(rows: list[dict], log=print) -> list[str]:
     for sc in dict.fromkeys(r["scene"] for r in rows):
         sel = [r for r in rows if r["scene"] == sc]
         log(f"[{sc}] ({sel[0]['preset']} reconstruction, {sel[0]['width']} x {sel[0]['height']} images)")
-        log(f"    {'method':12s} {'MSE (input)':>11s} {'MSE (all)':>10s} {'held-out':>9s} {'clean':>7s} {'s/frame':>8s} "
-            f"{'first s':>8s}")
+        log(
+            f"    {'method':12s} {'MSE (input)':>11s} {'MSE (all)':>10s} {'held-out':>9s} {'clean':>7s} {'s/frame':>8s} "
+            f"{'first s':>8s}"
+        )
         for r in sel:
             clean = f"{r['heldout_clean_rel_rmse']:7.4f}" if r["heldout_clean_rel_rmse"] is not None else "      -"
-            log(f"    {r['label']:12s} {r['mse_input']:11.3f} {r['mse_all']:10.3f} {r['heldout_rel_rmse']:9.4f} {clean} "
-                f"{r['seconds_per_frame']:8.3f} {r['first_seconds']:8.2f}")
+            log(
+                f"    {r['label']:12s} {r['mse_input']:11.3f} {r['mse_all']:10.3f} {r['heldout_rel_rmse']:9.4f} {clean} "
+                f"{r['seconds_per_frame']:8.3f} {r['first_seconds']:8.2f}"
+            )
         by = {r["label"]: r for r in sel}
         ray, ldi, mlvr = by.get("ray tracing"), by.get("LDI(10)"), by.get("MLVR")
         if ray and ldi:
             ratio = ldi["heldout_rel_rmse"] / ray["heldout_rel_rmse"]
-            verdicts.append(f"target {'PASS' if ratio <= 0.8 else 'FAIL'}: {sc}: LDI(10) held-out relative RMSE "
-                            f"{ldi['heldout_rel_rmse']:.4f} = {ratio:.3f} x ray tracing's {ray['heldout_rel_rmse']:.4f} "
-                            f"(same reconstruction; target <= 0.8 x)")
+            verdicts.append(
+                f"target {'PASS' if ratio <= 0.8 else 'FAIL'}: {sc}: LDI(10) held-out relative RMSE "
+                f"{ldi['heldout_rel_rmse']:.4f} = {ratio:.3f} x ray tracing's {ray['heldout_rel_rmse']:.4f} "
+                f"(same reconstruction; target <= 0.8 x)"
+            )
         if ldi and mlvr:
             speed = mlvr["seconds_per_frame"] / ldi["seconds_per_frame"]
-            verdicts.append(f"target {'PASS' if speed >= 5 else 'FAIL'}: {sc}: LDI(10) {speed:.1f} x faster than MLVR "
-                            f"({ldi['seconds_per_frame']:.3f} vs {mlvr['seconds_per_frame']:.2f} s per held-out frame; "
-                            f"target >= 5 x)")
+            verdicts.append(
+                f"target {'PASS' if speed >= 5 else 'FAIL'}: {sc}: LDI(10) {speed:.1f} x faster than MLVR "
+                f"({ldi['seconds_per_frame']:.3f} vs {mlvr['seconds_per_frame']:.2f} s per held-out frame; "
+                f"target >= 5 x)"
+            )
         if ldi and (ldi["width"], ldi["height"]) == (320, 240):
             s = ldi["seconds_per_frame"]
-            verdicts.append(f"target {'PASS' if s < 0.2 else 'FAIL'}: {sc}: a 320 x 240 frame by LDI(10) in {s:.3f} s "
-                            f"after the first call (one thread; target < 0.2 s)")
+            verdicts.append(
+                f"target {'PASS' if s < 0.2 else 'FAIL'}: {sc}: a 320 x 240 frame by LDI(10) in {s:.3f} s "
+                f"after the first call (one thread; target < 0.2 s)"
+            )
     for v in verdicts:
         log(v)
     return verdicts
@@ -280,22 +358,36 @@ def write_csv(path, rows) -> None:
         w = csv.DictWriter(f, fieldnames=COLUMNS, extrasaction="ignore")
         w.writeheader()
         for r in rows:
-            w.writerow({c: (f"{r[c]:.6g}" if isinstance(r.get(c), float) else "" if r.get(c) is None else r[c])
-                        for c in COLUMNS})
+            w.writerow(
+                {
+                    c: (f"{r[c]:.6g}" if isinstance(r.get(c), float) else "" if r.get(c) is None else r[c])
+                    for c in COLUMNS
+                }
+            )
 
 
 # ------------------------------------------------------------------------------------------------- CLI
 
+
 def add_arguments(p) -> None:
-    p.add_argument("--out", default="out/bench-render", help="folder for results.csv, summary.txt, heldout_*.png, "
-                                                               "turntable_scalarflow.gif")
-    p.add_argument("--scenes", default=None, help=f"comma-separated, of {', '.join(SCENES)} (default: all; --quick: plume)")
-    p.add_argument("--preset", default=None, help="recon.presets name of the reconstructions (default balanced; "
-                                                   "--quick: fast)")
+    p.add_argument(
+        "--out",
+        default="out/bench-render",
+        help="folder for results.csv, summary.txt, heldout_*.png, turntable_scalarflow.gif",
+    )
+    p.add_argument(
+        "--scenes", default=None, help=f"comma-separated, of {', '.join(SCENES)} (default: all; --quick: plume)"
+    )
+    p.add_argument(
+        "--preset", default=None, help="recon.presets name of the reconstructions (default balanced; --quick: fast)"
+    )
     p.add_argument("--scalarflow", default=str(SCALARFLOW_DIR), help="the ScalarFlow folder (info.json, train0*.mp4)")
     p.add_argument("--frame", type=int, default=59, help="ScalarFlow frame (default 59, the last)")
-    p.add_argument("--methods", default=None, help="comma-separated subset, e.g. ray,ldi10,mlvr (default: all; "
-                                                    "--quick: ray,ldi3,ldi10,ldi100,mlvr)")
+    p.add_argument(
+        "--methods",
+        default=None,
+        help="comma-separated subset, e.g. ray,ldi10,mlvr (default: all; --quick: ray,ldi3,ldi10,ldi100,mlvr)",
+    )
     p.add_argument("--quick", action="store_true", help="plume only, small grid and images, fewer methods (tests)")
 
 
@@ -304,7 +396,7 @@ def run(args) -> int:
 
     from .harness import limit_blas_threads
 
-    scenes = (args.scenes.split(",") if args.scenes else (["plume"] if args.quick else list(SCENES)))
+    scenes = args.scenes.split(",") if args.scenes else (["plume"] if args.quick else list(SCENES))
     bad = [s for s in scenes if s not in SCENES]
     if bad:
         raise ValueError(f"--scenes: unknown scene {bad[0]!r}; choose from {', '.join(SCENES)}")
@@ -321,6 +413,7 @@ def run(args) -> int:
     def log(msg=""):
         print(msg, flush=True)
         lines.append(msg)
+
     t0 = time.perf_counter()
     methods = QUICK_METHODS if args.quick else METHODS
     if args.methods:
@@ -329,12 +422,17 @@ def run(args) -> int:
         if bad:
             raise ValueError(f"--methods: unknown method {bad[0]!r}; choose from {', '.join(known)}")
         methods = [known[m] for m in args.methods.split(",")]
-    log(f"bench render: scenes {', '.join(scenes)}; {preset} reconstructions; methods "
-        f"{', '.join(label(*m) for m in methods)}; one BLAS thread")
+    log(
+        f"bench render: scenes {', '.join(scenes)}; {preset} reconstructions; methods "
+        f"{', '.join(label(*m) for m in methods)}; one BLAS thread"
+    )
     rows, written = [], []
     for name in scenes:
-        scene = (scalarflow_scene(args.scalarflow, args.frame, args.quick, log) if name == "scalarflow"
-                 else sim_scene(name, args.quick, log))
+        scene = (
+            scalarflow_scene(args.scalarflow, args.frame, args.quick, log)
+            if name == "scalarflow"
+            else sim_scene(name, args.quick, log)
+        )
         r, pictures, rec = evaluate(scene, preset, methods, log)
         rows += r
         png = out / f"heldout_{name}.png"
@@ -347,6 +445,8 @@ def run(args) -> int:
     write_csv(out / "results.csv", rows)
     log()
     summarize(rows, log)
-    log(f"wrote {out / 'results.csv'}, {', '.join(p.name for p in written)}, summary.txt in {time.perf_counter() - t0:.0f} s")
+    log(
+        f"wrote {out / 'results.csv'}, {', '.join(p.name for p in written)}, summary.txt in {time.perf_counter() - t0:.0f} s"
+    )
     (out / "summary.txt").write_text("\n".join(lines) + "\n")
     return 0

@@ -24,6 +24,7 @@ Scenes:
 `git archive <commit> | tar -x -C DIR`), for before/after figures in one run; options that tree's
 reconstruct does not know are dropped.
 """
+
 from __future__ import annotations
 
 import json
@@ -49,6 +50,7 @@ NERF_TO_WORLD = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 
 # ------------------------------------------------------------------------------------- ScalarFlow loader
 
+
 def scalarflow_models(info: dict) -> dict:
     """name -> mrcal pinhole model (1080x1920) in firerig's z-up world, from info.json's NeRF cameras."""
     import mrcal
@@ -63,7 +65,9 @@ def scalarflow_models(info: dict) -> dict:
         Rt = np.vstack([R_c2w.T, -R_c2w.T @ C])
         out[cam["file_name"].split(".")[0]] = mrcal.cameramodel(
             intrinsics=("LENSMODEL_PINHOLE", np.array([f, f, (W - 1) / 2.0, (H - 1) / 2.0])),
-            imagersize=np.array([W, H]), rt_cam_ref=mrcal.rt_from_Rt(Rt))
+            imagersize=np.array([W, H]),
+            rt_cam_ref=mrcal.rt_from_Rt(Rt),
+        )
     return out
 
 
@@ -101,6 +105,7 @@ def scalarflow_frames(root: pathlib.Path, name: str, frames) -> list[np.ndarray]
 
 # ------------------------------------------------------------------------------------------ one run
 
+
 def _scenes(spec: dict):
     """(volume, [(images, models) per timestep], heldout {name: (image, model)} per timestep, extra
     reconstruct keywords, coarsest factor): the data of one run."""
@@ -112,25 +117,32 @@ def _scenes(spec: dict):
         volume = scalarflow_volume(info)
         f = 1080 // int(spec["width"])
         models = {n: binned_model(full[n], f) for n in full}
-        frames = {n: [bin_image(im, f) for im in scalarflow_frames(root, n, REAL_FRAMES)]
-                  for n in REAL_INPUTS + (REAL_HELDOUT,)}
-        steps = [({n: frames[n][t] for n in REAL_INPUTS}, {n: models[n] for n in REAL_INPUTS})
-                 for t in range(len(REAL_FRAMES))]
+        frames = {
+            n: [bin_image(im, f) for im in scalarflow_frames(root, n, REAL_FRAMES)]
+            for n in REAL_INPUTS + (REAL_HELDOUT,)
+        }
+        steps = [
+            ({n: frames[n][t] for n in REAL_INPUTS}, {n: models[n] for n in REAL_INPUTS})
+            for t in range(len(REAL_FRAMES))
+        ]
         held = [{REAL_HELDOUT: (frames[REAL_HELDOUT][t], models[REAL_HELDOUT])} for t in range(len(REAL_FRAMES))]
         return volume, steps, held, {}, int(spec["width"]) // 270
-    from capture.rig import CameraSpec, load_rig
-    from capture.simrig import sim_camera_model
-
     from bench import harness as H
     from bench import scenes as B
+    from capture.rig import CameraSpec, load_rig
+    from capture.simrig import sim_camera_model
 
     rig = load_rig(H.SIM_RIG)
     base = rig.camera("cam0")
     f = int(spec["width"]) // 320
     opts = {**base.options, "size": [320 * f, 240 * f], "focal_px": float(base.options["focal_px"]) * f}
     az = sorted(set(B.CAMERA_SETS[5]) | set(B.HELDOUT_AZ))
-    models = {B.cam_name(a): sim_camera_model(CameraSpec(B.cam_name(a), base.backend, "input",
-                                                         {**opts, "azimuth_deg": float(a)})) for a in az}
+    models = {
+        B.cam_name(a): sim_camera_model(
+            CameraSpec(B.cam_name(a), base.backend, "input", {**opts, "azimuth_deg": float(a)})
+        )
+        for a in az
+    }
     steps, held = [], []
     for seed in SIM_FRAMES_SEED:
         sc = B.make_scene("plume", rig, az, seed=seed, models=models)
@@ -166,8 +178,11 @@ def measure(spec: dict) -> dict:
     volume, steps, held, extra, coarse = _scenes(spec)
     t_data = time.perf_counter() - t0
     rss_data = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
-    known = (set(recon.ReconOptions.keys()) if hasattr(recon, "ReconOptions")  # a baseline tree: its keywords
-             else set(inspect.signature(recon.reconstruct).parameters))
+    known = (
+        set(recon.ReconOptions.keys())
+        if hasattr(recon, "ReconOptions")  # a baseline tree: its keywords
+        else set(inspect.signature(recon.reconstruct).parameters)
+    )
     opts = {**(presets.options(spec["preset"]) if spec.get("preset") else {}), **spec.get("options", {})}
     opts = {k: v for k, v in opts.items() if k in known}
     seconds, own, common, info = [], [], [], {}
@@ -177,24 +192,73 @@ def measure(spec: dict) -> dict:
             res = recon.reconstruct(images, models, volume, **extra, **opts)
         seconds.append(res.seconds)
         own.append(float(np.mean([relative_rmse(res.render(m), im) for im, m in hv.values()])))
-        common.append(float(np.mean([relative_rmse(res.render(binned_model(m, coarse)), bin_image(im, coarse))
-                                     for im, m in hv.values()])))
+        common.append(
+            float(
+                np.mean(
+                    [relative_rmse(res.render(binned_model(m, coarse)), bin_image(im, coarse)) for im, m in hv.values()]
+                )
+            )
+        )
         info = {k: res.options.get(k) for k in ("binning", "n_slices", "blobs_per_slice", "image_sizes")}
-    return dict(scene=spec["scene"], width=int(spec["width"]),
-                height={"real": 1920, "sim": 480}[spec["scene"]] * int(spec["width"]) // {"real": 1080, "sim": 640}[spec["scene"]],
-                first_s=seconds[0], seconds=seconds[-1], heldout_rel_rmse=own[-1], heldout_common=common[-1],
-                heldout_first=own[0], data_s=t_data, rss_data_mb=rss_data,
-                peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024, options=opts, **info)
+    return dict(
+        scene=spec["scene"],
+        width=int(spec["width"]),
+        height={"real": 1920, "sim": 480}[spec["scene"]]
+        * int(spec["width"])
+        // {"real": 1080, "sim": 640}[spec["scene"]],
+        first_s=seconds[0],
+        seconds=seconds[-1],
+        heldout_rel_rmse=own[-1],
+        heldout_common=common[-1],
+        heldout_first=own[0],
+        data_s=t_data,
+        rss_data_mb=rss_data,
+        peak_rss_mb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        options=opts,
+        **info,
+    )
 
 
 # ---------------------------------------------------------------------------------------------- presets
 
 PRESET_CANDIDATES = [  # (label, options, input binning by the bench): the options this issue adds, around the presets
-    ("balanced (before)", {"blobs_per_ray": 0.25, "resample_steps": 1, "resample_neighbours": True, "refine_iterations": 15, "binning": 1}, 1),
-    ("bpr .25 rs 1 ref 15 bin 2", {"blobs_per_ray": 0.25, "resample_steps": 1, "resample_neighbours": True, "refine_iterations": 15, "binning": 2}, 1),
-    ("bpr .5 rs 1 ref 15 bin 2", {"blobs_per_ray": 0.5, "resample_steps": 1, "resample_neighbours": True, "refine_iterations": 15, "binning": 2}, 1),
-    ("bpr .5 rs 1 ref 5 bin 2", {"blobs_per_ray": 0.5, "resample_steps": 1, "resample_neighbours": True, "refine_iterations": 5, "binning": 2}, 1),
-    ("bpr .25 rs 1 ref 5 bin 2", {"blobs_per_ray": 0.25, "resample_steps": 1, "resample_neighbours": True, "refine_iterations": 5, "binning": 2}, 1),
+    (
+        "balanced (before)",
+        {
+            "blobs_per_ray": 0.25,
+            "resample_steps": 1,
+            "resample_neighbours": True,
+            "refine_iterations": 15,
+            "binning": 1,
+        },
+        1,
+    ),
+    (
+        "bpr .25 rs 1 ref 15 bin 2",
+        {
+            "blobs_per_ray": 0.25,
+            "resample_steps": 1,
+            "resample_neighbours": True,
+            "refine_iterations": 15,
+            "binning": 2,
+        },
+        1,
+    ),
+    (
+        "bpr .5 rs 1 ref 15 bin 2",
+        {"blobs_per_ray": 0.5, "resample_steps": 1, "resample_neighbours": True, "refine_iterations": 15, "binning": 2},
+        1,
+    ),
+    (
+        "bpr .5 rs 1 ref 5 bin 2",
+        {"blobs_per_ray": 0.5, "resample_steps": 1, "resample_neighbours": True, "refine_iterations": 5, "binning": 2},
+        1,
+    ),
+    (
+        "bpr .25 rs 1 ref 5 bin 2",
+        {"blobs_per_ray": 0.25, "resample_steps": 1, "resample_neighbours": True, "refine_iterations": 5, "binning": 2},
+        1,
+    ),
     ("fast (before)", {"blobs_per_ray": 0.15, "resample_steps": 1, "refine_iterations": 0, "binning": 1}, 1),
     ("bpr .15 rs 1 bin 2", {"blobs_per_ray": 0.15, "resample_steps": 1, "refine_iterations": 0, "binning": 2}, 1),
     ("bpr .25 rs 1 bin 2", {"blobs_per_ray": 0.25, "resample_steps": 1, "refine_iterations": 0, "binning": 2}, 1),
@@ -231,31 +295,60 @@ def preset_study(log, repeats: int = 3) -> list[dict]:
         for _ in range(repeats):
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                res = recon.reconstruct(images, models, scene.volume, I_inf=scene.I_inf, sigma_t=scene.sigma_t,
-                                        background=scene.background, **opts)
+                res = recon.reconstruct(
+                    images,
+                    models,
+                    scene.volume,
+                    I_inf=scene.I_inf,
+                    sigma_t=scene.sigma_t,
+                    background=scene.background,
+                    **opts,
+                )
             ts.append(res.seconds)
         sec = float(np.median(ts[1:])) if repeats > 1 else ts[0]
-        row = dict(label=label, options=opts, input_binning=f, seconds=sec, first_s=ts[0], timesteps_per_s=1 / sec,
-                   **B.score(scene, proj, res.density(), list(images)))
+        row = dict(
+            label=label,
+            options=opts,
+            input_binning=f,
+            seconds=sec,
+            first_s=ts[0],
+            timesteps_per_s=1 / sec,
+            **B.score(scene, proj, res.density(), list(images)),
+        )
         rows.append(row)
-        log(f"  {label:28s} {sec:7.3f} s/timestep ({1 / sec:6.1f}/s; first {ts[0]:6.2f} s)  held-out "
-            f"{row['heldout_rel_rmse']:.4f}  3D {row['nrmse_3d']:.4f}  input 1/{f}")
+        log(
+            f"  {label:28s} {sec:7.3f} s/timestep ({1 / sec:6.1f}/s; first {ts[0]:6.2f} s)  held-out "
+            f"{row['heldout_rel_rmse']:.4f}  3D {row['nrmse_3d']:.4f}  input 1/{f}"
+        )
     return rows
 
 
 # ------------------------------------------------------------------------------------------------ CLI
+
 
 def add_arguments(p) -> None:
     p.add_argument("--out", default="out/bench-scale", help="folder for results.json and summary.txt")
     p.add_argument("--quick", action="store_true", help="the smallest size of each scene only")
     p.add_argument("--scene", choices=("sim", "real", "both"), default="both")
     p.add_argument("--preset", default=None, help="a recon.presets name (default: reconstruct's defaults)")
-    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="a reconstruct option (VALUE as JSON), repeatable")
-    p.add_argument("--presets", action="store_true",
-                   help="only the preset study: candidate options on the sim rig (in this process, one core)")
-    p.add_argument("--baseline-tree", default=None, metavar="DIR",
-                   help="also run every size against DIR's recon package (an older checkout)")
+    p.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="a reconstruct option (VALUE as JSON), repeatable",
+    )
+    p.add_argument(
+        "--presets",
+        action="store_true",
+        help="only the preset study: candidate options on the sim rig (in this process, one core)",
+    )
+    p.add_argument(
+        "--baseline-tree",
+        default=None,
+        metavar="DIR",
+        help="also run every size against DIR's recon package (an older checkout)",
+    )
 
 
 SIZES = {"sim": (320, 640), "real": (270, 540, 1080)}
@@ -278,6 +371,7 @@ def run(args) -> int:
     def log(msg=""):
         print(msg, flush=True)
         lines.append(msg)
+
     options = {}
     for pair in args.set:
         key, _, text = pair.partition("=")
@@ -298,13 +392,15 @@ def run(args) -> int:
         (out / "summary-presets.txt").write_text("\n".join(lines) + "\n")
         return 0
     scenes = ("sim", "real") if args.scene == "both" else (args.scene,)
-    trees = [("this", ROOT)] + ([("baseline", pathlib.Path(args.baseline_tree).resolve())] if args.baseline_tree else [])
+    trees = [("this", ROOT)] + (
+        [("baseline", pathlib.Path(args.baseline_tree).resolve())] if args.baseline_tree else []
+    )
     rows = []
     for scene in scenes:
         if scene == "real" and not (SCALARFLOW / "info.json").is_file():
             log(f"real: {SCALARFLOW} not present, skipped")
             continue
-        for width in SIZES[scene][:1 if args.quick else None]:
+        for width in SIZES[scene][: 1 if args.quick else None]:
             for label, tree in trees:
                 if label == "baseline" and scene == "real" and width > 540:
                     log(f"baseline real {width}: skipped (its full-resolution exact-ray matrices need ~20 GB)")
@@ -312,25 +408,34 @@ def run(args) -> int:
                 spec = dict(scene=scene, width=width, preset=args.preset, options=options, root=str(SCALARFLOW))
                 r = {"tree": label, **_child(spec, tree)}
                 rows.append(r)
-                log(f"{label:8s} {scene:4s} {r['width']:4d}x{r['height']:<4d} {r['seconds']:7.2f} s/timestep "
+                log(
+                    f"{label:8s} {scene:4s} {r['width']:4d}x{r['height']:<4d} {r['seconds']:7.2f} s/timestep "
                     f"(first {r['first_s']:6.2f} s)  peak RSS {r['peak_rss_mb']:7.0f} MB (data loaded "
                     f"{r['rss_data_mb']:5.0f} MB)  held-out {r['heldout_rel_rmse']:.4f} (at the smallest size "
-                    f"{r['heldout_common']:.4f})  binning {r.get('binning')} slices {r.get('n_slices')}")
+                    f"{r['heldout_common']:.4f})  binning {r.get('binning')} slices {r.get('n_slices')}"
+                )
     for label, _ in trees:
         for scene in scenes:
             sel = [r for r in rows if r["tree"] == label and r["scene"] == scene]
             for r in sel[1:]:
-                log(f"ratio [{label}] {scene} {r['width']}x{r['height']} / {sel[0]['width']}x{sel[0]['height']}: time "
+                log(
+                    f"ratio [{label}] {scene} {r['width']}x{r['height']} / {sel[0]['width']}x{sel[0]['height']}: time "
                     f"{r['seconds'] / sel[0]['seconds']:.2f}x, peak RSS {r['peak_rss_mb'] / sel[0]['peak_rss_mb']:.2f}x, "
-                    f"held-out (smallest-size yardstick) {r['heldout_common'] / sel[0]['heldout_common']:.3f}x")
+                    f"held-out (smallest-size yardstick) {r['heldout_common'] / sel[0]['heldout_common']:.3f}x"
+                )
     big = next((r for r in rows if r["tree"] == "this" and r["scene"] == "real" and r["width"] == 1080), None)
     small = next((r for r in rows if r["tree"] == "this" and r["scene"] == "real" and r["width"] == 270), None)
     if big and small and not args.preset and not options:
-        ok = (big["peak_rss_mb"] <= 2048 and big["seconds"] <= 1.5 * small["seconds"]
-              and big["heldout_common"] <= small["heldout_common"])
-        log(f"target {'PASS' if ok else 'FAIL'}: real 1080x1920, default options: peak RSS {big['peak_rss_mb']:.0f} MB "
+        ok = (
+            big["peak_rss_mb"] <= 2048
+            and big["seconds"] <= 1.5 * small["seconds"]
+            and big["heldout_common"] <= small["heldout_common"]
+        )
+        log(
+            f"target {'PASS' if ok else 'FAIL'}: real 1080x1920, default options: peak RSS {big['peak_rss_mb']:.0f} MB "
             f"(<= 2048), {big['seconds'] / small['seconds']:.2f} x the time at 270x480 (<= 1.5), held-out "
-            f"{big['heldout_common']:.4f} vs {small['heldout_common']:.4f} at 270x480 (no worse)")
+            f"{big['heldout_common']:.4f} vs {small['heldout_common']:.4f} at 270x480 (no worse)"
+        )
     (out / "results.json").write_text(json.dumps(rows, indent=1))
     (out / "summary.txt").write_text("\n".join(lines) + "\n")
     return 0

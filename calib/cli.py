@@ -41,6 +41,7 @@ def run(args) -> int:
     if not args.take or not args.out:
         raise CalibError("calibrate needs TAKE.h5 and -o DIR (or --report DIR)")
     from capture.safeio import check_output_dir
+
     check_output_dir(args.out, [args.take, args.rig], ["*.cameramodel", "manifest.json", "corners.npz", "report*"])
     man = calibrate_take(args.take, args.out, rig=args.rig, lensmodel=args.lensmodel, use_cache=not args.no_cache)
     print(

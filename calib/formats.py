@@ -14,6 +14,7 @@ Conventions (each tested by projecting a known point, tests/test_formats.py):
   about +x by +90 degrees, (x, y, z) -> (x, -z, y): right-handed, metres unchanged, no translation. ``up``
   names the source world's up axis: "z" (no change), "y" or "-y".
 """
+
 from __future__ import annotations
 
 import json
@@ -29,14 +30,19 @@ UP_AXES = ("z", "y", "-y")
 # R_zup_from_src: rotation taking the source world's up axis onto +z (proper rotations, det +1).
 _UP_ROTATIONS = {
     "z": np.eye(3),
-    "y": np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]]),   # about +x by +90 deg: +y -> +z, +z -> -y
+    "y": np.array([[1.0, 0, 0], [0, 0, -1], [0, 1, 0]]),  # about +x by +90 deg: +y -> +z, +z -> -y
     "-y": np.array([[1.0, 0, 0], [0, 0, 1], [0, -1, 0]]),  # about +x by -90 deg: -y -> +z
 }
 
 # OpenCV/mrcal camera axes expressed in a NeRF (OpenGL) camera's axes: x same, y and z flipped.
 _CV_FROM_GL = np.diag([1.0, -1.0, -1.0])
-OPENCV_LENSMODELS = {0: "LENSMODEL_PINHOLE", 4: "LENSMODEL_OPENCV4", 5: "LENSMODEL_OPENCV5",
-                     8: "LENSMODEL_OPENCV8", 12: "LENSMODEL_OPENCV12"}
+OPENCV_LENSMODELS = {
+    0: "LENSMODEL_PINHOLE",
+    4: "LENSMODEL_OPENCV4",
+    5: "LENSMODEL_OPENCV5",
+    8: "LENSMODEL_OPENCV8",
+    12: "LENSMODEL_OPENCV12",
+}
 
 
 class FormatError(InputError):
@@ -56,8 +62,11 @@ def make_model(intrinsics, size, R_cam_world, t_cam_world, lensmodel: str = "LEN
     if R.shape != (3, 3) or not np.allclose(R @ R.T, np.eye(3), atol=1e-5) or np.linalg.det(R) < 0:
         raise FormatError("camera rotation is not a proper rotation matrix (orthonormal, det +1)")
     Rt = np.vstack([R, np.asarray(t_cam_world, float).reshape(1, 3)])
-    return mrcal.cameramodel(intrinsics=(lensmodel, np.asarray(intrinsics, float)),
-                             imagersize=np.array([int(size[0]), int(size[1])]), rt_cam_ref=mrcal.rt_from_Rt(Rt))
+    return mrcal.cameramodel(
+        intrinsics=(lensmodel, np.asarray(intrinsics, float)),
+        imagersize=np.array([int(size[0]), int(size[1])]),
+        rt_cam_ref=mrcal.rt_from_Rt(Rt),
+    )
 
 
 def world_pose(model) -> tuple[np.ndarray, np.ndarray]:
@@ -78,8 +87,10 @@ def rotate_box(lo, hi, R_new_old: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     rotation other than a signed axis permutation would tilt (it would no longer be axis-aligned)."""
     if not np.allclose(np.abs(R_new_old), np.round(np.abs(R_new_old)), atol=1e-6):
         raise FormatError("the volume box would not be axis-aligned in the z-up world")
-    corners = np.array([[(lo, hi)[i][0], (lo, hi)[j][1], (lo, hi)[k][2]]
-                        for i in (0, 1) for j in (0, 1) for k in (0, 1)]) @ R_new_old.T
+    corners = (
+        np.array([[(lo, hi)[i][0], (lo, hi)[j][1], (lo, hi)[k][2]] for i in (0, 1) for j in (0, 1) for k in (0, 1)])
+        @ R_new_old.T
+    )
     return corners.min(axis=0), corners.max(axis=0)
 
 
@@ -94,8 +105,9 @@ def downscale_model(model, factor: int):
     intr[:2] /= factor
     intr[2:4] = (intr[2:4] - 0.5 * (factor - 1)) / factor
     W, H = (int(v) for v in model.imagersize())
-    return mrcal.cameramodel(intrinsics=(lens, intr), imagersize=np.array([W // factor, H // factor]),
-                             rt_cam_ref=model.rt_cam_ref())
+    return mrcal.cameramodel(
+        intrinsics=(lens, intr), imagersize=np.array([W // factor, H // factor]), rt_cam_ref=model.rt_cam_ref()
+    )
 
 
 # ------------------------------------------------------------------------------------------------ NeRF
@@ -213,13 +225,23 @@ def write_nerf(models: dict, path, holdout=()) -> None:
         c2w[:3, 3] = -R.T @ t
         W, H = (int(v) for v in m.imagersize())
         intr = [float(v) for v in intr]
-        fr = {"file_path": name, "transform_matrix": c2w.tolist(), "w": W, "h": H,
-              "camera_angle_x": 2 * math.atan(0.5 * W / intr[0]), "fl_x": intr[0], "fl_y": intr[1],
-              "cx": intr[2], "cy": intr[3]}
+        fr = {
+            "file_path": name,
+            "transform_matrix": c2w.tolist(),
+            "w": W,
+            "h": H,
+            "camera_angle_x": 2 * math.atan(0.5 * W / intr[0]),
+            "fl_x": intr[0],
+            "fl_y": intr[1],
+            "cx": intr[2],
+            "cy": intr[3],
+        }
         fr.update(zip(("k1", "k2", "p1", "p2"), map(float, intr[4:8])))
         frames.append(fr)
-    doc = {"frames": [f for f in frames if f["file_path"] not in holdout],
-           "test_videos": [f for f in frames if f["file_path"] in holdout]}
+    doc = {
+        "frames": [f for f in frames if f["file_path"] not in holdout],
+        "test_videos": [f for f in frames if f["file_path"] in holdout],
+    }
     pathlib.Path(path).write_text(json.dumps(doc, indent=1))
 
 
@@ -233,6 +255,7 @@ def _opencv_yaml(text: str):
 
     def matrix(loader, node):
         return loader.construct_mapping(node, deep=True)
+
     Loader.add_constructor("tag:yaml.org,2002:opencv-matrix", matrix)
     Loader.add_constructor("opencv-matrix", matrix)
     if text.startswith("%YAML:"):
@@ -261,8 +284,9 @@ def opencv_model(cam: dict, name: str, path="<opencv>"):
     where = f"{path}: camera {name!r}"
     try:
         K = _cv_value(_first(cam, ("K", "camera_matrix", "cameraMatrix")))
-        dist = _cv_value(_first(cam, ("dist", "D", "distortion", "distortion_coefficients", "distCoeffs"))
-                         or []).ravel()
+        dist = _cv_value(
+            _first(cam, ("dist", "D", "distortion", "distortion_coefficients", "distCoeffs")) or []
+        ).ravel()
         R = _first(cam, ("R", "rotation"))
         rvec = _first(cam, ("rvec", "r"))
         t = _first(cam, ("t", "T", "tvec", "translation"))
@@ -305,20 +329,24 @@ def read_opencv(path) -> tuple[dict, dict]:
     try:
         doc = json.loads(text) if p.suffix.lower() == ".json" else _opencv_yaml(text)
     except Exception as e:  # yaml raises several types
-        raise FormatError(f"{path}: not valid {p.suffix.lstrip('.').upper() or 'YAML'} "
-                          f"({str(e).splitlines()[0][:80]})") from None
+        raise FormatError(
+            f"{path}: not valid {p.suffix.lstrip('.').upper() or 'YAML'} ({str(e).splitlines()[0][:80]})"
+        ) from None
     if not isinstance(doc, dict):
         raise FormatError(f"{path}: expected a mapping of cameras")
-    cams = doc.get("cameras", {p.stem: doc} if _first(doc, ("K", "camera_matrix", "cameraMatrix")) is not None
-                   else None)
+    cams = doc.get(
+        "cameras", {p.stem: doc} if _first(doc, ("K", "camera_matrix", "cameraMatrix")) is not None else None
+    )
     if not isinstance(cams, dict) or not cams:
         raise FormatError(f"{path}: no cameras (a 'cameras' mapping of name -> K, dist, R, t, image_size)")
     models = {str(n): opencv_model(c if isinstance(c, dict) else {}, str(n), path) for n, c in cams.items()}
     extras = {"holdout": [str(h) for h in doc.get("holdout", [])], "frame_rate": doc.get("frame_rate"), "box": None}
     vol = doc.get("volume")
     if vol is not None:
-        extras["box"] = (_matrix(vol.get("min"), (3,), "volume min", path), _matrix(vol.get("max"), (3,),
-                                                                                    "volume max", path))
+        extras["box"] = (
+            _matrix(vol.get("min"), (3,), "volume min", path),
+            _matrix(vol.get("max"), (3,), "volume max", path),
+        )
     return models, extras
 
 
@@ -332,13 +360,19 @@ def write_opencv(models: dict, path) -> None:
         R, t = world_pose(m)
         intr = [float(v) for v in intr]
         K = [[intr[0], 0.0, intr[2]], [0.0, intr[1], intr[3]], [0.0, 0.0, 1.0]]
-        cams[name] = {"K": K, "dist": [float(v) for v in intr[4:]], "R": R.tolist(), "t": t.tolist(),
-                      "image_size": [int(v) for v in m.imagersize()]}
+        cams[name] = {
+            "K": K,
+            "dist": [float(v) for v in intr[4:]],
+            "R": R.tolist(),
+            "t": t.tolist(),
+            "image_size": [int(v) for v in m.imagersize()],
+        }
     p = pathlib.Path(path)
     if p.suffix.lower() == ".json":
         p.write_text(json.dumps({"cameras": cams}, indent=1))
     else:
         import yaml
+
         p.write_text(yaml.safe_dump({"cameras": cams}))
 
 
@@ -388,8 +422,11 @@ def read_calibration(path, fmt: str | None = None, up: str | None = None, sizes:
         raise FormatError(f"calibration format must be one of {', '.join(FORMATS)}, not {fmt!r}")
     if not pathlib.Path(path).exists():
         raise FormatError(f"{path}: no such calibration file")
-    models, extras = {"nerf": lambda: read_nerf(path, sizes), "opencv": lambda: read_opencv(path),
-                      "mrcal": lambda: read_mrcal(path)}[fmt]()
+    models, extras = {
+        "nerf": lambda: read_nerf(path, sizes),
+        "opencv": lambda: read_opencv(path),
+        "mrcal": lambda: read_mrcal(path),
+    }[fmt]()
     R = up_rotation(up or ("y" if fmt == "nerf" else "z"))
     models = {n: rotate_world(m, R) for n, m in models.items()}
     if extras["box"] is not None:

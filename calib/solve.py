@@ -312,9 +312,16 @@ def load_manifest(directory) -> dict:
         raise CalibError(f"{p}: not a calibration manifest ({e})") from None
     try:  # structure: cameras name their model files, the volume is two finite 3-vectors with max > min
         cams, vol = manifest["cameras"], {k: np.array(manifest["volume"][k], float) for k in ("min", "max")}
-        ok = isinstance(cams, dict) and cams and all(isinstance(c, dict) and isinstance(c.get("file"), str)
-                                                      for c in cams.values())
-        ok = ok and all(v.shape == (3,) and np.all(np.isfinite(v)) for v in vol.values()) and np.all(vol["max"] > vol["min"])
+        ok = (
+            isinstance(cams, dict)
+            and cams
+            and all(isinstance(c, dict) and isinstance(c.get("file"), str) for c in cams.values())
+        )
+        ok = (
+            ok
+            and all(v.shape == (3,) and np.all(np.isfinite(v)) for v in vol.values())
+            and np.all(vol["max"] > vol["min"])
+        )
     except (KeyError, TypeError, ValueError, AttributeError):
         ok = False
     if not ok:

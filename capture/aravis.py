@@ -24,6 +24,7 @@ Frame ids are the GVSP block ids: 16 bits, running 1..65535 and wrapping to 1 (0
 status "incomplete" and a zero image; its frame_id is -1 (and device timestamp 0) where Aravis could not
 tell which frame it was.
 """
+
 from __future__ import annotations
 
 import logging
@@ -54,8 +55,9 @@ def _aravis():
         gi.require_version("Aravis", "0.8")
         from gi.repository import Aravis
     except (ImportError, ValueError) as e:
-        raise CaptureError(f"Aravis is not available ({e}): install gir1.2-aravis-0.8 and PyGObject<3.51 "
-                           "(scripts/setup.sh)") from None
+        raise CaptureError(
+            f"Aravis is not available ({e}): install gir1.2-aravis-0.8 and PyGObject<3.51 (scripts/setup.sh)"
+        ) from None
     return Aravis
 
 
@@ -76,15 +78,28 @@ def list_devices() -> list[dict]:
     Aravis.update_device_list()
     out = []
     for i in range(Aravis.get_n_devices()):
-        out.append({"backend": "aravis", "id": Aravis.get_device_id(i), "address": Aravis.get_device_address(i),
-                    "vendor": Aravis.get_device_vendor(i), "model": Aravis.get_device_model(i),
-                    "serial": Aravis.get_device_serial_nbr(i), "protocol": Aravis.get_device_protocol(i)})
+        out.append(
+            {
+                "backend": "aravis",
+                "id": Aravis.get_device_id(i),
+                "address": Aravis.get_device_address(i),
+                "vendor": Aravis.get_device_vendor(i),
+                "model": Aravis.get_device_model(i),
+                "serial": Aravis.get_device_serial_nbr(i),
+                "protocol": Aravis.get_device_protocol(i),
+            }
+        )
     return out
 
 
 # Buffer status -> Frame.status. TIMEOUT means the frame's packets stopped arriving: incomplete.
-_STATUS = {"success": "ok", "missing-packets": "incomplete", "timeout": "incomplete", "aborted": "incomplete",
-           "wrong-packet-id": "incomplete"}
+_STATUS = {
+    "success": "ok",
+    "missing-packets": "incomplete",
+    "timeout": "incomplete",
+    "aborted": "incomplete",
+    "wrong-packet-id": "incomplete",
+}
 
 
 def _layout(pixel_format: str, pfnc: int) -> tuple[np.dtype, int, bool] | None:
@@ -104,9 +119,20 @@ class AravisCamera(Camera):
 
     backend = "aravis"
 
-    def __init__(self, name: str, address: str | None = None, *, n_buffers: int = 16, packet_size="auto",
-                 packet_delay_ns: int | None = None, socket_buffer="auto", packet_resend: bool = True,
-                 ptp: bool = False, features: dict | None = None, action: dict | None = None):
+    def __init__(
+        self,
+        name: str,
+        address: str | None = None,
+        *,
+        n_buffers: int = 16,
+        packet_size="auto",
+        packet_delay_ns: int | None = None,
+        socket_buffer="auto",
+        packet_resend: bool = True,
+        ptp: bool = False,
+        features: dict | None = None,
+        action: dict | None = None,
+    ):
         super().__init__(name)
         self.address = address
         self.n_buffers = int(n_buffers)
@@ -127,7 +153,7 @@ class AravisCamera(Camera):
     _OPTIONS = ("n_buffers", "packet_size", "packet_delay_ns", "socket_buffer", "packet_resend", "ptp", "features")
 
     @classmethod
-    def from_spec(cls, spec, rig=None) -> "AravisCamera":
+    def from_spec(cls, spec, rig=None) -> AravisCamera:
         """From a rig file's camera table (options listed in the module docstring)."""
         o = spec.options
         address = o.get("address") or o.get("device_id") or o.get("serial")
@@ -138,7 +164,7 @@ class AravisCamera(Camera):
         if sync.get("mode") == "action":
             missing = [k for k in ACTION_KEYS[:3] if k not in sync]
             if missing:
-                raise CaptureError(f"camera {spec.name}: [sync] mode = \"action\" needs {', '.join(missing)}")
+                raise CaptureError(f'camera {spec.name}: [sync] mode = "action" needs {", ".join(missing)}')
             action = {k: sync[k] for k in ACTION_KEYS if k in sync}
         return cls(spec.name, str(address), action=action, **{k: o[k] for k in cls._OPTIONS if k in o})
 
@@ -180,8 +206,9 @@ class AravisCamera(Camera):
                     return Aravis.Camera.new(Aravis.get_device_id(i))
                 except GError as e:
                     raise self._err(f"cannot open {self.address!r}", e) from None
-        raise CaptureError(f"camera {self.name}: no camera answers at {self.address!r} "
-                           f"(address, device id or serial): {_msg(first)}")
+        raise CaptureError(
+            f"camera {self.name}: no camera answers at {self.address!r} (address, device id or serial): {_msg(first)}"
+        )
 
     def _on_control_lost(self, *_):
         self.control_lost = True
@@ -192,8 +219,13 @@ class AravisCamera(Camera):
         self._need_open()
         c = self._cam
         addr = self._dev.get_device_address().to_string().rsplit(":", 1)[0] if c.is_gv_device() else None
-        return {"vendor": c.get_vendor_name(), "model": c.get_model_name(), "serial": c.get_device_serial_number(),
-                "id": c.get_device_id(), "address": addr}
+        return {
+            "vendor": c.get_vendor_name(),
+            "model": c.get_model_name(),
+            "serial": c.get_device_serial_number(),
+            "id": c.get_device_id(),
+            "address": addr,
+        }
 
     def _need_open(self):
         if self._cam is None:
@@ -242,8 +274,9 @@ class AravisCamera(Camera):
                 if "Enumeration" in kind:
                     entries = self._dev.dup_available_enumeration_feature_values_as_strings(feature)
                     if str(value) not in entries:
-                        raise CaptureError(f"camera {self.name}: {feature} cannot be {value!r} "
-                                           f"(available: {', '.join(entries)})")
+                        raise CaptureError(
+                            f"camera {self.name}: {feature} cannot be {value!r} (available: {', '.join(entries)})"
+                        )
                 self._dev.set_string_feature_value(feature, str(value))
         except _glib_error() as e:
             raise self._err(f"cannot set {feature}={value!r}", e) from None
@@ -255,24 +288,29 @@ class AravisCamera(Camera):
             raise CaptureError(f"camera {self.name}: configure before start (or after stop)")
         c, GError = self._cam, _glib_error()
         if settings.trigger not in ("free-run", "software", "hardware", "action"):
-            raise CaptureError(f"camera {self.name}: trigger must be free-run, software, hardware or action, "
-                               f"not {settings.trigger!r}")
+            raise CaptureError(
+                f"camera {self.name}: trigger must be free-run, software, hardware or action, not {settings.trigger!r}"
+            )
         if self.has_feature("TriggerMode"):  # free-running while the rest is changed
             if self._select_frame_start(strict=False):
                 self.set_feature("TriggerMode", "Off")
         if settings.pixel_format is not None:
             available = c.dup_available_pixel_formats_as_strings()
             if settings.pixel_format not in available:
-                raise CaptureError(f"camera {self.name}: pixel format {settings.pixel_format!r} is not offered "
-                                   f"(available: {', '.join(available)})")
+                raise CaptureError(
+                    f"camera {self.name}: pixel format {settings.pixel_format!r} is not offered "
+                    f"(available: {', '.join(available)})"
+                )
             try:
                 c.set_pixel_format_from_string(settings.pixel_format)
             except GError as e:
                 raise self._err(f"cannot set pixel format {settings.pixel_format}", e) from None
         pf = c.get_pixel_format_as_string()
         if _layout(pf, c.get_pixel_format()) is None:
-            raise CaptureError(f"camera {self.name}: pixel format {pf} is not supported by firerig "
-                               "(use Mono8, Mono16, Bayer*8/16, RGB8 or BGR8)")
+            raise CaptureError(
+                f"camera {self.name}: pixel format {pf} is not supported by firerig "
+                "(use Mono8, Mono16, Bayer*8/16, RGB8 or BGR8)"
+            )
         if settings.roi is not None:
             x, y, w, h = (int(v) for v in settings.roi)
             try:
@@ -281,8 +319,10 @@ class AravisCamera(Camera):
                 raise self._err(f"cannot set ROI {x},{y} {w}x{h}", e) from None
             got = tuple(c.get_region())
             if got != (x, y, w, h):
-                raise CaptureError(f"camera {self.name}: ROI {x},{y} {w}x{h} became {got[0]},{got[1]} "
-                                   f"{got[2]}x{got[3]} (mind the camera's increments)")
+                raise CaptureError(
+                    f"camera {self.name}: ROI {x},{y} {w}x{h} became {got[0]},{got[1]} "
+                    f"{got[2]}x{got[3]} (mind the camera's increments)"
+                )
         try:
             if settings.exposure_us is not None:
                 if c.is_exposure_auto_available():
@@ -323,7 +363,8 @@ class AravisCamera(Camera):
         if not self.has_feature("TriggerSelector"):
             return True
         if not strict and "FrameStart" not in self._dev.dup_available_enumeration_feature_values_as_strings(
-                "TriggerSelector"):
+            "TriggerSelector"
+        ):
             return False
         self.set_feature("TriggerSelector", "FrameStart")
         return True
@@ -333,27 +374,42 @@ class AravisCamera(Camera):
         """TriggerSource = Action1 on FrameStart with the rig's keys (ActionSelector 1 where there is one),
         PTP on where offered, and a place in the rig's ActionScheduler."""
         if not self.action:
-            raise CaptureError(f"camera {self.name}: trigger = \"action\" needs the rig's [sync] action_device_key, "
-                               "action_group_key and action_group_mask")
+            raise CaptureError(
+                f'camera {self.name}: trigger = "action" needs the rig\'s [sync] action_device_key, '
+                "action_group_key and action_group_mask"
+            )
         if not self._cam.is_gv_device():
             raise CaptureError(f"camera {self.name}: action commands need a GigE Vision camera")
         need = ["TriggerMode", "TriggerSource", "ActionDeviceKey", "ActionGroupKey", "ActionGroupMask"]
         missing = [f for f in need if not self.has_feature(f)]
-        sources = (self._dev.dup_available_enumeration_feature_values_as_strings("TriggerSource")
-                   if self.has_feature("TriggerSource") else [])
+        sources = (
+            self._dev.dup_available_enumeration_feature_values_as_strings("TriggerSource")
+            if self.has_feature("TriggerSource")
+            else []
+        )
         if missing or "Action1" not in sources:
-            what = f"no {', '.join(missing)} feature" if missing else \
-                f"TriggerSource has no Action1 (available: {', '.join(sources)})"
-            raise CaptureError(f"camera {self.name}: cannot arm action triggers: {what}; the camera does not "
-                               "support GigE Vision action commands")
+            what = (
+                f"no {', '.join(missing)} feature"
+                if missing
+                else f"TriggerSource has no Action1 (available: {', '.join(sources)})"
+            )
+            raise CaptureError(
+                f"camera {self.name}: cannot arm action triggers: {what}; the camera does not "
+                "support GigE Vision action commands"
+            )
         if not any(self.has_feature(a) and self.has_feature(b) for a, b in _LATCHES):
-            raise CaptureError(f"camera {self.name}: cannot schedule action commands: no TimestampLatch/"
-                               "TimestampLatchValue (nor GevTimestampControlLatch/GevTimestampValue) to read its "
-                               "PTP time")
+            raise CaptureError(
+                f"camera {self.name}: cannot schedule action commands: no TimestampLatch/"
+                "TimestampLatchValue (nor GevTimestampControlLatch/GevTimestampValue) to read its "
+                "PTP time"
+            )
         if self.has_feature("ActionSelector"):
             self.set_feature("ActionSelector", 1)
-        for feature, key in (("ActionDeviceKey", "action_device_key"), ("ActionGroupKey", "action_group_key"),
-                             ("ActionGroupMask", "action_group_mask")):
+        for feature, key in (
+            ("ActionDeviceKey", "action_device_key"),
+            ("ActionGroupKey", "action_group_key"),
+            ("ActionGroupMask", "action_group_mask"),
+        ):
             self.set_feature(feature, int(self.action[key]))
         self._select_frame_start(strict=True)
         self.set_feature("TriggerSource", "Action1")
@@ -379,8 +435,10 @@ class AravisCamera(Camera):
             if self.has_feature(latch) and self.has_feature(value):
                 self.set_feature(latch, None)
                 return int(self.get_feature(value))
-        raise CaptureError(f"camera {self.name}: no TimestampLatch/TimestampLatchValue (nor GevTimestampControlLatch/"
-                           "GevTimestampValue): cannot read its PTP time to schedule action commands")
+        raise CaptureError(
+            f"camera {self.name}: no TimestampLatch/TimestampLatchValue (nor GevTimestampControlLatch/"
+            "GevTimestampValue): cannot read its PTP time to schedule action commands"
+        )
 
     # -- PTP -------------------------------------------------------------------------------------------
     def _enable_ptp(self):
@@ -418,8 +476,10 @@ class AravisCamera(Camera):
             payload = c.get_payload()
             stream = c.create_stream(None, None)
             if isinstance(stream, Aravis.GvStream):
-                stream.set_property("packet-resend", Aravis.GvStreamPacketResend.ALWAYS if self.packet_resend
-                                    else Aravis.GvStreamPacketResend.NEVER)
+                stream.set_property(
+                    "packet-resend",
+                    Aravis.GvStreamPacketResend.ALWAYS if self.packet_resend else Aravis.GvStreamPacketResend.NEVER,
+                )
                 if self.socket_buffer not in (None, "auto"):
                     stream.set_property("socket-buffer", Aravis.GvStreamSocketBuffer.FIXED)
                     stream.set_property("socket-buffer-size", int(self.socket_buffer))
@@ -466,8 +526,9 @@ class AravisCamera(Camera):
             image = np.zeros(shape, dtype)  # no usable pixels: keep the frame, flag it
         fid, device_ns = int(buf.get_frame_id()), int(buf.get_timestamp())
         host = int(buf.get_system_timestamp()) or host_now_ns()
-        if status != "ok" and (fid == 0 or (self._last_id is not None
-                                            and not 0 < gige_frame_gap(self._last_id, fid) < 32768)):
+        if status != "ok" and (
+            fid == 0 or (self._last_id is not None and not 0 < gige_frame_gap(self._last_id, fid) < 32768)
+        ):
             # A buffer that Aravis failed without filling keeps the id and timestamps of its previous use
             # (or 0 when new): the frame is unknown.
             fid, device_ns, host = -1, 0, host_now_ns()
@@ -494,8 +555,11 @@ class AravisCamera(Camera):
         from gi.repository import GObject
 
         s = self._stream
-        return {s.get_info_name(i): int(s.get_info_uint64(i)) for i in range(s.get_n_infos())
-                if s.get_info_type(i) == GObject.TYPE_UINT64}
+        return {
+            s.get_info_name(i): int(s.get_info_uint64(i))
+            for i in range(s.get_n_infos())
+            if s.get_info_type(i) == GObject.TYPE_UINT64
+        }
 
     def stop(self) -> None:
         if self._stream is None:

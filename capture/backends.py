@@ -7,7 +7,6 @@ still run the others (and the simulator).
 from __future__ import annotations
 
 import glob
-from typing import Any
 
 from .base import Camera, CameraSettings, CaptureError
 from .rig import CameraSpec, Rig

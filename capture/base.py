@@ -4,6 +4,7 @@ Life cycle: ``open() -> configure(settings) -> start() -> grab()... -> stop() ->
 ``grab`` returns one :class:`Frame` or raises :class:`CaptureTimeout`; it never hides a frame the
 device delivered: incomplete buffers come back with ``status != "ok"``.
 """
+
 from __future__ import annotations
 
 import abc

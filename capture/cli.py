@@ -1,4 +1,5 @@
 """Capture subcommands of the ``firerig`` command line: ``firerig cameras``."""
+
 from __future__ import annotations
 
 import argparse
@@ -9,8 +10,11 @@ COLUMNS = ("backend", "id", "address", "vendor", "model", "serial")
 
 def register(subparsers) -> None:
     """Add the capture subcommands to an argparse subparsers object (each sets ``func``)."""
-    p = subparsers.add_parser("cameras", help="list the cameras every backend sees (Aravis, V4L2, libcamera)",
-                              description="List the cameras that Aravis (GigE/USB3 Vision), V4L2 and libcamera see.")
+    p = subparsers.add_parser(
+        "cameras",
+        help="list the cameras every backend sees (Aravis, V4L2, libcamera)",
+        description="List the cameras that Aravis (GigE/USB3 Vision), V4L2 and libcamera see.",
+    )
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
     p.set_defaults(func=cameras)
 

@@ -17,6 +17,7 @@ ActionGroupKey and group_mask & ActionGroupMask != 0; otherwise it stays silent.
 acknowledgement means a wrong key, a camera without action support, or a lost packet: the sender
 retransmits (same req_id) to the cameras that have not answered, then raises one line.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -25,7 +26,7 @@ import socket
 import struct
 import threading
 import time
-from typing import Callable, Iterable
+from collections.abc import Callable, Iterable
 
 from .base import CaptureError
 
@@ -42,9 +43,19 @@ ACTION_TIME = struct.Struct(">Q")
 REG_GVCP_CAPABILITY = 0x0934  # bootstrap register: what GVCP commands the device implements
 CAP_ACTION = 1 << 6  # action commands (bit 25 in the specification's msb-0 numbering)
 CAP_SCHEDULED_ACTION = 1 << 17  # scheduled action commands (bit 14, msb-0)
-STATUS = {0x0000: "SUCCESS", 0x8001: "NOT_IMPLEMENTED", 0x8002: "INVALID_PARAMETER", 0x8003: "INVALID_ADDRESS",
-          0x8006: "ACCESS_DENIED", 0x8007: "BUSY", 0x800E: "INVALID_HEADER", 0x8013: "NO_REF_TIME",
-          0x8015: "OVERFLOW", 0x8016: "ACTION_LATE", 0x8FFF: "ERROR"}
+STATUS = {
+    0x0000: "SUCCESS",
+    0x8001: "NOT_IMPLEMENTED",
+    0x8002: "INVALID_PARAMETER",
+    0x8003: "INVALID_ADDRESS",
+    0x8006: "ACCESS_DENIED",
+    0x8007: "BUSY",
+    0x800E: "INVALID_HEADER",
+    0x8013: "NO_REF_TIME",
+    0x8015: "OVERFLOW",
+    0x8016: "ACTION_LATE",
+    0x8FFF: "ERROR",
+}
 U32 = 0xFFFFFFFF
 
 
@@ -53,7 +64,7 @@ class ActionError(CaptureError):
 
     failed: the "host:port" of the cameras concerned; result: the ActionResult of the others."""
 
-    def __init__(self, message: str, failed: set[str], result: "ActionResult"):
+    def __init__(self, message: str, failed: set[str], result: ActionResult):
         super().__init__(message)
         self.failed, self.result = failed, result
 
@@ -64,13 +75,18 @@ def _u32(name: str, value: int) -> int:
     return value
 
 
-def action_packet(device_key: int, group_key: int, group_mask: int, req_id: int,
-                  action_time: int | None = None, ack_required: bool = True) -> bytes:
+def action_packet(
+    device_key: int,
+    group_key: int,
+    group_mask: int,
+    req_id: int,
+    action_time: int | None = None,
+    ack_required: bool = True,
+) -> bytes:
     """An ACTION_CMD datagram; ``action_time`` (device ticks, ns with PTP) makes it a scheduled one."""
     if not 1 <= req_id <= 0xFFFF:
         raise ValueError(f"req_id must be 1..65535, not {req_id}")
-    payload = PAYLOAD.pack(_u32("device_key", device_key), _u32("group_key", group_key),
-                           _u32("group_mask", group_mask))
+    payload = PAYLOAD.pack(_u32("device_key", device_key), _u32("group_key", group_key), _u32("group_mask", group_mask))
     flags = FLAG_ACK_REQUIRED if ack_required else 0
     if action_time is not None:
         if not 0 <= action_time < 1 << 64:
@@ -113,11 +129,24 @@ class ActionSender:
     timeout_s: the wait for acknowledgements after each try; retries: retransmissions after the first try.
     """
 
-    def __init__(self, destinations: Iterable[str], device_key: int, group_key: int, group_mask: int, *,
-                 broadcast: str | None = None, timeout_s: float = 0.1, retries: int = 2, bind: str = "0.0.0.0"):
+    def __init__(
+        self,
+        destinations: Iterable[str],
+        device_key: int,
+        group_key: int,
+        group_mask: int,
+        *,
+        broadcast: str | None = None,
+        timeout_s: float = 0.1,
+        retries: int = 2,
+        bind: str = "0.0.0.0",
+    ):
         self.destinations = [self._addr(d) for d in destinations]
-        self.keys = (_u32("action_device_key", device_key), _u32("action_group_key", group_key),
-                     _u32("action_group_mask", group_mask))
+        self.keys = (
+            _u32("action_device_key", device_key),
+            _u32("action_group_key", group_key),
+            _u32("action_group_mask", group_mask),
+        )
         if group_mask == 0:
             raise ValueError("action_group_mask 0 selects no camera")
         self.broadcast = self._addr(broadcast) if broadcast else None
@@ -169,9 +198,11 @@ class ActionSender:
                         self.sock.sendto(packet, dest)
                     except OSError as e:
                         who = "%s:%d" % dest
-                        raise ActionError(f"cannot send the action command to {who}: {e.strerror or e}",
-                                          {f"{h}:{p}" for h, p in pending}, ActionResult(req_id, action_time, acked,
-                                                                                      tries)) from None
+                        raise ActionError(
+                            f"cannot send the action command to {who}: {e.strerror or e}",
+                            {f"{h}:{p}" for h, p in pending},
+                            ActionResult(req_id, action_time, acked, tries),
+                        ) from None
                 t_end = time.monotonic() + self.timeout_s
                 while pending and (left := t_end - time.monotonic()) > 0:
                     if not select.select([self.sock], [], [], left)[0]:
@@ -190,13 +221,20 @@ class ActionSender:
             result = ActionResult(req_id, action_time, acked, tries)
             bad = {k: s for k, s in acked.items() if s != 0}
             if bad:
-                raise ActionError("action command refused by " + ", ".join(
-                    f"{k} ({status_name(s)})" for k, s in sorted(bad.items())), set(bad), result)
+                raise ActionError(
+                    "action command refused by " + ", ".join(f"{k} ({status_name(s)})" for k, s in sorted(bad.items())),
+                    set(bad),
+                    result,
+                )
             if pending:
                 who = [f"{h}:{p}" for h, p in sorted(pending)]
-                raise ActionError(f"no ACTION_ACK from {', '.join(who)} after {tries} tries of "
-                                  f"{self.timeout_s * 1e3:.0f} ms (req_id {req_id}): wrong action keys, or the "
-                                  "camera does not implement GigE Vision action commands", set(who), result)
+                raise ActionError(
+                    f"no ACTION_ACK from {', '.join(who)} after {tries} tries of "
+                    f"{self.timeout_s * 1e3:.0f} ms (req_id {req_id}): wrong action keys, or the "
+                    "camera does not implement GigE Vision action commands",
+                    set(who),
+                    result,
+                )
             return result
 
     def close(self) -> None:
@@ -257,9 +295,19 @@ class ActionResponder:
     on_fire(action_time): called when it acts (a test camera exposes then).
     """
 
-    def __init__(self, device_key: int, group_key: int, group_mask: int, *, address: str = "127.0.0.1",
-                 port: int = 0, drop: int = 0, answer: bool = True, clock_ns: Callable[[], int] | None = None,
-                 on_fire: Callable[[int | None], None] | None = None):
+    def __init__(
+        self,
+        device_key: int,
+        group_key: int,
+        group_mask: int,
+        *,
+        address: str = "127.0.0.1",
+        port: int = 0,
+        drop: int = 0,
+        answer: bool = True,
+        clock_ns: Callable[[], int] | None = None,
+        on_fire: Callable[[int | None], None] | None = None,
+    ):
         self.keys = (device_key, group_key, group_mask)
         self.drop, self.answer, self.clock_ns, self.on_fire = drop, answer, clock_ns, on_fire
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -312,8 +360,11 @@ class ActionResponder:
                 continue
             p = self.check(data)
             self.packets.append(p)
-            if "device_key" not in p or (p["device_key"], p["group_key"]) != self.keys[:2] \
-                    or not p["group_mask"] & self.keys[2]:
+            if (
+                "device_key" not in p
+                or (p["device_key"], p["group_key"]) != self.keys[:2]
+                or not p["group_mask"] & self.keys[2]
+            ):
                 continue  # not for this device: silently discarded, as the specification says
             t = p.get("action_time")
             late = t is not None and self.clock_ns is not None and t < self.clock_ns()

@@ -8,6 +8,7 @@ failing metadata reads (measured: forever, for a density file cut at 50 %). The 
 take or density file killed mid-write needs is tried only when the superblock's consistency flags say a
 SWMR writer had the file open (version 3), never as a blind retry on a damaged file.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -80,8 +81,10 @@ def check_complete(path, what: str = "HDF5 file") -> Superblock:
         time.sleep(0.2)  # a live writer may be extending the file right now
         size = os.path.getsize(path)
     if size < sb.end:
-        raise InputError(f"{path}: truncated HDF5 file: {size} bytes of the {sb.end} its superblock records "
-                         "(an interrupted copy or write?)")
+        raise InputError(
+            f"{path}: truncated HDF5 file: {size} bytes of the {sb.end} its superblock records "
+            "(an interrupted copy or write?)"
+        )
     return sb
 
 

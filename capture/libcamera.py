@@ -13,6 +13,7 @@ the usual settings (size or roi without offset, pixel_format, exposure_us, gain_
 frame_rate_hz). Only free-run. Frame ids are FrameMetadata.sequence, device timestamps FrameMetadata.timestamp
 (ns, CLOCK_BOOTTIME on most pipelines: the sensor's start of exposure).
 """
+
 from __future__ import annotations
 
 import collections
@@ -26,15 +27,27 @@ import numpy as np
 
 from .base import Camera, CameraSettings, CaptureError, CaptureTimeout, Frame, host_now_ns
 
-NOT_INSTALLED = ("libcamera Python bindings are not installed: build them with `make libcamera "
-                 "LIBCAMERA_SRC=<libcamera source tarball>` (docs/libcamera-and-actions.md)")
+NOT_INSTALLED = (
+    "libcamera Python bindings are not installed: build them with `make libcamera "
+    "LIBCAMERA_SRC=<libcamera source tarball>` (docs/libcamera-and-actions.md)"
+)
 # firerig names -> libcamera (DRM fourcc) names. libcamera's RGB888 is B,G,R in memory; BGR888 is R,G,B.
 PIXEL_FORMATS = {"Mono8": "R8", "Mono16": "R16", "RGB8": "BGR888", "BGR8": "RGB888"}
-BYTES_PER_PIXEL = {"R8": 1, "R10": 2, "R12": 2, "R16": 2, "RGB888": 3, "BGR888": 3, "XRGB8888": 4, "XBGR8888": 4,
-                   "YUYV": 2, "NV12": 1}
+BYTES_PER_PIXEL = {
+    "R8": 1,
+    "R10": 2,
+    "R12": 2,
+    "R16": 2,
+    "RGB888": 3,
+    "BGR888": 3,
+    "XRGB8888": 4,
+    "XBGR8888": 4,
+    "YUYV": 2,
+    "NV12": 1,
+}
 BUFFER_KINDS = ("allocator", "memfd")
 _cookies = itertools.count(1)
-_owners: dict[int, "LibcameraCamera"] = {}  # request cookie -> camera, as ready requests of all cameras mix
+_owners: dict[int, LibcameraCamera] = {}  # request cookie -> camera, as ready requests of all cameras mix
 
 
 def _libcamera():
@@ -51,8 +64,11 @@ def _manager():
     try:
         return lc.CameraManager.singleton()
     except (RuntimeError, OSError) as e:
-        hint = "" if os.path.isdir("/sys/bus/media/devices") else \
-            " (no /sys/bus/media/devices: this kernel has no media controller devices)"
+        hint = (
+            ""
+            if os.path.isdir("/sys/bus/media/devices")
+            else " (no /sys/bus/media/devices: this kernel has no media controller devices)"
+        )
         raise CaptureError(f"libcamera cannot start its camera manager: {_one_line(e)}{hint}") from None
 
 
@@ -71,8 +87,16 @@ def list_devices() -> list[dict]:
     rows = []
     for i, cam in enumerate(_manager().cameras):
         props = {getattr(k, "name", str(k)): v for k, v in cam.properties.items()}
-        rows.append({"backend": "libcamera", "id": cam.id, "address": str(i), "vendor": None,
-                     "model": props.get("Model"), "serial": None})
+        rows.append(
+            {
+                "backend": "libcamera",
+                "id": cam.id,
+                "address": str(i),
+                "vendor": None,
+                "model": props.get("Model"),
+                "serial": None,
+            }
+        )
     return rows
 
 
@@ -84,8 +108,9 @@ def to_image(planes, fourcc: str, width: int, height: int, stride: int) -> np.nd
     """
     bpp = BYTES_PER_PIXEL.get(fourcc)
     if bpp is None:
-        raise CaptureError(f"libcamera pixel format {fourcc} is not supported by firerig "
-                           "(use R8, R16, BGR888, YUYV, NV12)")
+        raise CaptureError(
+            f"libcamera pixel format {fourcc} is not supported by firerig (use R8, R16, BGR888, YUYV, NV12)"
+        )
     if isinstance(planes, (bytes, bytearray, memoryview)):
         planes = [planes]
     first = np.frombuffer(planes[0], np.uint8)
@@ -125,7 +150,7 @@ class MappedBuffer:
             fd = plane.fd
             if fd not in self._maps:
                 self._maps[fd] = mmap.mmap(fd, os.lseek(fd, 0, os.SEEK_END), mmap.MAP_SHARED, mmap.PROT_READ)
-            self.planes.append(memoryview(self._maps[fd])[plane.offset: plane.offset + plane.length])
+            self.planes.append(memoryview(self._maps[fd])[plane.offset : plane.offset + plane.length])
 
     def close(self) -> None:
         for view in self.planes:
@@ -150,8 +175,9 @@ class LibcameraCamera(Camera):
 
     backend = "libcamera"
 
-    def __init__(self, name: str, camera=0, *, n_buffers: int = 4, stream_role: str = "Viewfinder",
-                 buffers: str = "allocator"):
+    def __init__(
+        self, name: str, camera=0, *, n_buffers: int = 4, stream_role: str = "Viewfinder", buffers: str = "allocator"
+    ):
         super().__init__(name)
         if buffers not in BUFFER_KINDS:
             raise CaptureError(f"camera {name}: buffers must be {' or '.join(BUFFER_KINDS)}, not {buffers!r}")
@@ -167,10 +193,15 @@ class LibcameraCamera(Camera):
         self._started = False
 
     @classmethod
-    def from_spec(cls, spec, rig=None) -> "LibcameraCamera":
+    def from_spec(cls, spec, rig=None) -> LibcameraCamera:
         o = spec.options
-        return cls(spec.name, o.get("camera", 0), n_buffers=o.get("n_buffers", 4),
-                   stream_role=o.get("stream_role", "Viewfinder"), buffers=o.get("buffers", "allocator"))
+        return cls(
+            spec.name,
+            o.get("camera", 0),
+            n_buffers=o.get("n_buffers", 4),
+            stream_role=o.get("stream_role", "Viewfinder"),
+            buffers=o.get("buffers", "allocator"),
+        )
 
     def open(self) -> None:
         if self._cam is not None:
@@ -183,8 +214,10 @@ class LibcameraCamera(Camera):
         else:
             cam = next((c for c in cams if str(self.which) in c.id), None)
         if cam is None:
-            raise CaptureError(f"camera {self.name}: libcamera has no camera {self.which!r} "
-                               f"({len(cams)} found: {', '.join(c.id for c in cams) or 'none'})")
+            raise CaptureError(
+                f"camera {self.name}: libcamera has no camera {self.which!r} "
+                f"({len(cams)} found: {', '.join(c.id for c in cams) or 'none'})"
+            )
         try:
             _check(cam.acquire(), "acquire", self.name)
         except (RuntimeError, OSError) as e:
@@ -224,16 +257,22 @@ class LibcameraCamera(Camera):
             raise CaptureError(f"camera {self.name}: libcamera rejects the configuration {sc}")
         got_fmt, got = str(sc.pixel_format), (sc.size.width, sc.size.height)
         if want_fmt and got_fmt != want_fmt:
-            raise CaptureError(f"camera {self.name}: pixel format {want_fmt} is not offered by {self._cam.id} "
-                               f"(libcamera adjusted it to {got_fmt}; offered: {', '.join(offered)})")
+            raise CaptureError(
+                f"camera {self.name}: pixel format {want_fmt} is not offered by {self._cam.id} "
+                f"(libcamera adjusted it to {got_fmt}; offered: {', '.join(offered)})"
+            )
         if settings.roi is not None and got != tuple(settings.roi[2:]):
             sizes = sorted({str(s) for f in sc.formats.pixel_formats for s in sc.formats.sizes(f)})
-            raise CaptureError(f"camera {self.name}: size {settings.roi[2]}x{settings.roi[3]} is not offered by "
-                               f"{self._cam.id} (libcamera adjusted it to {got[0]}x{got[1]}; offered: "
-                               f"{', '.join(sizes)})")
+            raise CaptureError(
+                f"camera {self.name}: size {settings.roi[2]}x{settings.roi[3]} is not offered by "
+                f"{self._cam.id} (libcamera adjusted it to {got[0]}x{got[1]}; offered: "
+                f"{', '.join(sizes)})"
+            )
         if got_fmt not in BYTES_PER_PIXEL:
-            raise CaptureError(f"camera {self.name}: libcamera gives {got_fmt}, which firerig cannot convert "
-                               f"(use one of {', '.join(BYTES_PER_PIXEL)}; offered: {', '.join(offered)})")
+            raise CaptureError(
+                f"camera {self.name}: libcamera gives {got_fmt}, which firerig cannot convert "
+                f"(use one of {', '.join(BYTES_PER_PIXEL)}; offered: {', '.join(offered)})"
+            )
         try:
             _check(self._cam.configure(config), "configure", self.name)
         except (RuntimeError, OSError) as e:
@@ -252,8 +291,10 @@ class LibcameraCamera(Camera):
             self._controls[c.FrameDurationLimits] = (d, d)
         unknown = [k.name for k in self._controls if k not in self._cam.controls]
         if unknown:
-            raise CaptureError(f"camera {self.name}: {self._cam.id} has no control {', '.join(unknown)} "
-                               "(leave exposure_us/gain_db/frame_rate_hz unset for it)")
+            raise CaptureError(
+                f"camera {self.name}: {self._cam.id} has no control {', '.join(unknown)} "
+                "(leave exposure_us/gain_db/frame_rate_hz unset for it)"
+            )
 
     def _frame_buffers(self, lc) -> list:
         """The stream's frame buffers: libcamera's allocator (dma-bufs), or memfds."""
@@ -276,8 +317,10 @@ class LibcameraCamera(Camera):
             self._allocator = None
             heaps = [p for p in ("/dev/dma_heap", "/dev/udmabuf") if os.path.exists(p)]
             hint = "" if heaps else " (this machine has neither /dev/dma_heap nor /dev/udmabuf)"
-            raise CaptureError(f"camera {self.name}: libcamera cannot allocate frame buffers for {self._cam.id}: "
-                               f"{_one_line(e).removeprefix('Failed to allocate buffers: ')}{hint}") from None
+            raise CaptureError(
+                f"camera {self.name}: libcamera cannot allocate frame buffers for {self._cam.id}: "
+                f"{_one_line(e).removeprefix('Failed to allocate buffers: ')}{hint}"
+            ) from None
         return list(self._allocator.buffers(self._stream))
 
     def start(self) -> None:
@@ -338,9 +381,15 @@ class LibcameraCamera(Camera):
             # SensorTimestamp (start of exposure) where the pipeline reports it, else the buffer's timestamp
             device_ns = int(meta.get("SensorTimestamp") or md.timestamp)
             status = "ok" if ok else ("incomplete" if md.status == lc.FrameMetadata.Status.Cancelled else "error")
-            return Frame(image, device_ns, host, int(md.sequence), status,
-                         float(meta.get("ExposureTime", float("nan"))),
-                         20 * math.log10(gain) if gain else float("nan"))
+            return Frame(
+                image,
+                device_ns,
+                host,
+                int(md.sequence),
+                status,
+                float(meta.get("ExposureTime", float("nan"))),
+                20 * math.log10(gain) if gain else float("nan"),
+            )
         finally:
             if self._started:
                 req.reuse()

@@ -13,6 +13,7 @@
   its framesets are marked -1 and the summary says so.
 - Disk full (``recording.DiskFull`` before the disk runs out, or ENOSPC): the take stops cleanly.
 """
+
 from __future__ import annotations
 
 import concurrent.futures
@@ -59,7 +60,7 @@ class SyncConfig:
         return 1e9 / self.frame_rate_hz
 
     @classmethod
-    def from_rig(cls, sync: dict, device_clock_ok: bool) -> "SyncConfig":
+    def from_rig(cls, sync: dict, device_clock_ok: bool) -> SyncConfig:
         """From a rig's [sync] table: mode, frame_rate_hz, match, clock, window_ms, lost_after_s."""
         mode = sync.get("mode", "free-run")
         match = sync.get("match", "index" if mode == "software" else "timestamp")
@@ -67,8 +68,14 @@ class SyncConfig:
         if match not in ("index", "timestamp") or clock not in ("host", "device"):
             raise RigError(f"[sync] match must be index or timestamp ({match!r}), clock host or device ({clock!r})")
         window = sync.get("window_ms")
-        return cls(mode, float(sync.get("frame_rate_hz", 30.0)), match, clock,
-                   None if window is None else float(window) * 1e6, float(sync.get("lost_after_s", 2.0)))
+        return cls(
+            mode,
+            float(sync.get("frame_rate_hz", 30.0)),
+            match,
+            clock,
+            None if window is None else float(window) * 1e6,
+            float(sync.get("lost_after_s", 2.0)),
+        )
 
 
 @dataclasses.dataclass
@@ -102,8 +109,12 @@ class RecordSummary:
 
     def failed(self, allow_drops: bool = False) -> bool:
         """A lost camera, a full disk, or (unless allowed) dropped frames or incomplete framesets."""
-        return bool(self.lost_cameras or self.stopped in ("disk full", "error")
-                    or not allow_drops and (self.dropped or self.missing_frames))
+        return bool(
+            self.lost_cameras
+            or self.stopped in ("disk full", "error")
+            or not allow_drops
+            and (self.dropped or self.missing_frames)
+        )
 
     @property
     def lost_cameras(self) -> list[str]:
@@ -115,14 +126,23 @@ class RecordSummary:
         for r in self.cameras.values():
             c = r.counts
             counters = ", ".join(f"{k[2:]} {r.counters[k]}" for k in COUNTER_KEYS if r.counters.get(k))
-            out.append(f"  {r.name}: {r.written} frames, {r.fps:.1f} fps, dropped {c.dropped} (lost {c.lost}, "
-                       f"incomplete {c.incomplete}, timestamp gaps {c.timestamp_gaps}, queue {c.queue_drops})"
-                       + (f"; stream: {counters}" if counters else "") + (f"; LOST: {r.lost}" if r.lost else ""))
-        skew = "; ".join(f"{k} skew median {m / 1e6:.2f} ms, max {x / 1e6:.2f} ms" for k, (m, x) in self.skew_ns.items())
-        out.append(f"  framesets: {self.framesets}, {self.incomplete_framesets} missing a camera "
-                   f"({self.missing_frames} frames)" + (f"; {skew}" if skew else ""))
-        out.append(f"  {self.bytes_written / 1e6:.1f} MB in {self.seconds:.1f} s "
-                   f"({self.bytes_written / 1e6 / max(self.seconds, 1e-9):.1f} MB/s); stopped: {self.stopped}")
+            out.append(
+                f"  {r.name}: {r.written} frames, {r.fps:.1f} fps, dropped {c.dropped} (lost {c.lost}, "
+                f"incomplete {c.incomplete}, timestamp gaps {c.timestamp_gaps}, queue {c.queue_drops})"
+                + (f"; stream: {counters}" if counters else "")
+                + (f"; LOST: {r.lost}" if r.lost else "")
+            )
+        skew = "; ".join(
+            f"{k} skew median {m / 1e6:.2f} ms, max {x / 1e6:.2f} ms" for k, (m, x) in self.skew_ns.items()
+        )
+        out.append(
+            f"  framesets: {self.framesets}, {self.incomplete_framesets} missing a camera "
+            f"({self.missing_frames} frames)" + (f"; {skew}" if skew else "")
+        )
+        out.append(
+            f"  {self.bytes_written / 1e6:.1f} MB in {self.seconds:.1f} s "
+            f"({self.bytes_written / 1e6 / max(self.seconds, 1e-9):.1f} MB/s); stopped: {self.stopped}"
+        )
         return out
 
 
@@ -174,9 +194,21 @@ class Recorder:
         Neither or both of frames and seconds, or a non-positive one.
     """
 
-    def __init__(self, cameras: list[Camera], open_writer, sync: SyncConfig, *, frames: int | None = None,
-                 seconds: float | None = None, queue_mb: float = 128, on_frameset=None, progress=None,
-                 preview=None, first_frame_timeout_s: float = 5.0, grab_timeout_s: float = 0.2):
+    def __init__(
+        self,
+        cameras: list[Camera],
+        open_writer,
+        sync: SyncConfig,
+        *,
+        frames: int | None = None,
+        seconds: float | None = None,
+        queue_mb: float = 128,
+        on_frameset=None,
+        progress=None,
+        preview=None,
+        first_frame_timeout_s: float = 5.0,
+        grab_timeout_s: float = 0.2,
+    ):
         if (frames is None) == (seconds is None):
             raise ValueError("give either frames or seconds")
         if frames is not None and frames < 1 or seconds is not None and seconds <= 0:
@@ -229,9 +261,10 @@ class Recorder:
                     break
                 t = self.last_trigger
                 with self.cv:  # wait for every live camera's answer, or 3 periods
-                    self.cv.wait_for(lambda: self.stop.is_set() or all(cs.lost or cs.last_frame >= t
-                                                                       for cs in self.cams),
-                                     timeout=max(3 * period, 0.25))
+                    self.cv.wait_for(
+                        lambda: self.stop.is_set() or all(cs.lost or cs.last_frame >= t for cs in self.cams),
+                        timeout=max(3 * period, 0.25),
+                    )
                 time.sleep(max(0.0, t + period - time.monotonic()))
                 if not self.stop.is_set():
                     self._fire()
@@ -242,8 +275,8 @@ class Recorder:
         """Software trigger: as many frames as triggers (a slow camera may still hold queued triggers), or
         none for lost_after_s since the last trigger and the last frame (those that never came are lost)."""
         return self.triggers_done.is_set() and (
-            cs.received >= self.triggers_fired
-            or now - max(self.last_trigger, cs.last_frame) > self.sync.lost_after_s)
+            cs.received >= self.triggers_fired or now - max(self.last_trigger, cs.last_frame) > self.sync.lost_after_s
+        )
 
     def _grab_loop(self, cs: _Cam):
         try:
@@ -286,8 +319,10 @@ class Recorder:
             cs.detector.counts.queue_drops += 1
             if time.monotonic() - self._warned_queue > 1:
                 self._warned_queue = time.monotonic()
-                self._say(f"record: WARNING: the disk cannot keep up: camera {cs.name}'s queue is full "
-                          f"({cs.q.maxsize} frames), frames are being dropped")
+                self._say(
+                    f"record: WARNING: the disk cannot keep up: camera {cs.name}'s queue is full "
+                    f"({cs.q.maxsize} frames), frames are being dropped"
+                )
 
     def _put(self, cs: _Cam, item):
         while True:  # the end marker must get through; the writer drains the queue
@@ -354,8 +389,10 @@ class Recorder:
             try:
                 first[cs.name] = cs.cam.grab(self.first_frame_timeout_s)
             except CaptureTimeout:
-                raise CaptureError(f"camera {cs.name}: no first frame within {self.first_frame_timeout_s:g} s "
-                                   f"(trigger mode {self.sync.mode}: is it triggered and streaming?)") from None
+                raise CaptureError(
+                    f"camera {cs.name}: no first frame within {self.first_frame_timeout_s:g} s "
+                    f"(trigger mode {self.sync.mode}: is it triggered and streaming?)"
+                ) from None
         return first
 
     def _stop_cameras(self):
@@ -428,11 +465,22 @@ class Recorder:
         self._close_writer(stopped)
         if self.preview:
             self._write_preview()
-        reports = {n: CameraReport(n, by_name[n].detector.counts, w.n[n], (w.n[n] - 1) / max(elapsed, 1e-9))
-                   for n in names}
+        reports = {
+            n: CameraReport(n, by_name[n].detector.counts, w.n[n], (w.n[n] - 1) / max(elapsed, 1e-9)) for n in names
+        }
         skew = {k: (statistics.median(v), max(v)) for k in ("host", "device") if (v := fs_stats[k])}
-        return RecordSummary(reports, fs_stats["framesets"], fs_stats["incomplete"], fs_stats["missing"],
-                             asm.late, asm.edge, skew, elapsed, w.bytes_written, stopped)
+        return RecordSummary(
+            reports,
+            fs_stats["framesets"],
+            fs_stats["incomplete"],
+            fs_stats["missing"],
+            asm.late,
+            asm.edge,
+            skew,
+            elapsed,
+            w.bytes_written,
+            stopped,
+        )
 
     @staticmethod
     def _next_item(names, by_name, rr):
@@ -456,8 +504,11 @@ class Recorder:
                 pass
 
     def _clock_ns(self, frame: Frame) -> int:
-        return frame.device_timestamp_ns if self.sync.clock == "device" and frame.device_timestamp_ns > 0 \
+        return (
+            frame.device_timestamp_ns
+            if self.sync.clock == "device" and frame.device_timestamp_ns > 0
             else frame.host_timestamp_ns
+        )
 
     def _target_reached(self, st) -> bool:
         return self.frames is not None and st["framesets"] >= self.frames
@@ -487,12 +538,15 @@ class Recorder:
         (t0, n0, b0), (t1, n1, b1) = ticks[0], ticks[-1]
         dt = max(t1 - t0, 1e-9)
         w = self.writer
-        cams = "  ".join(f"{cs.name} {(n1[cs.name] - n0[cs.name]) / dt:.1f} fps" + (" LOST" if cs.lost else "")
-                         for cs in self.cams)
+        cams = "  ".join(
+            f"{cs.name} {(n1[cs.name] - n0[cs.name]) / dt:.1f} fps" + (" LOST" if cs.lost else "") for cs in self.cams
+        )
         drops = sum(cs.detector.counts.dropped for cs in self.cams) + st["missing"]
         qmax = max(cs.q.qsize() for cs in self.cams)
-        line = (f"record {t1 - self.t0:.0f} s | {cams} | framesets {st['framesets']} | drops {drops} | "
-                f"queue {qmax} | {(b1 - b0) / dt / 1e6:.1f} MB/s | saved {sum(w.flushed.values())}")
+        line = (
+            f"record {t1 - self.t0:.0f} s | {cams} | framesets {st['framesets']} | drops {drops} | "
+            f"queue {qmax} | {(b1 - b0) / dt / 1e6:.1f} MB/s | saved {sum(w.flushed.values())}"
+        )
         if self.progress is not None:
             print("\r" + line, end="", file=self.progress, flush=True)
             self._line_open = True
@@ -520,7 +574,7 @@ class Recorder:
         grid = np.zeros((rows * h, cols * wd), np.uint8)
         for i, t in enumerate(tiles):
             r, c = divmod(i, cols)
-            grid[r * h:r * h + t.shape[0], c * wd:c * wd + t.shape[1]] = t
+            grid[r * h : r * h + t.shape[0], c * wd : c * wd + t.shape[1]] = t
         tmp = f"{self.preview}.tmp.png"
         Image.fromarray(grid).save(tmp)
         os.replace(tmp, self.preview)
@@ -532,11 +586,14 @@ class Recorder:
             if self.software:  # triggers that no frame (nor frame-id gap) answered
                 r.counts.lost += max(0, self.triggers_fired - (cs.detector.seq + 1))
         if summary.lost_cameras:
-            summary.message = (f"camera {', '.join(summary.lost_cameras)} stopped delivering "
-                               f"({'; '.join(summary.cameras[n].lost for n in summary.lost_cameras)})")
+            summary.message = (
+                f"camera {', '.join(summary.lost_cameras)} stopped delivering "
+                f"({'; '.join(summary.cameras[n].lost for n in summary.lost_cameras)})"
+            )
         elif summary.stopped == "disk full":
             summary.message = "the disk is full: the take stopped early (the file is readable)"
         elif summary.dropped or summary.missing_frames:
-            summary.message = (f"{summary.dropped} frames dropped, {summary.incomplete_framesets} framesets "
-                               "missing a camera")
+            summary.message = (
+                f"{summary.dropped} frames dropped, {summary.incomplete_framesets} framesets missing a camera"
+            )
         return summary

@@ -18,11 +18,12 @@ background), their per-frame columns at /parts/<part>/cameras/<name>/<column> an
 ``h5py.File(path, "r", swmr=True)``; a plain open refuses until h5clear) and holds every frame written
 before the last flush (at least once a second), but never looks finished. `stopped` says why it ended.
 """
+
 from __future__ import annotations
 
 import datetime
-import hashlib
 import errno
+import hashlib
 import importlib.metadata
 import os
 import re
@@ -35,8 +36,14 @@ from recon.errors import OptionError, OutputError
 
 from .base import STATUS_CODES, Frame
 
-META = {"timestamp_ns": np.int64, "host_timestamp_ns": np.int64, "frame_id": np.int64,
-        "exposure_us": np.float64, "gain_db": np.float64, "status": np.uint8}
+META = {
+    "timestamp_ns": np.int64,
+    "host_timestamp_ns": np.int64,
+    "frame_id": np.int64,
+    "exposure_us": np.float64,
+    "gain_db": np.float64,
+    "status": np.uint8,
+}
 FRAMESET_COLUMNS = {"timestamp_ns": np.int64, "skew_ns": np.int64}
 MAIN_PART = "cameras"
 COMPRESSORS = ("none", "lz4", "zstd", "gzip")
@@ -50,8 +57,9 @@ class DiskFull(OSError):
 
 
 def is_disk_full(err: BaseException) -> bool:
-    return isinstance(err, OSError) and (err.errno == errno.ENOSPC or "No space left" in str(err)
-                                         or "errno = 28" in str(err))
+    return isinstance(err, OSError) and (
+        err.errno == errno.ENOSPC or "No space left" in str(err) or "errno = 28" in str(err)
+    )
 
 
 def file_sha256(path) -> str:
@@ -86,12 +94,13 @@ def compression_options(name: str | None) -> dict:
 
 
 def _growable(group, name, shape, dtype, **kw):
-    return group.create_dataset(name, shape=(0, *shape), maxshape=(None, *shape), dtype=dtype,
-                                chunks=(1, *shape) if shape else (1024,), **kw)
+    return group.create_dataset(
+        name, shape=(0, *shape), maxshape=(None, *shape), dtype=dtype, chunks=(1, *shape) if shape else (1024,), **kw
+    )
 
 
 def _now() -> str:
-    return datetime.datetime.now(datetime.timezone.utc).isoformat()
+    return datetime.datetime.now(datetime.UTC).isoformat()
 
 
 class RecordingWriter:
@@ -105,9 +114,18 @@ class RecordingWriter:
     each flush (every flush_interval_s), so a flush makes whole frames durable together.
     """
 
-    def __init__(self, path, rig_text: str, cameras: dict, extra=None, flush_interval_s: float = 1.0,
-                 part: str = MAIN_PART, compression: str | None = None, reserve_bytes: int | None = None,
-                 clock: str = "device"):
+    def __init__(
+        self,
+        path,
+        rig_text: str,
+        cameras: dict,
+        extra=None,
+        flush_interval_s: float = 1.0,
+        part: str = MAIN_PART,
+        compression: str | None = None,
+        reserve_bytes: int | None = None,
+        clock: str = "device",
+    ):
         if not re.fullmatch(r"[A-Za-z][A-Za-z0-9_-]*", part) or part in ("framesets", "parts", "truth"):
             raise OptionError(f"part name {part!r} must be a word (letters, digits, _ -), not framesets/parts/truth")
         self.path, self.part, self.names = str(path), part, list(cameras)
@@ -137,8 +155,9 @@ class RecordingWriter:
             fs = f.require_group("framesets") if main else f.create_group(f"parts/{part}/framesets")
             fs.attrs.update(cameras=self.names, clock=clock)
             c = len(self.names)
-            self.fs_index = fs.create_dataset("index", shape=(0, c), maxshape=(None, c), dtype=np.int64,
-                                              chunks=(1024, c))
+            self.fs_index = fs.create_dataset(
+                "index", shape=(0, c), maxshape=(None, c), dtype=np.int64, chunks=(1024, c)
+            )
             self.fs_cols = {key: _growable(fs, key, (), dt) for key, dt in FRAMESET_COLUMNS.items()}
             if extra is not None:
                 extra(f)
@@ -168,8 +187,9 @@ class RecordingWriter:
         ds, i = self.frames[name], self.n[name]
         img = frame.image
         if img.shape != ds.shape[1:] or img.dtype != ds.dtype:
-            raise ValueError(f"camera {name}: frame {img.shape} {img.dtype} does not match "
-                             f"the recording's {ds.shape[1:]} {ds.dtype}")
+            raise ValueError(
+                f"camera {name}: frame {img.shape} {img.dtype} does not match the recording's {ds.shape[1:]} {ds.dtype}"
+            )
         if self.reserve_bytes and self.free_bytes() < self.reserve_bytes:
             raise DiskFull(f"disk full: less than {self.reserve_bytes / 1e6:.1f} MB free beside {self.path}")
         ds.resize(i + 1, axis=0)
@@ -177,8 +197,16 @@ class RecordingWriter:
             ds.id.write_direct_chunk((i,) + (0,) * img.ndim, np.ascontiguousarray(img).tobytes())
         else:
             ds[i] = img
-        self._meta_rows[name].append((frame.device_timestamp_ns, frame.host_timestamp_ns, frame.frame_id,
-                                      frame.exposure_us, frame.gain_db, STATUS_CODES[frame.status]))
+        self._meta_rows[name].append(
+            (
+                frame.device_timestamp_ns,
+                frame.host_timestamp_ns,
+                frame.frame_id,
+                frame.exposure_us,
+                frame.gain_db,
+                STATUS_CODES[frame.status],
+            )
+        )
         self.n[name] = i + 1
         self.bytes_written += img.nbytes
         self.maybe_flush()

@@ -3,6 +3,7 @@
 See rigs/*.toml. ``load_rig(path)`` returns a :class:`Rig`; every camera table is merged over
 ``[camera_defaults]``. Errors name the file and the key.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -10,7 +11,6 @@ import pathlib
 import tomllib
 
 import numpy as np
-
 
 from .rigschema import ROLES, SYNC_MODES, RigError, validate  # noqa: F401 (re-exported)
 

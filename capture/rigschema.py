@@ -4,6 +4,7 @@
 camera opens) and raises RigError naming the file, the key and what is wrong; unknown keys are named too.
 Backend options beyond these belong in the backend's table here (a new key must be added to be accepted).
 """
+
 from __future__ import annotations
 
 import math
@@ -38,6 +39,7 @@ def number(lo=None, hi=None, *, lo_open=False, integer=False):
         if not math.isfinite(v) or lo is not None and (v <= lo if lo_open else v < lo) or hi is not None and v > hi:
             return f"must be {what}{rng}, got {v!r}"
         return None
+
     return check
 
 
@@ -48,6 +50,7 @@ def string(choices=None):
         if choices and v not in choices:
             return f"must be one of {', '.join(choices)}, got {v!r}"
         return None
+
     return check
 
 
@@ -67,12 +70,14 @@ def vector(n, elem):
             if (err := elem(x)) is not None:
                 return f"element {x!r}: {err}"
         return None
+
     return check
 
 
 def either(*checks, what):
     def check(v):
         return None if any(c(v) is None for c in checks) else f"must be {what}, got {_desc(v)}"
+
     return check
 
 
@@ -106,34 +111,83 @@ POS_INT = number(1, integer=True)
 VEC3 = vector(3, FINITE)
 ACTION_KEYS = ("action_device_key", "action_group_key", "action_group_mask", "action_lead_ms", "action_broadcast")
 
-TOP = {"name": string(), "sync": table, "volume": table, "scene": table, "camera_defaults": table,
-       "cameras": vector(None, table), "calibration": table, "import": table}
-SYNC = {"mode": string(SYNC_MODES), "frame_rate_hz": number(0, 1e6, lo_open=True), "lost_after_s": POSITIVE,
-        "match": string(("index", "timestamp")), "clock": string(("host", "device")),
-        "window_ms": POSITIVE, "ptp": boolean,
-        "action_device_key": number(0, UINT32, integer=True), "action_group_key": number(0, UINT32, integer=True),
-        "action_group_mask": number(0, UINT32, integer=True), "action_lead_ms": POSITIVE,
-        "action_broadcast": string()}
+TOP = {
+    "name": string(),
+    "sync": table,
+    "volume": table,
+    "scene": table,
+    "camera_defaults": table,
+    "cameras": vector(None, table),
+    "calibration": table,
+    "import": table,
+}
+SYNC = {
+    "mode": string(SYNC_MODES),
+    "frame_rate_hz": number(0, 1e6, lo_open=True),
+    "lost_after_s": POSITIVE,
+    "match": string(("index", "timestamp")),
+    "clock": string(("host", "device")),
+    "window_ms": POSITIVE,
+    "ptp": boolean,
+    "action_device_key": number(0, UINT32, integer=True),
+    "action_group_key": number(0, UINT32, integer=True),
+    "action_group_mask": number(0, UINT32, integer=True),
+    "action_lead_ms": POSITIVE,
+    "action_broadcast": string(),
+}
 VOLUME = {"min": VEC3, "max": VEC3}
-SCENE = {"preset": string(), "seed": number(0, integer=True), "shape": scene_shape, "sigma_t": POSITIVE,
-         "I_inf": POSITIVE, "background": number(0)}
+SCENE = {
+    "preset": string(),
+    "seed": number(0, integer=True),
+    "shape": scene_shape,
+    "sigma_t": POSITIVE,
+    "I_inf": POSITIVE,
+    "background": number(0),
+}
 CAMERA = {  # every backend (capture.backends.settings_from_spec)
-    "name": string(), "backend": string(BACKENDS), "role": string(ROLES), "size": image_size, "roi": roi,
-    "pixel_format": string(), "exposure_us": POSITIVE, "gain_db": FINITE,
-    "frame_rate_hz": number(0, 1e6, lo_open=True), "trigger": string(("free-run", "software", "hardware", "action")),
-    "trigger_line": string(), "trigger_activation": string(), "n_buffers": number(1, 4096, integer=True)}
+    "name": string(),
+    "backend": string(BACKENDS),
+    "role": string(ROLES),
+    "size": image_size,
+    "roi": roi,
+    "pixel_format": string(),
+    "exposure_us": POSITIVE,
+    "gain_db": FINITE,
+    "frame_rate_hz": number(0, 1e6, lo_open=True),
+    "trigger": string(("free-run", "software", "hardware", "action")),
+    "trigger_line": string(),
+    "trigger_activation": string(),
+    "n_buffers": number(1, 4096, integer=True),
+}
 BACKEND_OPTIONS = {
-    "sim": {"azimuth_deg": FINITE, "distance_m": POSITIVE, "height_m": FINITE, "look_at": VEC3,
-            "focal_px": POSITIVE, "lensmodel": string(), "distortion": vector(None, FINITE),
-            "full_well_e": POSITIVE, "read_noise_dn": number(0)},
-    "aravis": {"address": string(), "device_id": string(), "serial": string(),
-               "packet_size": either(number(576, 65535, integer=True), string(("auto",)), what='576..65535 or "auto"'),
-               "packet_delay_ns": number(0, integer=True),
-               "socket_buffer": either(POS_INT, string(("auto",)), what='bytes > 0 or "auto"'),
-               "packet_resend": boolean, "ptp": boolean, "features": table},
+    "sim": {
+        "azimuth_deg": FINITE,
+        "distance_m": POSITIVE,
+        "height_m": FINITE,
+        "look_at": VEC3,
+        "focal_px": POSITIVE,
+        "lensmodel": string(),
+        "distortion": vector(None, FINITE),
+        "full_well_e": POSITIVE,
+        "read_noise_dn": number(0),
+    },
+    "aravis": {
+        "address": string(),
+        "device_id": string(),
+        "serial": string(),
+        "packet_size": either(number(576, 65535, integer=True), string(("auto",)), what='576..65535 or "auto"'),
+        "packet_delay_ns": number(0, integer=True),
+        "socket_buffer": either(POS_INT, string(("auto",)), what='bytes > 0 or "auto"'),
+        "packet_resend": boolean,
+        "ptp": boolean,
+        "features": table,
+    },
     "v4l2": {"device": either(string(), number(0, integer=True), what="a device path or index")},
-    "libcamera": {"camera": either(string(), number(0, integer=True), what="a camera id or index"),
-                  "stream_role": string(), "buffers": string(("allocator", "memfd"))},
+    "libcamera": {
+        "camera": either(string(), number(0, integer=True), what="a camera id or index"),
+        "stream_role": string(),
+        "buffers": string(("allocator", "memfd")),
+    },
     "import": {"source": string()},
 }
 
@@ -141,8 +195,10 @@ BACKEND_OPTIONS = {
 def _check(tbl: dict, schema: dict, where: str, path: str) -> None:
     unknown = [k for k in tbl if k not in schema]
     if unknown:
-        raise RigError(f"{path}: {where}: unknown key{'s' * (len(unknown) > 1)} {', '.join(map(repr, unknown))} "
-                       f"(known: {', '.join(schema)})")
+        raise RigError(
+            f"{path}: {where}: unknown key{'s' * (len(unknown) > 1)} {', '.join(map(repr, unknown))} "
+            f"(known: {', '.join(schema)})"
+        )
     for key, value in tbl.items():
         if (err := schema[key](value)) is not None:
             raise RigError(f"{path}: {where} {key}: {err}")
@@ -153,15 +209,16 @@ def validate(doc: dict, path: str) -> None:
     _check(doc, TOP, "top level", path)
     for name in ("sync", "volume", "cameras"):
         if name not in doc:
-            raise RigError(f"{path}: the {'[[cameras]] tables are' if name == 'cameras' else f'[{name}] table is'} "
-                           "required" + (' (mode = "hardware", "software", "free-run" or "action")'
-                                         if name == "sync" else ""))
+            raise RigError(
+                f"{path}: the {'[[cameras]] tables are' if name == 'cameras' else f'[{name}] table is'} "
+                "required" + (' (mode = "hardware", "software", "free-run" or "action")' if name == "sync" else "")
+            )
     sync = doc["sync"]
     _check(sync, SYNC, "[sync]", path)
     if "mode" not in sync:
         raise RigError(f"{path}: [sync] mode is required ({', '.join(SYNC_MODES)})")
     if sync["mode"] != "action" and (extra := [k for k in ACTION_KEYS if k in sync]):
-        raise RigError(f"{path}: [sync] {', '.join(extra)}: only valid with mode = \"action\"")
+        raise RigError(f'{path}: [sync] {", ".join(extra)}: only valid with mode = "action"')
     vol = doc["volume"]
     _check(vol, VOLUME, "[volume]", path)
     if "min" not in vol or "max" not in vol:

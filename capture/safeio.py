@@ -10,6 +10,7 @@
 
 It lives in capture (which calib and pipeline both import) and imports only h5py through capture.h5io.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -62,6 +63,7 @@ def file_kind(path) -> str | None:
 def _hdf5_later(p: pathlib.Path) -> bool:
     try:
         from .h5io import read_superblock
+
         read_superblock(p)
         return True
     except (InputError, OSError):
@@ -70,6 +72,7 @@ def _hdf5_later(p: pathlib.Path) -> bool:
 
 def _hdf5_kind(p: pathlib.Path) -> str:
     from .h5io import open_h5
+
     try:
         with open_h5(p) as f:
             if "density" in f and "done" in f:
@@ -95,8 +98,9 @@ def input_identities(inputs) -> dict[tuple[int, int], str]:
     return out
 
 
-def check_output(path, inputs=(), kind: str | None = None, force: bool = False, same_kinds=(),
-                 option: str = "-o") -> pathlib.Path:
+def check_output(
+    path, inputs=(), kind: str | None = None, force: bool = False, same_kinds=(), option: str = "-o"
+) -> pathlib.Path:
     """Refuse an output that would harm an input or a file of another kind; returns the path.
 
     kind: what will be written (file_kind's names); an existing file of another kind (not in
@@ -135,8 +139,10 @@ def check_output_dir(path, inputs=(), writes=(), option: str = "-o") -> pathlib.
         for pattern in writes:
             for f in d.glob(pattern):
                 if _identity(f) in ids:
-                    raise OutputError(f"{option} {path}: would overwrite {f}, which is the input "
-                                      f"{ids[_identity(f)]}; choose another folder")
+                    raise OutputError(
+                        f"{option} {path}: would overwrite {f}, which is the input "
+                        f"{ids[_identity(f)]}; choose another folder"
+                    )
     elif not d.absolute().parent.is_dir():
         raise OutputError(f"{option} {path}: its parent folder does not exist")
     return d

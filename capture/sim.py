@@ -6,6 +6,7 @@ Sensor model per pixel: signal S (DN, float) -> electrons S * full_well / full_s
 uint8 (Mono8) or uint16 (Mono16). Intensities in the rig's [scene] (I_inf, background) are 8-bit DN and
 scale by 257 for Mono16.
 """
+
 from __future__ import annotations
 
 import zlib
@@ -53,7 +54,7 @@ class SimScene:
         self._cache: dict[int, np.ndarray] = {}
 
     @classmethod
-    def for_rig(cls, rig: Rig) -> "SimScene":
+    def for_rig(cls, rig: Rig) -> SimScene:
         scene = getattr(rig, "_sim_scene", None)
         if scene is None:
             scene = cls(rig)
@@ -103,14 +104,16 @@ class SimCamera(Camera):
         self.trigger_mode = "free-run"
 
     @classmethod
-    def from_spec(cls, spec: CameraSpec, rig: Rig) -> "SimCamera":
+    def from_spec(cls, spec: CameraSpec, rig: Rig) -> SimCamera:
         return cls(spec, rig)
 
     def open(self) -> None:
         self._scene = SimScene.for_rig(self.rig)
         if self.pixel_format not in PIXEL_FORMATS:
-            raise CaptureError(f"camera {self.name}: unsupported pixel format {self.pixel_format!r} "
-                               f"(simulated cameras: {', '.join(PIXEL_FORMATS)})")
+            raise CaptureError(
+                f"camera {self.name}: unsupported pixel format {self.pixel_format!r} "
+                f"(simulated cameras: {', '.join(PIXEL_FORMATS)})"
+            )
 
     def configure(self, settings: CameraSettings) -> None:
         if settings.pixel_format is not None:
@@ -140,8 +143,12 @@ class SimCamera(Camera):
         else:
             t, self._next = self._next, self._next + 1
         # the device clock ticks from one period before frame 0 (0 would read as "unknown": capture.base.Frame)
-        return Frame(self.render(t), device_timestamp_ns=int(round((t + 1) * 1e9 / self.rig.frame_rate_hz)),
-                     host_timestamp_ns=host_now_ns(), frame_id=t & 0xFFFF)
+        return Frame(
+            self.render(t),
+            device_timestamp_ns=int(round((t + 1) * 1e9 / self.rig.frame_rate_hz)),
+            host_timestamp_ns=host_now_ns(),
+            frame_id=t & 0xFFFF,
+        )
 
     def frame_index(self, device_timestamp_ns: int) -> int:
         """The simulator's frame index t of a frame from its device timestamp (grab's clock)."""

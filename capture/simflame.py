@@ -13,6 +13,7 @@ metres and seconds, with a nominal box height of ``BOX_HEIGHT`` metres, so the v
 damps velocity and scalars outside the central 70 % in x, y and in the top 15 % in z: the
 flame never wraps around, and the caller may map the box to any world extent it likes.
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -28,12 +29,33 @@ BOX_HEIGHT = 0.48  # m, nominal; sets the voxel size h = BOX_HEIGHT / Z
 # flicker, and e-folding times (s) of fuel burn-out (at the bottom; faster with height) and of cooling.
 _PARAMS = {
     # thick turbulent plume: a wide round source, strong confinement and inflow perturbations
-    "plume": dict(radius=1 / 8, inflow=0.25, buoyancy=4.0, confine=1.5, noise=0.35, noise_axes=(1, 2),
-                  x_drag=0.0, flicker=0.25, burn_time=1.0, cool_time=0.8),
+    "plume": dict(
+        radius=1 / 8,
+        inflow=0.25,
+        buoyancy=4.0,
+        confine=1.5,
+        noise=0.35,
+        noise_axes=(1, 2),
+        x_drag=0.0,
+        flicker=0.25,
+        burn_time=1.0,
+        cool_time=0.8,
+    ),
     # thin sheet-like torch: a slot narrow in x and wide in y, a faster jet, little confinement, and
     # perturbations that do not vary across the sheet (x), which a drag on u_x keeps from flapping
-    "torch": dict(slot_x=2.5, slot_y=1 / 3, inflow=0.6, buoyancy=3.0, confine=0.1, noise=0.25,
-                  noise_axes=(1,), x_drag=30.0, flicker=0.3, burn_time=0.4, cool_time=0.4),
+    "torch": dict(
+        slot_x=2.5,
+        slot_y=1 / 3,
+        inflow=0.6,
+        buoyancy=3.0,
+        confine=0.1,
+        noise=0.25,
+        noise_axes=(1,),
+        x_drag=30.0,
+        flicker=0.3,
+        burn_time=0.4,
+        cool_time=0.4,
+    ),
 }
 _FINE_WARMUP = 8  # the last warm-up steps are dt long, the others 3 dt (semi-Lagrangian is stable)
 
@@ -58,8 +80,9 @@ class FlameSimulation:
     Fields: ``_vel`` (3, Z, Y, X) m/s, components along (z, y, x); ``_rho``, ``_temp`` (Z, Y, X), no unit.
     """
 
-    def __init__(self, preset: str = "plume", shape=(96, 64, 64), seed: int = 0, dt: float = 0.01,
-                 warmup_steps: int = 60):
+    def __init__(
+        self, preset: str = "plume", shape=(96, 64, 64), seed: int = 0, dt: float = 0.01, warmup_steps: int = 60
+    ):
         if preset not in PRESETS:
             raise ValueError(f"unknown flame preset {preset!r}; choose one of {PRESETS}")
         shape = tuple(int(n) for n in np.atleast_1d(shape))
@@ -85,8 +108,9 @@ class FlameSimulation:
         if "radius" in self.p:
             footprint = np.clip(self.p["radius"] * width - np.hypot(x, y) + 0.5, 0, 1)
         else:
-            footprint = (np.clip(self.p["slot_x"] / 2 - np.abs(x) + 0.5, 0, 1)
-                         * np.clip(self.p["slot_y"] * width / 2 - np.abs(y) + 0.5, 0, 1))
+            footprint = np.clip(self.p["slot_x"] / 2 - np.abs(x) + 0.5, 0, 1) * np.clip(
+                self.p["slot_y"] * width / 2 - np.abs(y) + 0.5, 0, 1
+            )
         self._src = np.zeros(shape, np.float32)
         self._src[1:4] = footprint
         self._src_slab = slice(1, 4)
@@ -95,16 +119,20 @@ class FlameSimulation:
 
         # decay rates (1/s): a sponge outside the central 70 % laterally and in the top 15 %; the fuel burns
         # out faster with height so the top is not saturated; the gas cools
-        self._sponge_rate = 60.0 * np.maximum.reduce(np.broadcast_arrays(
-            _ramp(Z, 0, 0.15)[:, None, None], _ramp(Y, 0.15, 0.15)[None, :, None],
-            _ramp(X, 0.15, 0.15)[None, None, :]))
+        self._sponge_rate = 60.0 * np.maximum.reduce(
+            np.broadcast_arrays(
+                _ramp(Z, 0, 0.15)[:, None, None],
+                _ramp(Y, 0.15, 0.15)[None, :, None],
+                _ramp(X, 0.15, 0.15)[None, None, :],
+            )
+        )
         z = (np.arange(Z) + 0.5) / Z
         self._burn_rate = (1 + 2 * z)[:, None, None] / self.p["burn_time"]
         self._decay_cache = {}
         # wavenumbers (rad/m) for the spectral projection, on the rfft grid
         ks = [2 * np.pi * fft.fftfreq(n, self.h) for n in (Z, Y)] + [2 * np.pi * fft.rfftfreq(X, self.h)]
         self._k = np.stack(np.meshgrid(*ks, indexing="ij")).astype(np.float32)
-        k2 = (self._k ** 2).sum(0)
+        k2 = (self._k**2).sum(0)
         k2[0, 0, 0] = 1.0
         self._inv_k2 = (1.0 / k2).astype(np.float32)
 
@@ -137,8 +165,11 @@ class FlameSimulation:
         """Per-step damping factors (Z, Y, X) of velocity, fuel and temperature for a step of ``dt`` s."""
         if dt not in self._decay_cache:
             f = lambda rate: np.exp(-dt * rate).astype(np.float32)
-            self._decay_cache[dt] = (f(self._sponge_rate), f(self._sponge_rate + self._burn_rate),
-                                     f(self._sponge_rate + 1 / self.p["cool_time"]))
+            self._decay_cache[dt] = (
+                f(self._sponge_rate),
+                f(self._sponge_rate + self._burn_rate),
+                f(self._sponge_rate + 1 / self.p["cool_time"]),
+            )
         return self._decay_cache[dt]
 
     def _advect(self, dt: float) -> None:
@@ -158,7 +189,7 @@ class FlameSimulation:
         if 2 not in self.p["noise_axes"]:  # the torch: the same perturbation all across the sheet
             fresh[:] = fresh.mean(axis=2, keepdims=True)
         fresh *= self.p["noise"] / (fresh.std() + 1e-12)
-        self._noise = (0.7 * self._noise + np.sqrt(1 - 0.7 ** 2) * fresh).astype(np.float32)
+        self._noise = (0.7 * self._noise + np.sqrt(1 - 0.7**2) * fresh).astype(np.float32)
         s, src = self._src_slab, self._src[self._src_slab]
         np.maximum(self._rho[s], strength * src, out=self._rho[s])
         np.maximum(self._temp[s], strength * src, out=self._temp[s])
@@ -174,9 +205,9 @@ class FlameSimulation:
         d = lambda f, ax: np.gradient(f, self.h, axis=ax)
         u = self._vel
         omega = np.stack([d(u[2], 1) - d(u[1], 2), d(u[0], 2) - d(u[2], 0), d(u[1], 0) - d(u[0], 1)])
-        mag = np.sqrt((omega ** 2).sum(0))
+        mag = np.sqrt((omega**2).sum(0))
         grad = np.stack([d(mag, ax) for ax in range(3)])
-        grad /= np.sqrt((grad ** 2).sum(0)) + 1e-6
+        grad /= np.sqrt((grad**2).sum(0)) + 1e-6
         force = np.cross(grad, omega, axis=0)
         return (self.p["confine"] * self.h * force).astype(np.float32)
 

@@ -1,4 +1,5 @@
 """Geometry of simulated rigs: the true mrcal camera models that the simulator renders with."""
+
 from __future__ import annotations
 
 import mrcal
@@ -44,12 +45,16 @@ def sim_camera_model(spec: CameraSpec) -> mrcal.cameramodel:
         raise RigError(f"simulated camera {spec.name!r}: missing key {e.args[0]!r}") from None
     nconfig = mrcal.lensmodel_num_params(lensmodel) - 4
     if len(distortion) != nconfig:
-        raise RigError(f"simulated camera {spec.name!r}: {lensmodel} takes {nconfig} distortion values, "
-                       f"got {len(distortion)}")
+        raise RigError(
+            f"simulated camera {spec.name!r}: {lensmodel} takes {nconfig} distortion values, got {len(distortion)}"
+        )
     intrinsics = np.array([f, f, (W - 1) / 2.0, (H - 1) / 2.0, *distortion])
     position = np.array([d * np.cos(az), d * np.sin(az), h])
-    return mrcal.cameramodel(intrinsics=(lensmodel, intrinsics), imagersize=np.array([W, H]),
-                             rt_cam_ref=look_at_rt_cam_ref(position, look_at))
+    return mrcal.cameramodel(
+        intrinsics=(lensmodel, intrinsics),
+        imagersize=np.array([W, H]),
+        rt_cam_ref=look_at_rt_cam_ref(position, look_at),
+    )
 
 
 def sim_camera_models(rig: Rig) -> dict[str, mrcal.cameramodel]:

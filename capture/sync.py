@@ -11,10 +11,11 @@
   emitted once every live camera has moved past it, or once it is ``stale`` behind the newest key; a camera
   that never delivered its frame is -1 there, and counted.
 """
+
 from __future__ import annotations
 
 import dataclasses
-from typing import Callable
+from collections.abc import Callable
 
 from .base import Camera, Frame
 
@@ -26,6 +27,7 @@ def frame_gap_function(camera) -> Callable[[int, int], int]:
         return camera.frame_gap
     if isinstance(camera, str) or isinstance(getattr(camera, "backend", None), str):
         from .backends import camera_class
+
         try:
             return camera_class(camera if isinstance(camera, str) else camera.backend).frame_gap
         except Exception:  # an unknown backend (a test double): plain counters
@@ -146,7 +148,11 @@ class FramesetAssembler:
             self.pending.append(fs)
             self.pending.sort(key=lambda f: f.key)
         self.placed[name] = fs.key
-        fs.indices[name], fs.host_ns[name], fs.device_ns[name] = index, frame.host_timestamp_ns, frame.device_timestamp_ns
+        fs.indices[name], fs.host_ns[name], fs.device_ns[name] = (
+            index,
+            frame.host_timestamp_ns,
+            frame.device_timestamp_ns,
+        )
         return self._ready()
 
     def camera_done(self, name: str, lost: bool) -> list[Frameset]:
@@ -161,9 +167,16 @@ class FramesetAssembler:
 
     def _edge(self, fs: Frameset) -> bool:
         for n in self.names:
-            if n not in fs.indices and n not in self.lost and (
+            if (
+                n not in fs.indices
+                and n not in self.lost
+                and (
                     self.first.get(n, -float("inf")) > fs.key + self.window
-                    or n in self.stopped and self.latest[n] is not None and self.latest[n] < fs.key - self.window):
+                    or n in self.stopped
+                    and self.latest[n] is not None
+                    and self.latest[n] < fs.key - self.window
+                )
+            ):
                 self.edge += 1
                 return True
         return False
@@ -173,8 +186,13 @@ class FramesetAssembler:
         out = []
         while self.pending:
             fs = self.pending[0]
-            waiting = [n for n in self.names if n not in fs.indices and n not in self.lost | self.stopped
-                       and (self.latest[n] is None or self.latest[n] <= fs.key + self.window)]
+            waiting = [
+                n
+                for n in self.names
+                if n not in fs.indices
+                and n not in self.lost | self.stopped
+                and (self.latest[n] is None or self.latest[n] <= fs.key + self.window)
+            ]
             if waiting and newest - fs.key <= self.stale:
                 break
             self.pending.pop(0)

@@ -6,6 +6,7 @@ trigger: only ``trigger = "free-run"``. Frame ids are the kernel's buffer sequen
 timestamps the kernel's buffer timestamps (CLOCK_MONOTONIC on most drivers), both passed through unchanged,
 so a gap in ``frame_id`` is a frame the driver dropped.
 """
+
 from __future__ import annotations
 
 import errno
@@ -79,7 +80,7 @@ class V4L2Camera(Camera):
         self._exposure_us = self._gain_db = float("nan")
 
     @classmethod
-    def from_spec(cls, spec, rig=None) -> "V4L2Camera":
+    def from_spec(cls, spec, rig=None) -> V4L2Camera:
         o = spec.options
         return cls(spec.name, o.get("device", "/dev/video0"), n_buffers=o.get("n_buffers", 4))
 
@@ -122,14 +123,17 @@ class V4L2Camera(Camera):
         except OSError as e:
             raise CaptureError(f"camera {self.name}: cannot set format {w}x{h} {fourcc}: {e.strerror or e}") from None
         if (got.width, got.height, _fourcc(int(got.pixel_format))) != (w, h, fourcc):
-            raise CaptureError(f"camera {self.name}: asked for {w}x{h} {fourcc.strip()}, the driver gave "
-                               f"{got.width}x{got.height} {_fourcc(int(got.pixel_format)).strip()}")
+            raise CaptureError(
+                f"camera {self.name}: asked for {w}x{h} {fourcc.strip()}, the driver gave "
+                f"{got.width}x{got.height} {_fourcc(int(got.pixel_format)).strip()}"
+            )
         if settings.frame_rate_hz is not None:
             try:
                 dev.set_fps(vdev.BufferType.VIDEO_CAPTURE, settings.frame_rate_hz)
             except OSError as e:
-                raise CaptureError(f"camera {self.name}: cannot set {settings.frame_rate_hz} fps: "
-                                   f"{e.strerror or e}") from None
+                raise CaptureError(
+                    f"camera {self.name}: cannot set {settings.frame_rate_hz} fps: {e.strerror or e}"
+                ) from None
         if settings.exposure_us is not None:
             if self._has_control("auto_exposure"):
                 self._set_control("auto_exposure", 1)  # manual mode
@@ -210,4 +214,3 @@ class V4L2Camera(Camera):
         if self._dev is not None:
             self._dev.close()
             self._dev = None
-

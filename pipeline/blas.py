@@ -8,6 +8,7 @@ One BLAS thread: the slice systems are a few hundred columns, where OpenBLAS's t
     pin_loaded()         # libraries already loaded (a bench imported numpy first): through OpenBLAS's API
     pin_blas_threads()   # both
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -61,8 +62,12 @@ def pin_loaded(n: int = 1) -> list[str]:
             lib = ctypes.CDLL(path)
         except OSError:
             continue
-        for sym in ("scipy_openblas_set_num_threads64_", "scipy_openblas_set_num_threads",
-                    "openblas_set_num_threads64_", "openblas_set_num_threads"):
+        for sym in (
+            "scipy_openblas_set_num_threads64_",
+            "scipy_openblas_set_num_threads",
+            "openblas_set_num_threads64_",
+            "openblas_set_num_threads",
+        ):
             fn = getattr(lib, sym, None)
             if fn is not None:
                 fn(ctypes.c_int(n))

@@ -1,6 +1,7 @@
 """The `firerig` command line. The error contract (docs/errors.md): an expected failure (recon.errors.
 FirerigError and its subclasses) is one line `firerig: error: ...` on stderr and exit status 2; anything
 else is a bug: exit 1 with the traceback. `--debug` shows the traceback for expected errors too."""
+
 from __future__ import annotations
 
 from .blas import pin_env
@@ -27,24 +28,37 @@ class Parser(argparse.ArgumentParser):
 
     def error(self, message):
         cmd = self.prog.split(" ", 1)[1] if " " in self.prog else ""
-        self.exit(EXIT_BAD_INPUT, f"firerig: error: {cmd + ': ' if cmd else ''}{message} "
-                                  f"(see {self.prog} --help)\n")
+        self.exit(EXIT_BAD_INPUT, f"firerig: error: {cmd + ': ' if cmd else ''}{message} (see {self.prog} --help)\n")
 
 
 def cmd_record(args) -> int:
     """Exit 0, or 1 when a camera was lost, the disk filled up, or frames were dropped (unless --allow-drops)."""
     from .record import record
-    summary = record(args.rig, args.output, args.frames, args.seconds, part=args.part, compress=args.compress,
-                     preview=args.preview, queue_mb=args.queue_mb, force=args.force)
+
+    summary = record(
+        args.rig,
+        args.output,
+        args.frames,
+        args.seconds,
+        part=args.part,
+        compress=args.compress,
+        preview=args.preview,
+        queue_mb=args.queue_mb,
+        force=args.force,
+    )
     if summary.stopped == "interrupted":
         raise KeyboardInterrupt
     if summary.failed(args.allow_drops):
         hint = "" if summary.lost_cameras or summary.stopped != "done" else " (--allow-drops accepts them)"
-        print(f"firerig: record: {summary.message}{hint}; {summary.framesets} framesets kept in {args.output}",
-              file=sys.stderr)
+        print(
+            f"firerig: record: {summary.message}{hint}; {summary.framesets} framesets kept in {args.output}",
+            file=sys.stderr,
+        )
         return 1
-    print(f"record: wrote {summary.framesets} framesets to {args.output}" +
-          (f" ({summary.message}, allowed)" if summary.message else ""))
+    print(
+        f"record: wrote {summary.framesets} framesets to {args.output}"
+        + (f" ({summary.message}, allowed)" if summary.message else "")
+    )
     return 0
 
 
@@ -52,6 +66,7 @@ def cmd_sim_models(args) -> int:
     from capture.rig import RigError, load_rig
     from capture.safeio import check_output, check_output_dir, replacing
     from capture.simrig import sim_camera_models
+
     out = pathlib.Path(args.output)
     rig = load_rig(args.rig)
     models = sim_camera_models(rig)
@@ -72,6 +87,7 @@ def cmd_sim_chessboard(args) -> int:
     from capture.rig import RigError, load_rig
     from capture.safeio import check_output, replacing
     from capture.simrig import sim_camera_models
+
     rig = load_rig(args.rig)
     models = sim_camera_models(rig)
     if not models:
@@ -81,13 +97,16 @@ def cmd_sim_chessboard(args) -> int:
     check_output(args.output, [args.rig], "chessboard take", args.force)
     with replacing(args.output) as tmp:
         write_take(tmp, rig, models, args.views, args.seed)
-    print(f"sim-chessboard: wrote a chessboard take ({args.views or 'the rig file' + chr(39) + 's'} views) to {args.output}")
+    print(
+        f"sim-chessboard: wrote a chessboard take ({args.views or 'the rig file' + chr(39) + 's'} views) to {args.output}"
+    )
     return 0
 
 
 def cmd_reconstruct(args) -> int:
     """Issue 2's command: `firerig process` with one worker and the balanced preset."""
     from .process import cmd_process
+
     options = [f"{k}={v}" for k, v in (("k", args.k), ("blobs_per_ray", args.blobs_per_ray)) if v is not None]
     return cmd_process(args, workers=1, options=options)
 
@@ -96,10 +115,10 @@ def cmd_evaluate(args) -> int:
     from capture.safeio import check_output, replacing
 
     from .report import compare_heldout
+
     check_output(args.png, [args.density, args.take, args.cameras], "PNG image", args.force, option="--png")
     with replacing(args.png) as tmp:
-        lines = compare_heldout(args.density, args.take, args.cameras, tmp, args.timestep, args.method,
-                                args.layers)
+        lines = compare_heldout(args.density, args.take, args.cameras, tmp, args.timestep, args.method, args.layers)
     for line in lines:
         print(line.replace(tmp, str(args.png)))
     return 0
@@ -111,6 +130,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = p.add_subparsers(dest="command", required=True)
 
     from capture.recording import COMPRESSORS
+
     r = sub.add_parser("record", help="record a take (or a background/calibration part of one) from a rig file")
     r.add_argument("rig", help="rig file (rigs/*.toml)")
     n = r.add_mutually_exclusive_group(required=True)
@@ -118,8 +138,12 @@ def build_parser() -> argparse.ArgumentParser:
     n.add_argument("--seconds", type=float, help="duration")
     r.add_argument("-o", "--output", required=True, help="take file (.h5): created, or the part added to it")
     r.add_argument("--part", default="cameras", help="cameras (the take, default), background, calibration...")
-    r.add_argument("--compress", choices=COMPRESSORS, default="none",
-                   help="frame compression (lz4/zstd: Blosc via hdf5plugin; readers need `import hdf5plugin`)")
+    r.add_argument(
+        "--compress",
+        choices=COMPRESSORS,
+        default="none",
+        help="frame compression (lz4/zstd: Blosc via hdf5plugin; readers need `import hdf5plugin`)",
+    )
     r.add_argument("--preview", metavar="PNG", help="refresh a downscaled grid of the cameras every second")
     r.add_argument("--queue-mb", type=float, default=128, help="bound of each camera's queue (default 128)")
     r.add_argument("--allow-drops", action="store_true", help="exit 0 even when frames were dropped")
@@ -154,11 +178,21 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--png", required=True, help="side-by-side comparison image to write")
     e.add_argument("--timestep", type=int, default=0)
     from .render_cmd import add_method_arguments
+
     add_method_arguments(e)  # --method ray|mlvr|ldi, --layers (recon.ibr)
     e.set_defaults(func=cmd_evaluate)
 
-    for module in ("capture.cli", "calib.cli", "pipeline.process", "pipeline.inspect_cmd", "pipeline.render_cmd", "pipeline.bench",
-                   "pipeline.export", "pipeline.html_report", "pipeline.import_cmd"):
+    for module in (
+        "capture.cli",
+        "calib.cli",
+        "pipeline.process",
+        "pipeline.inspect_cmd",
+        "pipeline.render_cmd",
+        "pipeline.bench",
+        "pipeline.export",
+        "pipeline.html_report",
+        "pipeline.import_cmd",
+    ):
         try:
             importlib.import_module(module).register(sub)
         except ModuleNotFoundError as err:
@@ -166,8 +200,9 @@ def build_parser() -> argparse.ArgumentParser:
                 raise
     for name, sp in sub.choices.items():  # every command that writes takes --force (capture.safeio)
         if name in WRITERS and not any("--force" in a.option_strings for a in sp._actions):
-            sp.add_argument("--force", action="store_true", help="replace an existing output of another kind "
-                            "(never an input)")
+            sp.add_argument(
+                "--force", action="store_true", help="replace an existing output of another kind (never an input)"
+            )
     return p
 
 

@@ -11,6 +11,7 @@ The writer works in SWMR mode, so a killed run leaves a consistent file whose st
 in /done (always a prefix: timesteps are stored in order). HDF5 cannot reopen a killed writer's file for
 writing, so resuming copies the stored timesteps into a fresh file that then replaces it.
 """
+
 from __future__ import annotations
 
 import json
@@ -21,7 +22,8 @@ import hdf5plugin
 import numpy as np
 
 from capture.h5io import open_h5 as _open_h5
-from capture.recording import file_sha256 as sha256, software_version  # noqa: F401 (re-exported)
+from capture.recording import file_sha256 as sha256  # noqa: F401 (re-exported)
+from capture.recording import software_version
 from recon.geometry import Volume
 
 from .take import InputError
@@ -29,10 +31,10 @@ from .take import InputError
 QUALITY = ("seconds", "task_seconds", "input_rmse", "heldout_rel_rmse", "density_nrmse", "n_blobs")
 FINGERPRINT = ("take_sha256", "camera_sha256", "parameters", "timesteps", "shape")  # must match to resume
 BLOBS = ("centres", "sigma", "weight")
-DENSITY_UNITS = ("rho, dimensionless: sigma_t * rho is the extinction coefficient in 1/m (thesis Eq. 5.2), with "
-                 "sigma_t (attribute, 1/m) the rig's [scene] value or 1 by default, when rho itself is in 1/m")
-
-
+DENSITY_UNITS = (
+    "rho, dimensionless: sigma_t * rho is the extinction coefficient in 1/m (thesis Eq. 5.2), with "
+    "sigma_t (attribute, 1/m) the rig's [scene] value or 1 by default, when rho itself is in 1/m"
+)
 
 
 def open_h5(path, what: str = "HDF5 file") -> h5py.File:
@@ -63,16 +65,21 @@ def check_density(f: h5py.File) -> None:
     want = {"done": (T,), "blobs/offsets": (T + 1,), "x": (nx,), "y": (ny,), "z": (nz,), "time": (T,)}
     for key, shape in want.items():
         if key not in f or not isinstance(f[key], h5py.Dataset) or f[key].shape != shape:
-            bad(f"/{key} must have shape {shape} (from /density {d.shape}), got "
-                f"{f[key].shape if key in f and isinstance(f[key], h5py.Dataset) else 'nothing'}")
+            bad(
+                f"/{key} must have shape {shape} (from /density {d.shape}), got "
+                f"{f[key].shape if key in f and isinstance(f[key], h5py.Dataset) else 'nothing'}"
+            )
     for key in "xyz":
         a = f[key][()]
         if not np.all(np.isfinite(a)) or len(a) > 1 and np.any(np.diff(a) <= 0):
             bad(f"/{key} must be finite and increasing")
     offsets = f["blobs/offsets"][()]
     done = f["done"][()].astype(bool)
-    if not np.issubdtype(offsets.dtype, np.integer) or np.any(np.diff(offsets[: int(done.sum()) + 1]) < 0) \
-            or offsets.min(initial=0) < 0:
+    if (
+        not np.issubdtype(offsets.dtype, np.integer)
+        or np.any(np.diff(offsets[: int(done.sum()) + 1]) < 0)
+        or offsets.min(initial=0) < 0
+    ):
         bad("/blobs/offsets must be non-decreasing integers")
     for name in BLOBS:
         if f"blobs/{name}" not in f:
@@ -95,8 +102,11 @@ def volume_of(f: h5py.File) -> Volume:
     half = [(a[-1] - a[0]) / (len(a) - 1) / 2 if len(a) > 1 else None for a in axes]
     if None in half:
         raise InputError(f"{f.filename}: an axis has a single voxel; its extent is unknown")
-    return Volume(tuple(a[0] - h for a, h in zip(axes, half)), tuple(a[-1] + h for a, h in zip(axes, half)),
-                  f["density"].shape[1:])
+    return Volume(
+        tuple(a[0] - h for a, h in zip(axes, half)),
+        tuple(a[-1] + h for a, h in zip(axes, half)),
+        f["density"].shape[1:],
+    )
 
 
 def read_figures(f: h5py.File) -> list[dict]:
@@ -159,26 +169,50 @@ class DensityWriter:
     def _create(self, path, volume: Volume, times_s) -> h5py.File:
         f = h5py.File(path, "w", libver="latest")
         T, (nz, ny, nx) = len(times_s), volume.shape
-        f.attrs.update(software_version=software_version(), complete=False,
-                       provenance=json.dumps(self.provenance, sort_keys=True),
-                       NX_class="NXdata", signal="density", axes=["time", "z", "y", "x"])  # NeXus: root is the plot
-        d = f.create_dataset("density", shape=(T, nz, ny, nx), dtype=np.float32, chunks=(1, nz, ny, nx),
-                             fillvalue=np.nan, **(hdf5plugin.Blosc(cname="lz4", clevel=5,
-                                                                    shuffle=hdf5plugin.Blosc.SHUFFLE) if self.compress else {}))
+        f.attrs.update(
+            software_version=software_version(),
+            complete=False,
+            provenance=json.dumps(self.provenance, sort_keys=True),
+            NX_class="NXdata",
+            signal="density",
+            axes=["time", "z", "y", "x"],
+        )  # NeXus: root is the plot
+        d = f.create_dataset(
+            "density",
+            shape=(T, nz, ny, nx),
+            dtype=np.float32,
+            chunks=(1, nz, ny, nx),
+            fillvalue=np.nan,
+            **(hdf5plugin.Blosc(cname="lz4", clevel=5, shuffle=hdf5plugin.Blosc.SHUFFLE) if self.compress else {}),
+        )
         sigma_t = float(self.provenance.get("parameters", {}).get("sigma_t", 1.0))
-        d.attrs.update(units="1", long_name="fire density rho (dimensionless)", sigma_t=sigma_t, sigma_t_units="1/m",
-                       description=DENSITY_UNITS)
-        for name, values, unit in (("x", volume.axis("x"), "m"), ("y", volume.axis("y"), "m"),
-                                   ("z", volume.axis("z"), "m"), ("time", np.asarray(times_s, float), "s")):
+        d.attrs.update(
+            units="1",
+            long_name="fire density rho (dimensionless)",
+            sigma_t=sigma_t,
+            sigma_t_units="1/m",
+            description=DENSITY_UNITS,
+        )
+        for name, values, unit in (
+            ("x", volume.axis("x"), "m"),
+            ("y", volume.axis("y"), "m"),
+            ("z", volume.axis("z"), "m"),
+            ("time", np.asarray(times_s, float), "s"),
+        ):
             f.create_dataset(name, data=values).attrs["units"] = unit
         f.create_dataset("done", shape=(T,), dtype=bool, chunks=(min(T, 4096),))
         for key in QUALITY:
-            f.create_dataset(f"quality/{key}", shape=(T,), dtype=np.float64, fillvalue=np.nan,
-                             chunks=(min(T, 4096),))
+            f.create_dataset(f"quality/{key}", shape=(T,), dtype=np.float64, fillvalue=np.nan, chunks=(min(T, 4096),))
         f.create_dataset("blobs/offsets", shape=(T + 1,), dtype=np.int64, chunks=(min(T + 1, 4096),))
         for name, shape in zip(BLOBS, ((3,), (), ())):
-            f.create_dataset(f"blobs/{name}", shape=(0, *shape), maxshape=(None, *shape), dtype=np.float64,
-                             chunks=(65536, *shape), **hdf5plugin.Blosc(cname="lz4", clevel=5))
+            f.create_dataset(
+                f"blobs/{name}",
+                shape=(0, *shape),
+                maxshape=(None, *shape),
+                dtype=np.float64,
+                chunks=(65536, *shape),
+                **hdf5plugin.Blosc(cname="lz4", clevel=5),
+            )
         return f
 
     def _copy_stored(self, old: h5py.File) -> int:
@@ -188,8 +222,12 @@ class DensityWriter:
         offsets = old["blobs/offsets"][()]
         for t in range(n):
             rows = slice(offsets[t], offsets[t + 1])
-            self._store(t, old["density"][t], [old["blobs"][b][rows] for b in BLOBS],
-                        {k: old["quality"][k][t] for k in QUALITY if k in old["quality"]})
+            self._store(
+                t,
+                old["density"][t],
+                [old["blobs"][b][rows] for b in BLOBS],
+                {k: old["quality"][k][t] for k in QUALITY if k in old["quality"]},
+            )
         return n
 
     def _store(self, t: int, density, blobs, quality: dict) -> None:

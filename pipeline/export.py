@@ -10,6 +10,7 @@ PATH with the (time, z, y, x) array, its coordinates and OME-Zarr 0.5 multiscale
 The output is written beside PATH under a temporary name and renamed into place at the end, so an
 interrupted export never leaves a PATH that looks complete.
 """
+
 from __future__ import annotations
 
 import json
@@ -20,14 +21,17 @@ import xml.etree.ElementTree as ET
 
 import numpy as np
 
-from .io import Density, load_density
-from .take import InputError
 from recon.errors import OptionError, OutputError
 
+from .io import Density, load_density
+from .take import InputError
+
 FORMATS = ("vti", "vdb", "nrrd", "tiff", "zarr")
-NO_VDB = ("vdb: no OpenVDB Python binding installs into this Python (PyPI has no openvdb/pyopenvdb files for "
-          "CPython 3.12; Debian's python3-openvdb is built for its Python 3.11): export --format vti (ParaView) "
-          "or nrrd instead")
+NO_VDB = (
+    "vdb: no OpenVDB Python binding installs into this Python (PyPI has no openvdb/pyopenvdb files for "
+    "CPython 3.12; Debian's python3-openvdb is built for its Python 3.11): export --format vti (ParaView) "
+    "or nrrd instead"
+)
 
 
 def _name(t: int, ext: str) -> str:
@@ -67,11 +71,18 @@ def write_nrrd(d: Density, out: pathlib.Path) -> None:
     """NRRD per timestep (pynrrd, gzip): axes x, y, z (x fastest), space directions = spacing, space origin =
     first voxel centre, space units m; a right-handed 3D space (3D Slicer reads it as such)."""
     import nrrd
+
     for t, time, rho in zip(d.timesteps, d.time, d.density):
-        header = {"space dimension": 3, "space units": ["m", "m", "m"], "space origin": np.array(d.origin),
-                  "space directions": np.diag(d.spacing), "kinds": ["domain", "domain", "domain"],
-                  "labels": ["x", "y", "z"], "encoding": "gzip",
-                  "content": f"firerig density rho (dimensionless), timestep {int(t)}, time {float(time):.6f} s"}
+        header = {
+            "space dimension": 3,
+            "space units": ["m", "m", "m"],
+            "space origin": np.array(d.origin),
+            "space directions": np.diag(d.spacing),
+            "kinds": ["domain", "domain", "domain"],
+            "labels": ["x", "y", "z"],
+            "encoding": "gzip",
+            "content": f"firerig density rho (dimensionless), timestep {int(t)}, time {float(time):.6f} s",
+        }
         nrrd.write(str(out / _name(int(t), "nrrd")), np.ascontiguousarray(rho, np.float32), header, index_order="C")
 
 
@@ -79,18 +90,36 @@ def write_tiff(d: Density, out: pathlib.Path) -> None:
     """OME-TIFF (tifffile, zlib) per timestep: a Z stack of (Y, X) float32 planes; PhysicalSizeX/Y/Z in m
     and each plane's PositionX/Y/Z (its first voxel centre) in m."""
     import tifffile
+
     nz = d.density.shape[1]
     dx, dy, dz = d.spacing
     x0, y0, _ = d.origin
     for t, time, rho in zip(d.timesteps, d.time, d.density):
-        meta = {"axes": "ZYX", "Name": f"firerig density, timestep {int(t)}, time {float(time):.6f} s",
-                "PhysicalSizeX": dx, "PhysicalSizeXUnit": "m", "PhysicalSizeY": dy, "PhysicalSizeYUnit": "m",
-                "PhysicalSizeZ": dz, "PhysicalSizeZUnit": "m",
-                "Plane": {"PositionX": [x0] * nz, "PositionXUnit": ["m"] * nz,
-                          "PositionY": [y0] * nz, "PositionYUnit": ["m"] * nz,
-                          "PositionZ": [float(z) for z in d.z], "PositionZUnit": ["m"] * nz}}
-        tifffile.imwrite(out / _name(int(t), "ome.tif"), np.ascontiguousarray(rho, np.float32), ome=True,
-                         metadata=meta, compression="zlib")
+        meta = {
+            "axes": "ZYX",
+            "Name": f"firerig density, timestep {int(t)}, time {float(time):.6f} s",
+            "PhysicalSizeX": dx,
+            "PhysicalSizeXUnit": "m",
+            "PhysicalSizeY": dy,
+            "PhysicalSizeYUnit": "m",
+            "PhysicalSizeZ": dz,
+            "PhysicalSizeZUnit": "m",
+            "Plane": {
+                "PositionX": [x0] * nz,
+                "PositionXUnit": ["m"] * nz,
+                "PositionY": [y0] * nz,
+                "PositionYUnit": ["m"] * nz,
+                "PositionZ": [float(z) for z in d.z],
+                "PositionZUnit": ["m"] * nz,
+            },
+        }
+        tifffile.imwrite(
+            out / _name(int(t), "ome.tif"),
+            np.ascontiguousarray(rho, np.float32),
+            ome=True,
+            metadata=meta,
+            compression="zlib",
+        )
 
 
 def write_zarr(d: Density, out: pathlib.Path) -> None:
@@ -98,13 +127,24 @@ def write_zarr(d: Density, out: pathlib.Path) -> None:
     opens the store with its coordinates /x /y /z /time), and OME-Zarr 0.5 multiscales on the root
     (napari-ome-zarr): axes t (s), z, y, x (m), scale (dt, dz, dy, dx), translation (t0, z0, y0, x0)."""
     import zarr
+
     T, nz, ny, nx = d.density.shape
     root = zarr.open_group(str(out), mode="w", zarr_format=3)
-    a = root.create_array("density", shape=d.density.shape, dtype="float32", chunks=(1, nz, ny, nx),
-                          dimension_names=("time", "z", "y", "x"))
+    a = root.create_array(
+        "density",
+        shape=d.density.shape,
+        dtype="float32",
+        chunks=(1, nz, ny, nx),
+        dimension_names=("time", "z", "y", "x"),
+    )
     a[...] = d.density
-    a.attrs.update(units="1", long_name="fire density rho (dimensionless)", sigma_t=float(d.attrs["sigma_t"]),
-                   sigma_t_units="1/m", description=str(d.attrs["description"]))
+    a.attrs.update(
+        units="1",
+        long_name="fire density rho (dimensionless)",
+        sigma_t=float(d.attrs["sigma_t"]),
+        sigma_t_units="1/m",
+        description=str(d.attrs["description"]),
+    )
     for name, values, unit in (("x", d.x, "m"), ("y", d.y, "m"), ("z", d.z, "m"), ("time", d.time, "s")):
         c = root.create_array(name, shape=values.shape, dtype="float64", dimension_names=(name,))
         c[...] = values
@@ -113,14 +153,30 @@ def write_zarr(d: Density, out: pathlib.Path) -> None:
     ts[...] = d.timesteps
     dt = float(np.median(np.diff(d.time))) if T > 1 else 1.0
     (dx, dy, dz), (x0, y0, z0) = d.spacing, d.origin
-    root.attrs.update({"ome": {"version": "0.5", "multiscales": [{
-        "name": "density",
-        "axes": [{"name": "t", "type": "time", "unit": "second"}] +
-                [{"name": n, "type": "space", "unit": "meter"} for n in "zyx"],
-        "datasets": [{"path": "density", "coordinateTransformations": [
-            {"type": "scale", "scale": [dt or 1.0, dz, dy, dx]},
-            {"type": "translation", "translation": [float(d.time[0]), z0, y0, x0]}]}]}]},
-        "provenance": json.dumps(d.attrs["provenance"], sort_keys=True)})
+    root.attrs.update(
+        {
+            "ome": {
+                "version": "0.5",
+                "multiscales": [
+                    {
+                        "name": "density",
+                        "axes": [{"name": "t", "type": "time", "unit": "second"}]
+                        + [{"name": n, "type": "space", "unit": "meter"} for n in "zyx"],
+                        "datasets": [
+                            {
+                                "path": "density",
+                                "coordinateTransformations": [
+                                    {"type": "scale", "scale": [dt or 1.0, dz, dy, dx]},
+                                    {"type": "translation", "translation": [float(d.time[0]), z0, y0, x0]},
+                                ],
+                            }
+                        ],
+                    }
+                ],
+            },
+            "provenance": json.dumps(d.attrs["provenance"], sort_keys=True),
+        }
+    )
 
 
 WRITERS = {"vti": write_vti, "nrrd": write_nrrd, "tiff": write_tiff, "zarr": write_zarr}
@@ -161,13 +217,19 @@ def cmd_export(args) -> int:
 
 def register(sub) -> None:
     from .cli import _timesteps
+
     p = sub.add_parser("export", help="export a density file to VTK (.vti/.pvd), NRRD, OME-TIFF or Zarr")
     p.add_argument("density")
-    p.add_argument("--format", required=True, choices=FORMATS,
-                   help="vti (ParaView), nrrd (3D Slicer), tiff (OME-TIFF: Fiji, napari), zarr (napari, xarray); "
-                        "vdb (Blender, Houdini) needs an OpenVDB binding, absent here")
-    p.add_argument("-o", "--output", required=True, help="folder of per-timestep files (vti, nrrd, tiff) or "
-                   "the .zarr store")
+    p.add_argument(
+        "--format",
+        required=True,
+        choices=FORMATS,
+        help="vti (ParaView), nrrd (3D Slicer), tiff (OME-TIFF: Fiji, napari), zarr (napari, xarray); "
+        "vdb (Blender, Houdini) needs an OpenVDB binding, absent here",
+    )
+    p.add_argument(
+        "-o", "--output", required=True, help="folder of per-timestep files (vti, nrrd, tiff) or the .zarr store"
+    )
     p.add_argument("--timesteps", type=_timesteps, default=None, help="A:B or N, of the stored timesteps")
     p.add_argument("--force", action="store_true", help="replace an existing output")
     p.set_defaults(func=cmd_export)

@@ -6,6 +6,7 @@ per camera, the calibration report's figures (where the camera folder has them),
 the held-out comparison, slices and projections beside the truth, a turntable, the quality per timestep and
 the provenance.
 """
+
 from __future__ import annotations
 
 import base64
@@ -34,6 +35,7 @@ def _img(data: bytes, mime: str, alt: str) -> str:
 
 def _png(fig) -> str:
     from .pictures import png_bytes
+
     return png_bytes(fig)
 
 
@@ -49,9 +51,11 @@ def _models(take: Take, cameras_dir) -> tuple[dict, str]:
         return load_camera_models(cameras_dir), f"models in {cameras_dir}"
     if "truth/cameras" in take.f:
         import mrcal
+
         g = take.f["truth/cameras"]
-        models = {n: mrcal.cameramodel(io.StringIO(g[n][()].decode() if isinstance(g[n][()], bytes) else g[n][()]))
-                  for n in g}
+        models = {
+            n: mrcal.cameramodel(io.StringIO(g[n][()].decode() if isinstance(g[n][()], bytes) else g[n][()])) for n in g
+        }
         return models, "the simulator's true models stored in the take"
     return {}, "no camera models (pass --cameras)"
 
@@ -61,20 +65,28 @@ def rig_figure(take: Take, models: dict):
     import mrcal
 
     from .pictures import _plt
+
     plt = _plt()
     lo, hi = np.asarray(take.rig.volume_min, float), np.asarray(take.rig.volume_max, float)
     fig, axes = plt.subplots(1, 2, figsize=(10, 4.4), layout="constrained")
     for ax, (i, j), name in zip(axes, ((0, 1), (0, 2)), ("top view", "side view")):
-        ax.add_patch(plt.Rectangle((lo[i], lo[j]), hi[i] - lo[i], hi[j] - lo[j], fill=False, color="tab:red",
-                                   label="reconstruction box"))
+        ax.add_patch(
+            plt.Rectangle(
+                (lo[i], lo[j]), hi[i] - lo[i], hi[j] - lo[j], fill=False, color="tab:red", label="reconstruction box"
+            )
+        )
         for n, m in models.items():
             pose = mrcal.invert_rt(m.rt_cam_ref())
             c = pose[3:]
             axis = mrcal.rotate_point_r(pose[:3], np.array([0.0, 0.0, 1.0]))
             colour = "tab:green" if take.rig.camera(n).role == "holdout" else "tab:blue"
             ax.plot(c[i], c[j], "o", color=colour)
-            ax.annotate("", xy=(c[i] + 0.25 * axis[i], c[j] + 0.25 * axis[j]), xytext=(c[i], c[j]),
-                        arrowprops={"arrowstyle": "->", "color": colour})
+            ax.annotate(
+                "",
+                xy=(c[i] + 0.25 * axis[i], c[j] + 0.25 * axis[j]),
+                xytext=(c[i], c[j]),
+                arrowprops={"arrowstyle": "->", "color": colour},
+            )
             ax.text(c[i], c[j], f" {n}", fontsize=8)
         ax.set_aspect("equal")
         ax.set_xlabel("xyz"[i] + " (m)")
@@ -103,9 +115,19 @@ def camera_rows(take: Take) -> list[list]:
             skew = f"{np.median(off):.3f} / {off.max():.3f}"
         else:
             skew = "n/a"
-        rows.append([n, take.role(n), f"{frames.shape[2]}x{frames.shape[1]} {frames.dtype}", frames.shape[0],
-                     int((~ok).sum()), int((status != 0).sum()), gaps, skew,
-                     "yes" if take.background(n) is not None else "no"])
+        rows.append(
+            [
+                n,
+                take.role(n),
+                f"{frames.shape[2]}x{frames.shape[1]} {frames.dtype}",
+                frames.shape[0],
+                int((~ok).sum()),
+                int((status != 0).sum()),
+                gaps,
+                skew,
+                "yes" if take.background(n) is not None else "no",
+            ]
+        )
     return rows
 
 
@@ -132,13 +154,29 @@ def build_report(take_path, density_path=None, cameras_dir=None, turntable_frame
         rig = [f"<h2>Rig and cameras</h2><p class='note'>Drawn from {html.escape(source)}.</p>"]
         if models:
             rig.append(_img(_png(rig_figure(take, models)), "image/png", "rig"))
-        rig.append(_table(["camera", "role", "image", "frames", "framesets missing it (drops)", "flagged frames",
-                           "frame-id gaps", "|time offset| median / max (ms)", "background"], camera_rows(take)))
+        rig.append(
+            _table(
+                [
+                    "camera",
+                    "role",
+                    "image",
+                    "frames",
+                    "framesets missing it (drops)",
+                    "flagged frames",
+                    "frame-id gaps",
+                    "|time offset| median / max (ms)",
+                    "background",
+                ],
+                camera_rows(take),
+            )
+        )
         skew = take.f["framesets/skew_ns"][()] if "framesets/skew_ns" in take.f else np.zeros(0)
         skew = skew[skew >= 0]
         if len(skew):
-            rig.append(f"<p>Frameset skew (spread of a frameset's timestamps): median {np.median(skew) / 1e6:.3f} ms, "
-                       f"max {skew.max() / 1e6:.3f} ms over {len(skew)} framesets.</p>")
+            rig.append(
+                f"<p>Frameset skew (spread of a frameset's timestamps): median {np.median(skew) / 1e6:.3f} ms, "
+                f"max {skew.max() / 1e6:.3f} ms over {len(skew)} framesets.</p>"
+            )
         sections.append("".join(rig))
     if cameras_dir and pathlib.Path(cameras_dir).is_dir():
         calib = ["<h2>Calibration</h2>"]
@@ -148,40 +186,60 @@ def build_report(take_path, density_path=None, cameras_dir=None, turntable_frame
         for p in sorted(d.glob("report_*.png")):
             calib.append(f"<p>{html.escape(p.name)}</p>" + _img(p.read_bytes(), "image/png", p.stem))
         if len(calib) == 1:
-            calib.append(f"<p class='note'>{html.escape(str(d))} holds no calibration report "
-                         "(firerig calibrate --report DIR writes one).</p>")
+            calib.append(
+                f"<p class='note'>{html.escape(str(d))} holds no calibration report "
+                "(firerig calibrate --report DIR writes one).</p>"
+            )
         sections.append("".join(calib))
     if density_path is not None:
         from .report import compare_heldout, summary_lines
-        dens = [f"<h2>Reconstruction: {html.escape(str(density_path))}</h2>",
-                (f"<p>{len(stored)} timesteps stored; density units: {html.escape(str(units))} "
-                 "(rho, dimensionless; sigma_t * rho is the extinction coefficient in 1/m).</p>"),
-                f"<pre>{html.escape(chr(10).join(summary_lines(figures)))}</pre>"]
+
+        dens = [
+            f"<h2>Reconstruction: {html.escape(str(density_path))}</h2>",
+            (
+                f"<p>{len(stored)} timesteps stored; density units: {html.escape(str(units))} "
+                "(rho, dimensionless; sigma_t * rho is the extinction coefficient in 1/m).</p>"
+            ),
+            f"<pre>{html.escape(chr(10).join(summary_lines(figures)))}</pre>",
+        ]
         t0 = int(stored[0]) if len(stored) else 0
         buf = io.BytesIO()
         if cameras_dir and pathlib.Path(cameras_dir).is_dir():
             try:
                 lines = compare_heldout(density_path, take_path, cameras_dir, buf, t0)
-                dens += ["<h2>Held-out comparison</h2>", f"<pre>{html.escape(chr(10).join(lines))}</pre>",
-                         _img(buf.getvalue(), "image/png", "held-out comparison")]
+                dens += [
+                    "<h2>Held-out comparison</h2>",
+                    f"<pre>{html.escape(chr(10).join(lines))}</pre>",
+                    _img(buf.getvalue(), "image/png", "held-out comparison"),
+                ]
             except InputError as e:
                 dens.append(f"<p class='note'>No held-out comparison: {html.escape(str(e))}</p>")
         buf = io.BytesIO()
         _, truth = plot_slices(density_path, buf, t0, take_path)
-        dens += [f"<h2>Slices and maximum projections{' beside the truth' if truth else ''}</h2>",
-                 _img(buf.getvalue(), "image/png", "slices")]
+        dens += [
+            f"<h2>Slices and maximum projections{' beside the truth' if truth else ''}</h2>",
+            _img(buf.getvalue(), "image/png", "slices"),
+        ]
         with tempfile.TemporaryDirectory() as tmp:
             gif = os.path.join(tmp, "turntable.gif")
             render(density_path, gif, turntable_frames=turntable_frames, size=(240, 180), fps=6)
-            dens += ["<h2>Turntable</h2><p class='note'>The stored timesteps play once while it turns.</p>",
-                     _img(pathlib.Path(gif).read_bytes(), "image/gif", "turntable")]
+            dens += [
+                "<h2>Turntable</h2><p class='note'>The stored timesteps play once while it turns.</p>",
+                _img(pathlib.Path(gif).read_bytes(), "image/gif", "turntable"),
+            ]
         buf = io.BytesIO()
         plot_summary(density_path, buf)
-        dens += ["<h2>Quality per timestep</h2>", _img(buf.getvalue(), "image/png", "quality per timestep"),
-                 "<h2>Provenance</h2>", f"<pre>{html.escape(json.dumps(prov, indent=2, sort_keys=True))}</pre>"]
+        dens += [
+            "<h2>Quality per timestep</h2>",
+            _img(buf.getvalue(), "image/png", "quality per timestep"),
+            "<h2>Provenance</h2>",
+            f"<pre>{html.escape(json.dumps(prov, indent=2, sort_keys=True))}</pre>",
+        ]
         sections.append("".join(dens))
-    return (f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
-            f"<style>{STYLE}</style></head><body>{''.join(sections)}</body></html>\n")
+    return (
+        f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
+        f"<style>{STYLE}</style></head><body>{''.join(sections)}</body></html>\n"
+    )
 
 
 def write_report(take_path, out, density_path=None, cameras_dir=None, turntable_frames: int = 12) -> int:

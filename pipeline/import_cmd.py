@@ -12,6 +12,7 @@ which is where `firerig process` reads the volume of a take. Frames whose three 
 (within 2 DN) are stored grey; others keep RGB. The take is written to a temporary file and renamed when
 complete, so a failed import leaves no file that looks finished.
 """
+
 from __future__ import annotations
 
 import json
@@ -31,6 +32,7 @@ GREY_TOLERANCE_DN = 2
 
 
 from recon.errors import InputError
+
 
 class ImportInputError(InputError):
     """Unusable import input; one line naming it."""
@@ -127,21 +129,53 @@ def default_grid(lo, hi, longest: int = 96) -> tuple[int, int, int]:
 
 def rig_text(name: str, cameras: dict, lo, hi, grid, fps: float, provenance: dict, scene: dict) -> str:
     """The take's rig (TOML): import provenance, sync, volume (z-up metres), scene and the cameras."""
-    lines = ["# Imported by `firerig import`; world frame: metres, z up (calib.formats).", f"name = {_toml(name)}",
-             "", "[sync]", 'mode = "free-run"', f"frame_rate_hz = {_toml(float(fps))}", "",
-             "[volume]", f"min = {_toml([float(v) for v in lo])}", f"max = {_toml([float(v) for v in hi])}", "",
-             "[scene]", f"shape = {_toml(list(grid))}"]
+    lines = [
+        "# Imported by `firerig import`; world frame: metres, z up (calib.formats).",
+        f"name = {_toml(name)}",
+        "",
+        "[sync]",
+        'mode = "free-run"',
+        f"frame_rate_hz = {_toml(float(fps))}",
+        "",
+        "[volume]",
+        f"min = {_toml([float(v) for v in lo])}",
+        f"max = {_toml([float(v) for v in hi])}",
+        "",
+        "[scene]",
+        f"shape = {_toml(list(grid))}",
+    ]
     lines += [f"{k} = {_toml(v)}" for k, v in scene.items()]
     lines += ["", "[import]"] + [f"{k} = {_toml(v)}" for k, v in provenance.items()]
     for n, (role, source) in cameras.items():
-        lines += ["", "[[cameras]]", f"name = {_toml(n)}", 'backend = "import"', f"role = {_toml(role)}",
-                  f"source = {_toml(str(source))}"]
+        lines += [
+            "",
+            "[[cameras]]",
+            f"name = {_toml(n)}",
+            'backend = "import"',
+            f"role = {_toml(role)}",
+            f"source = {_toml(str(source))}",
+        ]
     return "\n".join(lines) + "\n"
 
 
-def import_take(frames_dir, calibration, output, cameras_out, *, fmt: str | None = None, up: str | None = None,
-                downscale: int = 1, first: int = 0, stop: int | None = None, holdout=None, box=None,
-                grid=None, fps: float | None = None, scene: dict | None = None, log=print) -> dict:
+def import_take(
+    frames_dir,
+    calibration,
+    output,
+    cameras_out,
+    *,
+    fmt: str | None = None,
+    up: str | None = None,
+    downscale: int = 1,
+    first: int = 0,
+    stop: int | None = None,
+    holdout=None,
+    box=None,
+    grid=None,
+    fps: float | None = None,
+    scene: dict | None = None,
+    log=print,
+) -> dict:
     """Import a capture; returns a summary (framesets, cameras, box, grid, image size per camera)."""
     if downscale < 1:
         raise ImportInputError(f"--downscale must be an integer >= 1, got {downscale}")
@@ -155,8 +189,9 @@ def import_take(frames_dir, calibration, output, cameras_out, *, fmt: str | None
     models, extras = formats.read_calibration(calibration, fmt, up)
     sources = find_sources(frames_dir, models)
     if not sources:
-        raise ImportInputError(f"{frames_dir}: no video or image folder named after any camera of {calibration} "
-                           f"({', '.join(models)})")
+        raise ImportInputError(
+            f"{frames_dir}: no video or image folder named after any camera of {calibration} ({', '.join(models)})"
+        )
     missing = [n for n in models if n not in sources]
     if missing:
         log(f"import: no frames for {', '.join(missing)}: left out")
@@ -166,8 +201,9 @@ def import_take(frames_dir, calibration, output, cameras_out, *, fmt: str | None
         raise ImportInputError(f"--holdout {', '.join(unknown)}: not a camera of {calibration}")
     if box is None:
         if extras["box"] is None:
-            raise ImportInputError(f"{calibration}: holds no volume box; give --box xmin,ymin,zmin,xmax,ymax,zmax "
-                               "(metres, z-up world)")
+            raise ImportInputError(
+                f"{calibration}: holds no volume box; give --box xmin,ymin,zmin,xmax,ymax,zmax (metres, z-up world)"
+            )
         box = extras["box"]
     lo, hi = (np.asarray(b, float) for b in box)
     if lo.shape != (3,) or hi.shape != (3,) or not np.all(hi > lo):
@@ -183,9 +219,14 @@ def import_take(frames_dir, calibration, output, cameras_out, *, fmt: str | None
     roles = {n: ("holdout" if n in held else "input", sources[n].resolve()) for n in names}
     if all(r == "holdout" for r, _ in roles.values()):
         raise ImportInputError("every camera is a hold-out: at least one must be an input")
-    provenance = {"calibration": str(pathlib.Path(calibration).resolve()), "format": extras["format"],
-                  "source_up": extras["up"], "frames_dir": str(pathlib.Path(frames_dir).resolve()),
-                  "downscale": downscale, "first_frame": first}
+    provenance = {
+        "calibration": str(pathlib.Path(calibration).resolve()),
+        "format": extras["format"],
+        "source_up": extras["up"],
+        "frames_dir": str(pathlib.Path(frames_dir).resolve()),
+        "downscale": downscale,
+        "first_frame": first,
+    }
     text = rig_text(out.stem, roles, lo, hi, grid, fps, provenance, scene or {})
     period_ns = 1e9 / fps
 
@@ -201,15 +242,18 @@ def import_take(frames_dir, calibration, output, cameras_out, *, fmt: str | None
         img = firsts[n][0][1]
         W, H = (int(v) for v in scaled[n].imagersize())
         if img.shape[:2] != (H, W):
-            raise ImportInputError(f"{sources[n]}: frames are {img.shape[1]}x{img.shape[0]} after --downscale "
-                               f"{downscale}, the calibration's {n} is {W}x{H}")
+            raise ImportInputError(
+                f"{sources[n]}: frames are {img.shape[1]}x{img.shape[0]} after --downscale "
+                f"{downscale}, the calibration's {n} is {W}x{H}"
+            )
     tmp = out.with_name(f".{out.name}.importing")
     if tmp.exists():
         tmp.unlink()
     counts = {}
     try:
-        writer = RecordingWriter(tmp, text, {n: (firsts[n][0][1].shape, firsts[n][0][1].dtype) for n in names},
-                                 clock="device")
+        writer = RecordingWriter(
+            tmp, text, {n: (firsts[n][0][1].shape, firsts[n][0][1].dtype) for n in names}, clock="device"
+        )
         with writer:
             for n in names:
                 (i0, img0), rest = firsts[n]
@@ -237,9 +281,14 @@ def import_take(frames_dir, calibration, output, cameras_out, *, fmt: str | None
     short = [n for n in names if counts[n] < T]
     if short:
         log(f"import: {', '.join(short)} have fewer frames than the others: their framesets are marked missing")
-    return {"framesets": T, "cameras": {n: roles[n][0] for n in names}, "box": (lo.tolist(), hi.tolist()),
-            "grid": grid, "sizes": {n: tuple(int(v) for v in scaled[n].imagersize()) for n in names},
-            "frames": counts}
+    return {
+        "framesets": T,
+        "cameras": {n: roles[n][0] for n in names},
+        "box": (lo.tolist(), hi.tolist()),
+        "grid": grid,
+        "sizes": {n: tuple(int(v) for v in scaled[n].imagersize()) for n in names},
+        "frames": counts,
+    }
 
 
 def _chain(head, rest):
@@ -278,31 +327,55 @@ def cmd_import(args) -> int:
         if getattr(args, key) is not None:
             scene[key] = getattr(args, key)
     holdout = None if args.holdout is None else [h for h in args.holdout.split(",") if h]
-    s = import_take(args.frames_dir, args.calibration, args.output, args.cameras_out, fmt=args.format,
-                    up=args.up, downscale=args.downscale, first=frames.start or 0, stop=frames.stop,
-                    holdout=holdout, box=box, grid=grid, fps=args.fps, scene=scene,
-                    log=lambda m: print(m, file=sys.stderr))
+    s = import_take(
+        args.frames_dir,
+        args.calibration,
+        args.output,
+        args.cameras_out,
+        fmt=args.format,
+        up=args.up,
+        downscale=args.downscale,
+        first=frames.start or 0,
+        stop=frames.stop,
+        holdout=holdout,
+        box=box,
+        grid=grid,
+        fps=args.fps,
+        scene=scene,
+        log=lambda m: print(m, file=sys.stderr),
+    )
     cams = ", ".join(f"{n} ({r}, {s['sizes'][n][0]}x{s['sizes'][n][1]})" for n, r in s["cameras"].items())
-    print(f"import: {s['framesets']} framesets of {cams} -> {args.output}; models in {args.cameras_out}/; "
-          f"box {s['box'][0]} .. {s['box'][1]} m (z up), grid {list(s['grid'])} (Z, Y, X)")
+    print(
+        f"import: {s['framesets']} framesets of {cams} -> {args.output}; models in {args.cameras_out}/; "
+        f"box {s['box'][0]} .. {s['box'][1]} m (z up), grid {list(s['grid'])} (Z, Y, X)"
+    )
     return 0
 
 
 def register(sub) -> None:
     p = sub.add_parser("import", help="turn per-camera videos or image sequences plus a calibration into a take")
     p.add_argument("frames_dir", help="folder of <camera>.mp4 videos or <camera>/ image folders")
-    p.add_argument("--calibration", required=True,
-                   help="NeRF transforms JSON, OpenCV YAML/JSON, or .cameramodel file/folder (calib.formats)")
+    p.add_argument(
+        "--calibration",
+        required=True,
+        help="NeRF transforms JSON, OpenCV YAML/JSON, or .cameramodel file/folder (calib.formats)",
+    )
     p.add_argument("--format", choices=formats.FORMATS, help="calibration format (default: from the file)")
-    p.add_argument("--up", choices=formats.UP_AXES,
-                   help="the calibration world's up axis (default: y for NeRF, z otherwise); turned into z up")
+    p.add_argument(
+        "--up",
+        choices=formats.UP_AXES,
+        help="the calibration world's up axis (default: y for NeRF, z otherwise); turned into z up",
+    )
     p.add_argument("-o", "--output", required=True, help="take file (.h5) to write")
     p.add_argument("--cameras-out", required=True, help="folder for <camera>.cameramodel (z-up world)")
     p.add_argument("--downscale", type=int, default=1, help="bin images N x N (block mean); models follow")
     p.add_argument("--frames", help="A:B: source frames A..B-1 (default: all)")
     p.add_argument("--holdout", help="comma-separated hold-out cameras (default: the calibration's test views)")
-    p.add_argument("--box", help="volume xmin,ymin,zmin,xmax,ymax,zmax in metres, z-up world (default: the "
-                   "calibration's, e.g. NeRF voxel_matrix/voxel_scale)")
+    p.add_argument(
+        "--box",
+        help="volume xmin,ymin,zmin,xmax,ymax,zmax in metres, z-up world (default: the "
+        "calibration's, e.g. NeRF voxel_matrix/voxel_scale)",
+    )
     p.add_argument("--grid", help="reconstruction grid Z,Y,X (default: 96 voxels along the box's longest side)")
     p.add_argument("--fps", type=float, help="frame rate (default: the calibration's, else 30)")
     p.add_argument("--I-inf", dest="I_inf", type=float, help="intensity of infinitely thick fire (rig [scene])")

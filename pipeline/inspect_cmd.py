@@ -1,5 +1,6 @@
 """`firerig inspect FILE [--plot PNG] [--slices PNG]`: structure and figures of a take or a density file; the
 summary plot; slices and projections of the volume (pipeline.pictures)."""
+
 from __future__ import annotations
 
 import json
@@ -30,6 +31,7 @@ def structure(f: h5py.File) -> list[str]:
             lines.append(f"{pad}{name.rsplit('/', 1)[-1]:18s} {str(obj.shape):20s} {obj.dtype}{extra}")
         else:
             lines.append(f"{pad}{name.rsplit('/', 1)[-1]}/")
+
     f.visititems(visit)
     return lines
 
@@ -37,13 +39,15 @@ def structure(f: h5py.File) -> list[str]:
 def density_lines(path, f: h5py.File) -> list[str]:
     prov = json.loads(f.attrs["provenance"])
     done = f["done"][()]
-    lines = [f"{path}: firerig density sequence, {int(done.sum())}/{len(done)} timesteps stored, "
-             f"{'complete' if f.attrs.get('complete', False) else 'INCOMPLETE'}, software {f.attrs.get('software_version')}",
-             f"  take {prov['take']} (sha256 {prov['take_sha256'][:12]}), framesets {prov['timesteps'][0]}.."
-             f"{prov['timesteps'][1] - 1}",
-             f"  cameras {', '.join(prov['cameras'])} from {prov['cameras_dir']}; background images: "
-             f"{', '.join(prov.get('background_images', [])) or 'none'}",
-             f"  preset {prov.get('preset')}, parameters {json.dumps(prov['parameters'], sort_keys=True)}"]
+    lines = [
+        f"{path}: firerig density sequence, {int(done.sum())}/{len(done)} timesteps stored, "
+        f"{'complete' if f.attrs.get('complete', False) else 'INCOMPLETE'}, software {f.attrs.get('software_version')}",
+        f"  take {prov['take']} (sha256 {prov['take_sha256'][:12]}), framesets {prov['timesteps'][0]}.."
+        f"{prov['timesteps'][1] - 1}",
+        f"  cameras {', '.join(prov['cameras'])} from {prov['cameras_dir']}; background images: "
+        f"{', '.join(prov.get('background_images', [])) or 'none'}",
+        f"  preset {prov.get('preset')}, parameters {json.dumps(prov['parameters'], sort_keys=True)}",
+    ]
     return lines + summary_lines(read_figures(f))
 
 
@@ -52,14 +56,18 @@ def take_lines(path, swmr: bool = False) -> list[str]:
         f = take.f
         ts = take.frameset_ts
         rate = 1e9 / np.median(np.diff(ts)) if len(ts) > 1 else float("nan")
-        lines = [f"{path}: firerig recording of rig {take.rig.name}, {take.n_framesets} framesets "
-                 f"({rate:.1f}/s), {'complete' if take.complete else 'INCOMPLETE (not closed cleanly)'}"]
+        lines = [
+            f"{path}: firerig recording of rig {take.rig.name}, {take.n_framesets} framesets "
+            f"({rate:.1f}/s), {'complete' if take.complete else 'INCOMPLETE (not closed cleanly)'}"
+        ]
         for c, n in enumerate(take.names):
             frames = f[f"cameras/{n}/frames"]
             status = f[f"cameras/{n}/status"][()] if f"cameras/{n}/status" in f else np.zeros(0)
-            lines.append(f"  {n:8s} {take.role(n):8s} {frames.shape[0]} frames {frames.shape[2]}x{frames.shape[1]} "
-                         f"{frames.dtype}, missing in {int((take.index[:, c] < 0).sum())} framesets, "
-                         f"{int((status != 0).sum())} flagged, background {'yes' if take.background(n) is not None else 'no'}")
+            lines.append(
+                f"  {n:8s} {take.role(n):8s} {frames.shape[0]} frames {frames.shape[2]}x{frames.shape[1]} "
+                f"{frames.dtype}, missing in {int((take.index[:, c] < 0).sum())} framesets, "
+                f"{int((status != 0).sum())} flagged, background {'yes' if take.background(n) is not None else 'no'}"
+            )
         lines.append(f"  simulated truth: {'yes' if 'truth/density' in f else 'no'}")
     return lines
 
@@ -78,6 +86,7 @@ def inspect_file(path) -> list[str]:
 def plot_summary(density_path, png) -> str:
     """PNG of quality and time per timestep of a density file; returns its path."""
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -132,8 +141,10 @@ def plot_slices(density_path, png, t: int = 0, take_path=None) -> tuple[str, boo
         prov = json.loads(f.attrs["provenance"])
         rho, volume, time = f["density"][t], volume_of(f), float(f["time"][t])
     truth = truth_of(prov, t, take_path)
-    title = (f"{os.path.basename(density_path)}: timestep {t} (frameset {prov['timesteps'][0] + t}, t = {time:.3f} s)"
-             + ("; truth from the simulated take" if truth is not None else ""))
+    title = (
+        f"{os.path.basename(density_path)}: timestep {t} (frameset {prov['timesteps'][0] + t}, t = {time:.3f} s)"
+        + ("; truth from the simulated take" if truth is not None else "")
+    )
     save(slices_figure(rho, volume, truth, title), png)
     return str(png), truth is not None
 
@@ -143,12 +154,14 @@ def cmd_inspect(args) -> int:
         print(line)
     if args.plot:
         from capture.safeio import check_output, replacing
+
         check_output(args.plot, [args.file], "PNG image", args.force, option="--plot")
         with replacing(args.plot) as tmp:
             plot_summary(args.file, tmp)
         print(f"  summary plot: {args.plot}")
     if args.slices:
         from capture.safeio import check_output, replacing
+
         check_output(args.slices, [args.file, args.take], "PNG image", args.force, option="--slices")
         with replacing(args.slices) as tmp:
             _, truth = plot_slices(args.file, tmp, args.timestep, args.take)
@@ -160,8 +173,12 @@ def register(sub) -> None:
     p = sub.add_parser("inspect", help="print the structure and figures of a take or density file")
     p.add_argument("file")
     p.add_argument("--plot", metavar="PNG", help="also write the quality/time summary plot of a density file")
-    p.add_argument("--slices", metavar="PNG", help="density file: orthogonal slices and maximum projections "
-                   "(metre axes), beside the simulator's truth on simulated takes")
+    p.add_argument(
+        "--slices",
+        metavar="PNG",
+        help="density file: orthogonal slices and maximum projections "
+        "(metre axes), beside the simulator's truth on simulated takes",
+    )
     p.add_argument("--timestep", type=int, default=0, help="--slices: the timestep (default 0)")
     p.add_argument("--take", help="--slices: the take holding the truth (default: the one in the provenance)")
     p.set_defaults(func=cmd_inspect)

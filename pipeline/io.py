@@ -1,11 +1,12 @@
 """Python helpers for takes and density files (documented in docs/export.md).
 
-    images, cameras, volume = load_frameset("take.h5", "cameras/", t=0)
-    result = recon.reconstruct(images, cameras, volume, **scene_options("take.h5"))
+images, cameras, volume = load_frameset("take.h5", "cameras/", t=0)
+result = recon.reconstruct(images, cameras, volume, **scene_options("take.h5"))
 
-    rho = open_density("density.h5")          # xarray.DataArray (time, z, y, x), coordinates in m and s
-    d = load_density("density.h5")            # the same as plain numpy arrays (Density)
+rho = open_density("density.h5")          # xarray.DataArray (time, z, y, x), coordinates in m and s
+d = load_density("density.h5")            # the same as plain numpy arrays (Density)
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -86,8 +87,16 @@ def load_density(path, timesteps: slice | None = None) -> Density:
         attrs.setdefault("description", DENSITY_UNITS)
         attrs["provenance"] = json.loads(f.attrs["provenance"])
         attrs.setdefault("sigma_t", float(attrs["provenance"]["parameters"].get("sigma_t", 1.0)))
-        return Density(np.stack([d[int(t)] for t in stored]), f["x"][()], f["y"][()], f["z"][()],
-                       f["time"][()][stored], stored, volume_of(f), attrs)
+        return Density(
+            np.stack([d[int(t)] for t in stored]),
+            f["x"][()],
+            f["y"][()],
+            f["z"][()],
+            f["time"][()][stored],
+            stored,
+            volume_of(f),
+            attrs,
+        )
 
 
 def open_density(path, timesteps: slice | None = None):
@@ -95,9 +104,15 @@ def open_density(path, timesteps: slice | None = None):
     voxel centres), time (s) and timestep (index in the file); attrs: units, sigma_t, description and
     provenance (JSON text)."""
     import xarray as xr
+
     d = load_density(path, timesteps)
     attrs = {k: v for k, v in d.attrs.items() if k != "provenance"}
     attrs["provenance"] = json.dumps(d.attrs["provenance"], sort_keys=True)
-    coords = {"time": ("time", d.time, {"units": "s"}), "timestep": ("time", d.timesteps),
-              "z": ("z", d.z, {"units": "m"}), "y": ("y", d.y, {"units": "m"}), "x": ("x", d.x, {"units": "m"})}
+    coords = {
+        "time": ("time", d.time, {"units": "s"}),
+        "timestep": ("time", d.timesteps),
+        "z": ("z", d.z, {"units": "m"}),
+        "y": ("y", d.y, {"units": "m"}),
+        "x": ("x", d.x, {"units": "m"}),
+    }
     return xr.DataArray(d.density, dims=("time", "z", "y", "x"), coords=coords, name="density", attrs=attrs)

@@ -8,14 +8,15 @@
 
 Matplotlib only (Agg); every function returns arrays or figures, nothing global.
 """
+
 from __future__ import annotations
 
 import io
 
 import numpy as np
 
-from recon.geometry import Volume, project
 from recon.errors import OptionError
+from recon.geometry import Volume, project
 
 DN_LABEL = "intensity (DN, the recording's scale)"
 RHO_LABEL = "density rho (dimensionless; sigma_t * rho in 1/m)"
@@ -23,14 +24,17 @@ RHO_LABEL = "density rho (dimensionless; sigma_t * rho in 1/m)"
 
 def _plt():
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+
     return plt
 
 
 def check_cmap(name: str) -> str:
     """A matplotlib colour-map name ('grey' accepted for 'gray'); ValueError naming the choices otherwise."""
     from matplotlib import colormaps
+
     name = {"grey": "gray", "greys": "Greys"}.get(name, name)
     if name not in colormaps:
         raise OptionError(f"--cmap {name!r}: not a matplotlib colour map (e.g. inferno, magma, viridis, gray)")
@@ -57,8 +61,9 @@ def _figure_to_rgb(fig) -> np.ndarray:
     return rgb
 
 
-def annotated_frame(image, vmax: float, cmap: str = "inferno", caption: str = "", edges=None,
-                    vmin: float = 0.0, label: str = DN_LABEL) -> np.ndarray:
+def annotated_frame(
+    image, vmax: float, cmap: str = "inferno", caption: str = "", edges=None, vmin: float = 0.0, label: str = DN_LABEL
+) -> np.ndarray:
     """(H, W) image in DN -> RGB uint8 frame: the image at its own pixel size, the box outline, a caption
     above and a colour bar (vmin..vmax DN) to the right. The frame is larger than the image."""
     plt = _plt()
@@ -103,8 +108,9 @@ def slices_figure(rho, volume: Volume, truth=None, title: str = ""):
     (x0, y0, z0), (x1, y1, z1) = volume.lo, volume.hi
     kz, ky, kx = _centre_of_mass(rho)
     ax_z, ax_y, ax_x = volume.axis("z"), volume.axis("y"), volume.axis("x")
-    fields = [("reconstruction", np.asarray(rho, float))] + ([("truth", np.asarray(truth, float))]
-                                                              if truth is not None else [])
+    fields = [("reconstruction", np.asarray(rho, float))] + (
+        [("truth", np.asarray(truth, float))] if truth is not None else []
+    )
 
     def views(a):
         """(slice z, slice y, slice x), (mip z, mip y, mip x) of a (Z, Y, X) array at the same metres."""
@@ -119,20 +125,35 @@ def slices_figure(rho, volume: Volume, truth=None, title: str = ""):
     where = (f"slice z = {ax_z[kz]:.3f} m", f"slice y = {ax_y[ky]:.3f} m", f"slice x = {ax_x[kx]:.3f} m")
     mips = ("max along z (top)", "max along y (front)", "max along x (side)")
     nrows = 2 * len(per)
-    fig, axes = plt.subplots(nrows, 3, figsize=(9.5, 3.0 * nrows), squeeze=False, layout="constrained",
-                             gridspec_kw={"width_ratios": [x1 - x0, x1 - x0, y1 - y0]})
+    fig, axes = plt.subplots(
+        nrows,
+        3,
+        figsize=(9.5, 3.0 * nrows),
+        squeeze=False,
+        layout="constrained",
+        gridspec_kw={"width_ratios": [x1 - x0, x1 - x0, y1 - y0]},
+    )
     for r, (name, sl, mp) in enumerate(per):
         for kind, images, vmax, heads in (("slices", sl, vs, where), ("projections", mp, vm, mips)):
             row = axes[2 * r + (kind == "projections")]
             for ax, im, ext, (xl, yl), head in zip(row, images, extents, labels, heads):
-                art = ax.imshow(im, origin="lower", extent=ext, cmap="inferno", vmin=0, vmax=vmax,
-                                interpolation="nearest", aspect="equal")
+                art = ax.imshow(
+                    im,
+                    origin="lower",
+                    extent=ext,
+                    cmap="inferno",
+                    vmin=0,
+                    vmax=vmax,
+                    interpolation="nearest",
+                    aspect="equal",
+                )
                 ax.set_title(f"{name}: {head}", fontsize=9)
                 ax.set_xlabel(xl, fontsize=8)
                 ax.set_ylabel(yl, fontsize=8)
                 ax.tick_params(labelsize=7)
             fig.colorbar(art, ax=list(row), shrink=0.9).set_label(
-                RHO_LABEL if kind == "slices" else "max of rho along the axis", fontsize=8)
+                RHO_LABEL if kind == "slices" else "max of rho along the axis", fontsize=8
+            )
     if title:
         fig.suptitle(title, fontsize=10)
     return fig

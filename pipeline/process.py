@@ -7,6 +7,7 @@ Workers use one BLAS thread each (pipeline.blas) and start by 'spawn': no HDF5 f
 fork. Nothing is written to an input (capture.safeio): the output, its log and its summary plot are checked
 against the take and the camera models by device and inode.
 """
+
 from __future__ import annotations
 
 import concurrent.futures
@@ -26,8 +27,8 @@ import warnings
 import numpy as np
 from tqdm import tqdm
 
-from recon import presets
 from capture.safeio import check_log, check_output, replacing
+from recon import presets
 from recon.errors import OptionError, OutputError
 
 from .blas import one_thread_env
@@ -37,8 +38,16 @@ from .reconstruct import Task, check_models, reconstruct_timestep, scene_paramet
 from .take import InputError, Take, load_camera_models
 from .timesteps import parse_timesteps as _timesteps
 
-RUN_DEFAULTS = {"preset": "balanced", "timesteps": None, "workers": None, "scheduler": None, "force": False,
-                "log": None, "options": None, "compress": True}
+RUN_DEFAULTS = {
+    "preset": "balanced",
+    "timesteps": None,
+    "workers": None,
+    "scheduler": None,
+    "force": False,
+    "log": None,
+    "options": None,
+    "compress": True,
+}
 
 
 parse_options = parse_set  # the old name: KEY=VALUE strings -> checked options (pipeline.recon_options)
@@ -48,8 +57,10 @@ def frameset_range(n: int, timesteps: slice | None, path) -> range:
     """The framesets of --timesteps A:B in a take of n; OptionError when they fall outside it."""
     s = timesteps or slice(None)
     if s.start is not None and s.start >= n or s.stop is not None and s.stop > n:
-        raise OptionError(f"--timesteps {'' if s.start is None else s.start}:{'' if s.stop is None else s.stop}: "
-                          f"{path} has {n} framesets (0..{n - 1})")
+        raise OptionError(
+            f"--timesteps {'' if s.start is None else s.start}:{'' if s.stop is None else s.stop}: "
+            f"{path} has {n} framesets (0..{n - 1})"
+        )
     ts = range(n)[s]
     if len(ts) == 0:
         raise InputError(f"{path}: no framesets in the requested range")
@@ -73,16 +84,31 @@ def plan(take_path, cameras_dir, timesteps=None, preset="balanced", options=None
         backgrounds = [n for n in used if take.background(n) is not None]
         if backgrounds and set(backgrounds) >= set(used):
             params.pop("background", None)  # every camera uses its empty-scene frames: the scalar is unused
-        background_used = {n: f"mean of /background/{n} ({take.f['background/' + n].shape[0]} frames)"
-                           if n in backgrounds else params.get("background", 0.0) for n in used}
+        background_used = {
+            n: f"mean of /background/{n} ({take.f['background/' + n].shape[0]} frames)"
+            if n in backgrounds
+            else params.get("background", 0.0)
+            for n in used
+        }
         if not take.complete:
             warnings.warn(f"{take_path}: the recording was not closed cleanly")
-    provenance = {"take": take_path, "take_sha256": sha256(take_path), "cameras_dir": cameras_dir,
-                  "cameras": inputs, "camera_sha256": {n: sha256(f"{cameras_dir}/{n}.cameramodel") for n in used},
-                  "parameters": params, "preset": preset, "timesteps": [ts.start, ts.stop],
-                  "shape": list(volume.shape), "background_images": backgrounds, "background_used": background_used}
-    tasks = [Task(take_path, provenance["take_sha256"], cameras_dir, t, j, tuple(inputs), volume, params)
-             for j, t in enumerate(ts)]
+    provenance = {
+        "take": take_path,
+        "take_sha256": sha256(take_path),
+        "cameras_dir": cameras_dir,
+        "cameras": inputs,
+        "camera_sha256": {n: sha256(f"{cameras_dir}/{n}.cameramodel") for n in used},
+        "parameters": params,
+        "preset": preset,
+        "timesteps": [ts.start, ts.stop],
+        "shape": list(volume.shape),
+        "background_images": backgrounds,
+        "background_used": background_used,
+    }
+    tasks = [
+        Task(take_path, provenance["take_sha256"], cameras_dir, t, j, tuple(inputs), volume, params)
+        for j, t in enumerate(ts)
+    ]
     return tasks, volume, times, provenance
 
 
@@ -92,10 +118,12 @@ def _ready() -> int:
 
 def _exit_with(parent: int) -> None:
     """Worker initializer: leave when the parent dies (a killed parent never closes the task queue)."""
+
     def watch():
         while os.getppid() == parent:
             time.sleep(0.5)
         os._exit(1)
+
     threading.Thread(target=watch, daemon=True).start()
 
 
@@ -112,8 +140,9 @@ def executor(workers: int | None, scheduler: str | None):
     alone = scheduler is None and workers == 1  # one worker alone may run numba's kernels on every core (issue 12)
     with one_thread_env(numba=not alone):  # inherited by every worker process started in here
         if scheduler is None:
-            with concurrent.futures.ProcessPoolExecutor(workers, multiprocessing.get_context("spawn"),
-                                                        initializer=_exit_with, initargs=(os.getpid(),)) as pool:
+            with concurrent.futures.ProcessPoolExecutor(
+                workers, multiprocessing.get_context("spawn"), initializer=_exit_with, initargs=(os.getpid(),)
+            ) as pool:
                 concurrent.futures.wait([pool.submit(_ready) for _ in range(workers)])
 
                 def results(fn, items):
@@ -124,15 +153,23 @@ def executor(workers: int | None, scheduler: str | None):
                     finally:
                         for fut in futures:
                             fut.cancel()
+
                 yield results, f"{workers} local worker process{'es' * (workers > 1)}"
             return
         import distributed
+
         with contextlib.ExitStack() as stack:
             target = scheduler
             if scheduler.startswith("local-dask:"):
-                target = stack.enter_context(distributed.LocalCluster(
-                    n_workers=int(scheduler.partition(":")[2]), threads_per_worker=1, processes=True,
-                    dashboard_address=None, silence_logs=logging.ERROR))
+                target = stack.enter_context(
+                    distributed.LocalCluster(
+                        n_workers=int(scheduler.partition(":")[2]),
+                        threads_per_worker=1,
+                        processes=True,
+                        dashboard_address=None,
+                        silence_logs=logging.ERROR,
+                    )
+                )
             client = stack.enter_context(distributed.Client(target, timeout="20s"))
             client.run(_ready)
 
@@ -144,6 +181,7 @@ def executor(workers: int | None, scheduler: str | None):
                         fut.release()
                 finally:
                     client.cancel(futures)
+
             yield results, f"Dask cluster {client.scheduler.address} ({len(client.nthreads())} workers)"
 
 
@@ -169,18 +207,41 @@ def _compute(writer, tasks, workers, scheduler, logger, stats: dict, t_start: fl
     with executor(n, scheduler) as (results, where):
         stats["workers"], stats["startup_s"] = where, time.perf_counter() - t_start
         logger.info("started %s in %.1f s", where, stats["startup_s"])
-        with tqdm(total=len(tasks), initial=writer.resumed, unit="timestep", desc="process", file=sys.stderr,
-                  disable=not progress, dynamic_ncols=True) as bar:
+        with tqdm(
+            total=len(tasks),
+            initial=writer.resumed,
+            unit="timestep",
+            desc="process",
+            file=sys.stderr,
+            disable=not progress,
+            dynamic_ncols=True,
+        ) as bar:
             for r in results(reconstruct_timestep, [tasks[j] for j in writer.todo]):
                 for j, q in writer.commit(r["index"], r["density"], r["blobs"], r["quality"]):
                     stats["computed"] += 1
                     bar.update()
-                    logger.info("timestep %d (frameset %d): %s", j, tasks[j].frameset,
-                                json.dumps({k: round(v, 6) for k, v in q.items()}))
+                    logger.info(
+                        "timestep %d (frameset %d): %s",
+                        j,
+                        tasks[j].frameset,
+                        json.dumps({k: round(v, 6) for k, v in q.items()}),
+                    )
 
 
-def run(take, cameras, out, timesteps=None, preset="balanced", options=None, workers=None, scheduler=None,
-        force=False, log=None, progress=True, compress=True) -> dict:
+def run(
+    take,
+    cameras,
+    out,
+    timesteps=None,
+    preset="balanced",
+    options=None,
+    workers=None,
+    scheduler=None,
+    force=False,
+    log=None,
+    progress=True,
+    compress=True,
+) -> dict:
     """Reconstruct (or finish reconstructing) timesteps `timesteps` of `take` into `out`.
 
     Parameters
@@ -220,14 +281,21 @@ def run(take, cameras, out, timesteps=None, preset="balanced", options=None, wor
     Each timestep is recon.reconstruct: Hasinoff (2002), Algorithm 2.
     """
     check_execution(workers, scheduler)
-    n_workers = workers or (int(scheduler.partition(":")[2]) if scheduler and scheduler.startswith("local-dask:")
-                            else len(os.sched_getaffinity(0)))
+    n_workers = workers or (
+        int(scheduler.partition(":")[2])
+        if scheduler and scheduler.startswith("local-dask:")
+        else len(os.sched_getaffinity(0))
+    )
     tasks, volume, times, provenance = plan(take, cameras, timesteps, preset, options, n_workers)
-    inputs = [provenance["take"], provenance["cameras_dir"],
-              *(f"{provenance['cameras_dir']}/{n}.cameramodel" for n in provenance["camera_sha256"])]
+    inputs = [
+        provenance["take"],
+        provenance["cameras_dir"],
+        *(f"{provenance['cameras_dir']}/{n}.cameramodel" for n in provenance["camera_sha256"]),
+    ]
     # an HDF5 file of another kind is DensityWriter's to refuse (resume semantics), a PNG or text file is ours
-    check_output(out, inputs, "density file", force, same_kinds=("HDF5 file", "damaged HDF5 file", "take",
-                                                                 "chessboard take"))
+    check_output(
+        out, inputs, "density file", force, same_kinds=("HDF5 file", "damaged HDF5 file", "take", "chessboard take")
+    )
     log_path = log or f"{out}.log"
     check_log(log_path, inputs + [out])
     plot_path = str(pathlib.Path(out).with_suffix(".summary.png"))
@@ -239,8 +307,15 @@ def run(take, cameras, out, timesteps=None, preset="balanced", options=None, wor
     try:
         writer = DensityWriter(out, volume, times, provenance, force, compress)
         stats["resumed"] = writer.resumed
-        logger.info("process %s -> %s: %d timesteps, %d stored before, preset %s, parameters %s", take, out,
-                    len(tasks), writer.resumed, preset, json.dumps(provenance["parameters"]))
+        logger.info(
+            "process %s -> %s: %d timesteps, %d stored before, preset %s, parameters %s",
+            take,
+            out,
+            len(tasks),
+            writer.resumed,
+            preset,
+            json.dumps(provenance["parameters"]),
+        )
         try:
             if writer.todo:
                 _compute(writer, tasks, workers, scheduler, logger, stats, t_start, progress)
@@ -250,6 +325,7 @@ def run(take, cameras, out, timesteps=None, preset="balanced", options=None, wor
         with open_h5(out) as f:
             stats["figures"] = read_figures(f)
         from .inspect_cmd import plot_summary
+
         with replacing(plot_path) as tmp:
             plot_summary(out, tmp)
         stats["plot"] = plot_path
@@ -265,15 +341,32 @@ def run(take, cameras, out, timesteps=None, preset="balanced", options=None, wor
 
 def cmd_process(args, **fixed) -> int:
     a = {**RUN_DEFAULTS, **vars(args), **fixed}
-    stats = run(a["take"], a["cameras"], a["output"], a["timesteps"], a["preset"], parse_options(a["options"]),
-                a["workers"], a["scheduler"], a["force"], a["log"], compress=a["compress"])
+    stats = run(
+        a["take"],
+        a["cameras"],
+        a["output"],
+        a["timesteps"],
+        a["preset"],
+        parse_options(a["options"]),
+        a["workers"],
+        a["scheduler"],
+        a["force"],
+        a["log"],
+        compress=a["compress"],
+    )
     from .report import summary_lines
+
     for line in summary_lines(stats["figures"]):
         print(line)
-    how = (f"{stats['computed']} computed on {stats['workers']}, {stats['resumed']} stored before" if stats["computed"]
-           else "all stored before")
-    print(f"{args.command}: {len(stats['figures'])} timesteps in {a['output']} ({how}); log {stats['log']}; "
-          f"plot {stats['plot']}")
+    how = (
+        f"{stats['computed']} computed on {stats['workers']}, {stats['resumed']} stored before"
+        if stats["computed"]
+        else "all stored before"
+    )
+    print(
+        f"{args.command}: {len(stats['figures'])} timesteps in {a['output']} ({how}); log {stats['log']}; "
+        f"plot {stats['plot']}"
+    )
     return 0
 
 
@@ -286,12 +379,24 @@ def register(sub) -> None:
     p.add_argument("--timesteps", type=_timesteps, default=None, help="A:B (framesets A..B-1) or N")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--workers", type=int, help="local worker processes (default: one per core)")
-    g.add_argument("--scheduler", help="local-dask:N (a local Dask cluster of N processes) or tcp://HOST:PORT "
-                   "(an existing one; its workers must see the same paths)")
-    p.add_argument("--set", dest="options", action="append", metavar="KEY=VALUE",
-                   help="a recon.reconstruct option over the preset (repeatable)")
+    g.add_argument(
+        "--scheduler",
+        help="local-dask:N (a local Dask cluster of N processes) or tcp://HOST:PORT "
+        "(an existing one; its workers must see the same paths)",
+    )
+    p.add_argument(
+        "--set",
+        dest="options",
+        action="append",
+        metavar="KEY=VALUE",
+        help="a recon.reconstruct option over the preset (repeatable)",
+    )
     p.add_argument("--force", action="store_true", help="start over when the output was made differently")
     p.add_argument("--log", help="log file (default: OUTPUT.log)")
-    p.add_argument("--no-compress", dest="compress", action="store_false",
-                   help="store /density uncompressed (plain h5py, HDFView and ParaView read it without hdf5plugin)")
+    p.add_argument(
+        "--no-compress",
+        dest="compress",
+        action="store_false",
+        help="store /density uncompressed (plain h5py, HDFView and ParaView read it without hdf5plugin)",
+    )
     p.set_defaults(func=cmd_process)

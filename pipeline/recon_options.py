@@ -5,6 +5,7 @@ API, the CLI and the density file's provenance); this module adds the scene keys
 sigma_t, eps) that the CLI may also set. memory_bytes() is a lower bound of what one timestep's slice
 systems allocate, refused before any worker starts when it exceeds the memory the machine has (psutil).
 """
+
 from __future__ import annotations
 
 import json
@@ -30,8 +31,12 @@ def _scene_number(lo: float, hi: float, none: bool = False):
     return check
 
 
-SCENE_CHECKS = {"I_inf": _scene_number(1e-9, 1e9, none=True), "background": _scene_number(0, 1e9),
-                "sigma_t": _scene_number(1e-9, 1e9), "eps": _scene_number(0, 1e9, none=True)}
+SCENE_CHECKS = {
+    "I_inf": _scene_number(1e-9, 1e9, none=True),
+    "background": _scene_number(0, 1e9),
+    "sigma_t": _scene_number(1e-9, 1e9),
+    "eps": _scene_number(0, 1e9, none=True),
+}
 assert set(SCENE_CHECKS) == set(SCENE_KEYS)
 
 
@@ -90,7 +95,9 @@ def check_memory(params: dict, image_sizes, slice_area_m2: float, workers: int =
     need = memory_bytes(params, image_sizes, slice_area_m2) * max(1, workers)
     have = psutil.virtual_memory().available
     if need > have:
-        raise ResourceError(f"these options need at least {need / 2**30:.1f} GiB per timestep "
-                            f"({max(1, workers)} worker{'s' * (workers > 1)}); the machine has "
-                            f"{have / 2**30:.1f} GiB available: lower blobs_per_ray or the image size")
+        raise ResourceError(
+            f"these options need at least {need / 2**30:.1f} GiB per timestep "
+            f"({max(1, workers)} worker{'s' * (workers > 1)}); the machine has "
+            f"{have / 2**30:.1f} GiB available: lower blobs_per_ray or the image size"
+        )
     return need

@@ -3,6 +3,7 @@
 A Task carries paths and indices, never data: the worker opens the take and the camera models itself
 (once per process) and reads only the frameset it reconstructs.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -28,11 +29,14 @@ def check_models(take: Take, models: dict, folder) -> list[str]:
     """The input cameras to use; refuses models that do not match the take's cameras."""
     inputs = [n for n in take.input_cameras() if n in models]
     if not inputs:
-        raise InputError(f"{folder}: none of the take's input cameras ({', '.join(take.input_cameras())}) "
-                         "has a model here")
+        raise InputError(
+            f"{folder}: none of the take's input cameras ({', '.join(take.input_cameras())}) has a model here"
+        )
     if missing := [n for n in take.input_cameras() if n not in models]:
-        raise InputError(f"{folder}: no model for the take's input camera{'s' * (len(missing) > 1)} "
-                         f"{', '.join(missing)} ({', '.join(f'{n}.cameramodel' for n in missing)})")
+        raise InputError(
+            f"{folder}: no model for the take's input camera{'s' * (len(missing) > 1)} "
+            f"{', '.join(missing)} ({', '.join(f'{n}.cameramodel' for n in missing)})"
+        )
     for n in inputs + [h for h in take.holdout_cameras() if h in models]:
         H, W = take.f[f"cameras/{n}/frames"].shape[1:3]
         w, h = (int(v) for v in models[n].imagersize())
@@ -79,16 +83,20 @@ def backgrounds_used(take: Take, names, scalar=0.0) -> dict:
     return out
 
 
-def heldout_renders(rho, volume: Volume, models: dict, images: dict, backgrounds: dict, sigma_t: float,
-                    I_inf: float, renderer=None) -> dict:
+def heldout_renders(
+    rho, volume: Volume, models: dict, images: dict, backgrounds: dict, sigma_t: float, I_inf: float, renderer=None
+) -> dict:
     """name -> (rendered (H, W) DN, relative RMSE against images[name]) for every camera of `images`:
     the one held-out figure of `process` (quality/heldout_rel_rmse) and `evaluate`. renderer(model,
     background) -> image replaces ray tracing (e.g. recon.ibr's warps)."""
     out = {}
     for h, recorded in images.items():
         bg = backgrounds.get(h, 0.0)
-        rendered = (recon.render.render_image(rho, volume, models[h], sigma_t, I_inf, bg) if renderer is None
-                    else renderer(models[h], bg))
+        rendered = (
+            recon.render.render_image(rho, volume, models[h], sigma_t, I_inf, bg)
+            if renderer is None
+            else renderer(models[h], bg)
+        )
         out[h] = (rendered, relative_rmse(rendered, recorded))
     return out
 
@@ -122,7 +130,10 @@ def reconstruct_timestep(task: Task) -> dict:
         raise InputError(f"{task.take}: frameset {task.frameset}: {' '.join(str(e).split())}") from None
     rho = rec.density()
     q = evaluate(rec, rho, take, task.frameset, models, bg)
-    q.update(seconds=rec.seconds, n_blobs=rec.n_blobs,
-             input_rmse=float(np.sqrt(np.mean([s.residual_rms ** 2 for s in rec.slices]))),
-             task_seconds=time.perf_counter() - t_start)
+    q.update(
+        seconds=rec.seconds,
+        n_blobs=rec.n_blobs,
+        input_rmse=float(np.sqrt(np.mean([s.residual_rms**2 for s in rec.slices]))),
+        task_seconds=time.perf_counter() - t_start,
+    )
     return {"index": task.index, "density": rho, "blobs": reconstruction_blobs(rec), "quality": q}

@@ -2,6 +2,7 @@
 
 Simulated rigs also store /truth: the flame's density of every frameset and the true camera models.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -45,9 +46,19 @@ def open_rig_cameras(rig, stack: contextlib.ExitStack, progress=None) -> tuple[l
     return sorted(cams, key=lambda c: c.name not in hardware), device_ok
 
 
-def record(rig_path, out, frames: int | None = None, seconds: float | None = None, *, part: str = MAIN_PART,
-           compress: str | None = None, preview=None, queue_mb: float = 128, quiet: bool = False,
-           force: bool = False) -> RecordSummary:
+def record(
+    rig_path,
+    out,
+    frames: int | None = None,
+    seconds: float | None = None,
+    *,
+    part: str = MAIN_PART,
+    compress: str | None = None,
+    preview=None,
+    queue_mb: float = 128,
+    quiet: bool = False,
+    force: bool = False,
+) -> RecordSummary:
     """Record a take (or `part` of one) into `out`; returns the summary (also printed on stderr unless quiet).
 
     `out` may exist as a take that lacks `part` (the part is added); any other existing file is replaced
@@ -68,8 +79,9 @@ def record(rig_path, out, frames: int | None = None, seconds: float | None = Non
     elif os.path.exists(out) and force and _holds_part(out, part):
         os.unlink(out)
     elif os.path.exists(out) and _holds_part(out, part):
-        raise OutputError(f"-o {out}: already holds part {part!r}; write it to another file, or pass --force "
-                          "to start a new one")
+        raise OutputError(
+            f"-o {out}: already holds part {part!r}; write it to another file, or pass --force to start a new one"
+        )
     with contextlib.ExitStack() as stack:
         cams, device_ok = open_rig_cameras(rig, stack, progress)
         sync = SyncConfig.from_rig(rig.sync, device_ok)
@@ -80,23 +92,41 @@ def record(rig_path, out, frames: int | None = None, seconds: float | None = Non
         names = [spec.name for spec in rig.cameras]
 
         def open_writer(shapes):
-            return RecordingWriter(out, rig.text, {n: shapes[n] for n in names}, part=part, compression=compress,
-                                   extra=truth.create if truth else None, clock=sync.clock)
+            return RecordingWriter(
+                out,
+                rig.text,
+                {n: shapes[n] for n in names},
+                part=part,
+                compression=compress,
+                extra=truth.create if truth else None,
+                clock=sync.clock,
+            )
 
-        rec = Recorder(cams, open_writer, sync, frames=frames, seconds=seconds, queue_mb=queue_mb,
-                       on_frameset=truth.write if truth else None, progress=progress, preview=preview)
+        rec = Recorder(
+            cams,
+            open_writer,
+            sync,
+            frames=frames,
+            seconds=seconds,
+            queue_mb=queue_mb,
+            on_frameset=truth.write if truth else None,
+            progress=progress,
+            preview=preview,
+        )
         stack.pop_all()  # from here on the recorder stops and closes the cameras
         summary = rec.run()
     if progress is not None:
         print(file=progress)
-        print(f"record: {rig.name} ({sync.mode}, framesets by {sync.match}, {sync.clock} clock) -> {out}",
-              file=progress)
+        print(
+            f"record: {rig.name} ({sync.mode}, framesets by {sync.match}, {sync.clock} clock) -> {out}", file=progress
+        )
         print("\n".join(summary.lines()), file=progress)
     return summary
 
 
 def _holds_part(path, part: str) -> bool:
     from capture.h5io import open_h5
+
     with open_h5(path, "take") as f:
         return part in f or f"parts/{part}" in f
 
@@ -124,8 +154,15 @@ class _SimTruth:
         sc = self.scene
         g = f.create_group("truth")
         g.attrs.update(sigma_t=sc.sigma_t, I_inf=sc.I_inf, background=sc.background, preset=sc.preset, seed=sc.seed)
-        g.create_dataset("density", shape=(0, *sc.volume.shape), maxshape=(None, *sc.volume.shape),
-                         dtype=np.float32, chunks=(1, *sc.volume.shape), compression="gzip", compression_opts=1)
+        g.create_dataset(
+            "density",
+            shape=(0, *sc.volume.shape),
+            maxshape=(None, *sc.volume.shape),
+            dtype=np.float32,
+            chunks=(1, *sc.volume.shape),
+            compression="gzip",
+            compression_opts=1,
+        )
         for c in self.cams:
             buf = io.StringIO()
             c.model.write(buf)

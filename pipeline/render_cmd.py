@@ -6,6 +6,7 @@ around the volume, one frame per step of the ring, while the sequence plays once
 in DN (the recording's scale), the timestep, its time, the camera or angle and the box (pipeline.pictures);
 --grey gives the bare image with pixel value = DN.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -18,22 +19,23 @@ import subprocess
 import mrcal
 import numpy as np
 
+from capture.safeio import check_output, replacing
 from capture.simrig import look_at_rt_cam_ref
+from recon.errors import OptionError, ResourceError
 from recon.render import render_image
 
-from .timesteps import parse_timesteps as _timesteps
 from .density import is_density, open_h5, volume_of
 from .pictures import annotated_frame, box_edges_px, check_cmap, grey_frame
 from .reconstruct import backgrounds_used
 from .take import InputError, Take
-from recon.errors import OptionError, ResourceError
-from capture.safeio import check_output, replacing
+from .timesteps import parse_timesteps as _timesteps
 
 FORMATS = (".png", ".gif", ".mp4")
 
 
-def turntable_cameras(volume, n: int, size=(320, 240), elevation_deg: float = 15.0,
-                      zoom: float = 1.0) -> list[mrcal.cameramodel]:
+def turntable_cameras(
+    volume, n: int, size=(320, 240), elevation_deg: float = 15.0, zoom: float = 1.0
+) -> list[mrcal.cameramodel]:
     """n pinhole cameras on a ring around the box's centre (azimuths 0, 360/n, ... degrees from +x), raised
     by elevation_deg, with one focal length chosen so that the box fills 92 % of the frame at every angle;
     zoom > 1 narrows the view (the box overflows), < 1 widens it."""
@@ -51,19 +53,27 @@ def turntable_cameras(volume, n: int, size=(320, 240), elevation_deg: float = 15
         reach = np.maximum(reach, np.abs(p[:, :2] / p[:, 2:]).max(axis=0))  # tan of the half-angles needed
         poses.append(rt)
     f = zoom * 0.92 * min((W / 2) / reach[0], (H / 2) / reach[1])
-    return [mrcal.cameramodel(intrinsics=("LENSMODEL_PINHOLE", np.array([f, f, (W - 1) / 2, (H - 1) / 2])),
-                              imagersize=np.array([W, H]), rt_cam_ref=rt) for rt in poses]
+    return [
+        mrcal.cameramodel(
+            intrinsics=("LENSMODEL_PINHOLE", np.array([f, f, (W - 1) / 2, (H - 1) / 2])),
+            imagersize=np.array([W, H]),
+            rt_cam_ref=rt,
+        )
+        for rt in poses
+    ]
 
 
 def to_rgb(image, I_inf: float, cmap: str = "inferno") -> np.ndarray:
     """(H, W) intensity -> (H, W, 3) uint8 through a colour map (0 black .. I_inf white-hot for inferno)."""
     from matplotlib import colormaps
+
     return (colormaps[cmap](np.clip(image / I_inf, 0, 1))[..., :3] * 255).astype(np.uint8)
 
 
 def write_frames(frames: list[np.ndarray], path, fps: float) -> None:
     """RGB frames to .png (the first), .gif (Pillow) or .mp4 (ffmpeg, H.264)."""
     from PIL import Image
+
     suffix = pathlib.Path(path).suffix.lower()
     if frames[0].ndim == 2 and suffix != ".png":  # grey frames: 8-bit ones as RGB video, 16-bit ones PNG only
         if frames[0].dtype != np.uint8:
@@ -79,9 +89,29 @@ def write_frames(frames: list[np.ndarray], path, fps: float) -> None:
         if ffmpeg is None:
             raise ResourceError("ffmpeg is not on PATH: write .gif or .png instead")
         H, W = frames[0].shape[:2]
-        cmd = [ffmpeg, "-y", "-loglevel", "error", "-f", "rawvideo", "-pix_fmt", "rgb24", "-s", f"{W}x{H}",
-               "-r", str(fps), "-i", "-", "-vf", "pad=ceil(iw/2)*2:ceil(ih/2)*2", "-c:v", "libx264",
-               "-pix_fmt", "yuv420p", str(path)]
+        cmd = [
+            ffmpeg,
+            "-y",
+            "-loglevel",
+            "error",
+            "-f",
+            "rawvideo",
+            "-pix_fmt",
+            "rgb24",
+            "-s",
+            f"{W}x{H}",
+            "-r",
+            str(fps),
+            "-i",
+            "-",
+            "-vf",
+            "pad=ceil(iw/2)*2:ceil(ih/2)*2",
+            "-c:v",
+            "libx264",
+            "-pix_fmt",
+            "yuv420p",
+            str(path),
+        ]
         done = subprocess.run(cmd, input=b"".join(f.tobytes() for f in frames), capture_output=True)
         if done.returncode:
             raise ResourceError(f"ffmpeg failed: {done.stderr.decode(errors='replace').strip()}")
@@ -143,9 +173,23 @@ def take_renderer(f, t: int, take_path=None, cameras_dir=None):
     return ImageBasedRenderer(f["density"][t], volume_of(f), params.get("sigma_t", 1.0), views)
 
 
-def render(density_path, out, camera=None, turntable_frames=None, timesteps=None, size=(320, 240),
-           fps: float = 10.0, *, look: Look = Look(), elevation_deg: float = 15.0, zoom: float = 1.0,
-           method: str = "ray", layers=None, take=None, cameras=None) -> int:
+def render(
+    density_path,
+    out,
+    camera=None,
+    turntable_frames=None,
+    timesteps=None,
+    size=(320, 240),
+    fps: float = 10.0,
+    *,
+    look: Look = Look(),
+    elevation_deg: float = 15.0,
+    zoom: float = 1.0,
+    method: str = "ray",
+    layers=None,
+    take=None,
+    cameras=None,
+) -> int:
     """Render and write `out`; returns the number of frames. Intensities are DN of the recording (Eq. 5.5
     with the reconstruction's I_inf, sigma_t and background), so a frame compares with a recorded image.
     method: ray tracing, or recon.ibr's 'mlvr' / 'ldi' (`layers`) warping the take's input images."""
@@ -174,7 +218,9 @@ def render(density_path, out, camera=None, turntable_frames=None, timesteps=None
             try:
                 models = [mrcal.cameramodel(str(camera))]
             except Exception as e:  # mrcal raises several types for a malformed file
-                raise InputError(f"{camera}: not a readable mrcal cameramodel ({str(e).splitlines()[0][:80]})") from None
+                raise InputError(
+                    f"{camera}: not a readable mrcal cameramodel ({str(e).splitlines()[0][:80]})"
+                ) from None
             name = pathlib.Path(camera).stem
             background = _background(prov, name, background, models[0])
             n = 1 if str(out).lower().endswith(".png") else len(stored)
@@ -183,9 +229,14 @@ def render(density_path, out, camera=None, turntable_frames=None, timesteps=None
             if not 1 <= turntable_frames <= 3600:
                 raise OptionError(f"--frames must be 1..3600, got {turntable_frames}")
             ring = turntable_cameras(volume, turntable_frames, size, elevation_deg, zoom)
-            shots = [(m, stored[i * len(stored) // len(ring)],
-                      f"azimuth {360 * i / len(ring):5.1f} deg, elevation {elevation_deg:.0f} deg")
-                     for i, m in enumerate(ring)][:1 if str(out).lower().endswith(".png") else None]
+            shots = [
+                (
+                    m,
+                    stored[i * len(stored) // len(ring)],
+                    f"azimuth {360 * i / len(ring):5.1f} deg, elevation {elevation_deg:.0f} deg",
+                )
+                for i, m in enumerate(ring)
+            ][: 1 if str(out).lower().endswith(".png") else None]
         full_scale = I_inf - 1.0  # the recording's I_max = I_inf - eps (eps = 1 DN, thesis section 5.1)
         frames = []
         warp = {}  # timestep -> its recon.ibr renderer, built once
@@ -200,8 +251,10 @@ def render(density_path, out, camera=None, turntable_frames=None, timesteps=None
 
         for m, t, where in shots:
             image = draw(m, t)
-            caption = (f"{pathlib.Path(density_path).name}  timestep {t}  t = {times[t]:.3f} s"
-                       f"{'' if method == 'ray' else f'  ({method})'}\n{where}")
+            caption = (
+                f"{pathlib.Path(density_path).name}  timestep {t}  t = {times[t]:.3f} s"
+                f"{'' if method == 'ray' else f'  ({method})'}\n{where}"
+            )
             frames.append(_frame(image, m, volume, look, full_scale, caption))
     write_frames(frames, out, fps)
     return len(frames)
@@ -218,8 +271,9 @@ def _size(text: str) -> tuple[int, int]:
 
 
 def look_of(args) -> Look:
-    return Look(cmap=check_cmap(args.cmap), grey=args.grey, annotate=not args.plain, box=not args.no_box,
-                vmax=args.vmax)
+    return Look(
+        cmap=check_cmap(args.cmap), grey=args.grey, annotate=not args.plain, box=not args.no_box, vmax=args.vmax
+    )
 
 
 def cmd_render(args) -> int:
@@ -230,23 +284,42 @@ def cmd_render(args) -> int:
     if kind is None:
         raise OptionError(f"{args.output}: the output must end in {', '.join(FORMATS)}")
     with replacing(args.output) as tmp:
-        n = render(args.density, tmp, args.camera, args.frames if args.turntable else None, args.timesteps,
-                   _size(args.size), args.fps, look=look_of(args), elevation_deg=args.elevation, zoom=args.zoom,
-                   method=args.method, layers=args.layers, take=args.take, cameras=args.cameras)
+        n = render(
+            args.density,
+            tmp,
+            args.camera,
+            args.frames if args.turntable else None,
+            args.timesteps,
+            _size(args.size),
+            args.fps,
+            look=look_of(args),
+            elevation_deg=args.elevation,
+            zoom=args.zoom,
+            method=args.method,
+            layers=args.layers,
+            take=args.take,
+            cameras=args.cameras,
+        )
     print(f"render: wrote {n} frame{'s' * (n > 1)} to {args.output}")
     return 0
 
 
 def register(sub) -> None:
-    p = sub.add_parser("render", help="render a density sequence into an image or a video (ray tracing or --method mlvr|ldi)")
+    p = sub.add_parser(
+        "render", help="render a density sequence into an image or a video (ray tracing or --method mlvr|ldi)"
+    )
     p.add_argument("density")
     g = p.add_mutually_exclusive_group(required=True)
     g.add_argument("--camera", metavar="MODEL", help="an mrcal .cameramodel to look through")
     g.add_argument("--turntable", action="store_true", help="circle the volume")
     p.add_argument("-o", "--output", required=True, help="out.png (first frame), out.gif or out.mp4")
-    p.add_argument("--timesteps", type=_timesteps, default=None,
-                   help="A:B or N, of the stored timesteps (default all). --camera: one frame per timestep "
-                        "(.png: the first); --turntable: the timesteps play once while it turns (N: one timestep)")
+    p.add_argument(
+        "--timesteps",
+        type=_timesteps,
+        default=None,
+        help="A:B or N, of the stored timesteps (default all). --camera: one frame per timestep "
+        "(.png: the first); --turntable: the timesteps play once while it turns (N: one timestep)",
+    )
     p.add_argument("--frames", type=int, default=36, help="turntable: frames in one turn")
     p.add_argument("--size", default="320x240", help="turntable: image size WxH")
     p.add_argument("--elevation", type=float, default=15.0, help="turntable: degrees above the box's centre")
@@ -254,15 +327,23 @@ def register(sub) -> None:
     p.add_argument("--fps", type=float, default=10.0)
     add_look_arguments(p)
     add_method_arguments(p)
-    p.add_argument("--take", default=None, help="mlvr/ldi: the take the density was made from (default: its provenance's)")
-    p.add_argument("--cameras", default=None, help="mlvr/ldi: folder of the input cameras' models (default: provenance's)")
+    p.add_argument(
+        "--take", default=None, help="mlvr/ldi: the take the density was made from (default: its provenance's)"
+    )
+    p.add_argument(
+        "--cameras", default=None, help="mlvr/ldi: folder of the input cameras' models (default: provenance's)"
+    )
     p.set_defaults(func=cmd_render)
 
 
 def add_look_arguments(p) -> None:
     p.add_argument("--cmap", default="inferno", help="matplotlib colour map (inferno, magma, gray, ...)")
-    p.add_argument("--vmax", type=float, default=None, help="top of the colour scale, DN (default: the "
-                   "recording's full scale, I_inf - 1)")
+    p.add_argument(
+        "--vmax",
+        type=float,
+        default=None,
+        help="top of the colour scale, DN (default: the recording's full scale, I_inf - 1)",
+    )
     g = p.add_mutually_exclusive_group()
     g.add_argument("--grey", action="store_true", help="the bare image, pixel value = DN (compare with the recording)")
     g.add_argument("--plain", action="store_true", help="the colour-mapped image alone, no colour bar or caption")
@@ -271,7 +352,15 @@ def add_look_arguments(p) -> None:
 
 def add_method_arguments(p) -> None:
     """--method and --layers (recon.ibr), for render and evaluate."""
-    p.add_argument("--method", choices=("ray", "mlvr", "ldi"), default="ray",
-                   help="ray tracing (default), or warp the input images: mlvr, ldi (thesis 5.4)")
-    p.add_argument("--layers", type=int, default=None, help="mlvr: planes per input view (default: the box's depth "
-                                                            "in pixels); ldi: billboards per pixel (default 10)")
+    p.add_argument(
+        "--method",
+        choices=("ray", "mlvr", "ldi"),
+        default="ray",
+        help="ray tracing (default), or warp the input images: mlvr, ldi (thesis 5.4)",
+    )
+    p.add_argument(
+        "--layers",
+        type=int,
+        default=None,
+        help="mlvr: planes per input view (default: the box's depth in pixels); ldi: billboards per pixel (default 10)",
+    )

@@ -1,4 +1,5 @@
 """Figures and pictures people look at: summaries of quality, held-out comparisons as PNG."""
+
 from __future__ import annotations
 
 import json
@@ -16,8 +17,12 @@ from .take import InputError, Take, load_camera_models
 
 def summary_lines(figures: list[dict]) -> list[str]:
     lines = []
-    for key, label in (("heldout_rel_rmse", "held-out relative RMSE"), ("density_nrmse", "3D density NRMSE"),
-                       ("input_rmse", "input residual RMS (optical depth)"), ("seconds", "seconds per timestep")):
+    for key, label in (
+        ("heldout_rel_rmse", "held-out relative RMSE"),
+        ("density_nrmse", "3D density NRMSE"),
+        ("input_rmse", "input residual RMS (optical depth)"),
+        ("seconds", "seconds per timestep"),
+    ):
         vals = np.array([f[key] for f in figures if key in f], float)
         if len(vals):
             lines.append(f"  {label:36s} mean {vals.mean():.4f}  min {vals.min():.4f}  max {vals.max():.4f}")
@@ -33,8 +38,9 @@ def open_density(path) -> h5py.File:
     return f
 
 
-def compare_heldout(density_path, take_path, cameras_dir, png, t: int = 0, method: str = "ray",
-                    layers=None) -> list[str]:
+def compare_heldout(
+    density_path, take_path, cameras_dir, png, t: int = 0, method: str = "ray", layers=None
+) -> list[str]:
     """Render timestep t of the density into each held-out camera beside the recorded image; write PNG.
 
     The error is pipeline.reconstruct.heldout_renders over the backgrounds the reconstruction used, the
@@ -48,6 +54,7 @@ def compare_heldout(density_path, take_path, cameras_dir, png, t: int = 0, metho
 
     check_method(method, layers)
     import matplotlib
+
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
@@ -68,24 +75,42 @@ def compare_heldout(density_path, take_path, cameras_dir, png, t: int = 0, metho
         I_inf = params.get("I_inf", recon.api.default_I_inf(next(iter(imgs.values()))))
         warp = None if method == "ray" else take_renderer(f, t, take_path, cameras_dir)
         renderer = None if warp is None else (lambda m, bg: warp.render(m, method, layers, bg))
-        renders = heldout_renders(rho, volume, models, imgs, backgrounds_used(take, imgs, params.get("background", 0.0)),
-                                  sigma_t, I_inf, renderer)
+        renders = heldout_renders(
+            rho,
+            volume,
+            models,
+            imgs,
+            backgrounds_used(take, imgs, params.get("background", 0.0)),
+            sigma_t,
+            I_inf,
+            renderer,
+        )
     fig, axes = plt.subplots(len(renders), 3, figsize=(11, 3.4 * len(renders)), squeeze=False)
     lines = []
     for row, (h, (rendered, err)) in zip(axes, renders.items()):
-        lines.append(f"  held-out camera {h}, frameset {frameset}: relative RMSE {err:.4f}"
-                     + ("" if method == "ray" else f" ({method}{'' if layers is None else f', {layers} layers'})"))
+        lines.append(
+            f"  held-out camera {h}, frameset {frameset}: relative RMSE {err:.4f}"
+            + ("" if method == "ray" else f" ({method}{'' if layers is None else f', {layers} layers'})")
+        )
         vmax = max(float(imgs[h].max()), 1.0)
-        for ax, im, title in ((row[0], imgs[h], f"{h}: recorded"), (row[1], rendered, f"{h}: reconstruction"),
-                              (row[2], rendered - imgs[h], f"difference (rel. RMSE {err:.3f})")):
-            kw = dict(cmap="inferno", vmin=0, vmax=vmax) if "difference" not in title else dict(
-                cmap="coolwarm", vmin=-vmax / 4, vmax=vmax / 4)
+        for ax, im, title in (
+            (row[0], imgs[h], f"{h}: recorded"),
+            (row[1], rendered, f"{h}: reconstruction"),
+            (row[2], rendered - imgs[h], f"difference (rel. RMSE {err:.3f})"),
+        ):
+            kw = (
+                dict(cmap="inferno", vmin=0, vmax=vmax)
+                if "difference" not in title
+                else dict(cmap="coolwarm", vmin=-vmax / 4, vmax=vmax / 4)
+            )
             art = ax.imshow(im, **kw)
             ax.set_title(title)
             ax.axis("off")
             fig.colorbar(art, ax=ax, fraction=0.035).set_label("intensity (DN)")
-    fig.suptitle(f"{pathlib.Path(density_path).name}: timestep {t} (frameset {frameset}); recorded and rendered "
-                 "on the same scale, DN")
+    fig.suptitle(
+        f"{pathlib.Path(density_path).name}: timestep {t} (frameset {frameset}); recorded and rendered "
+        "on the same scale, DN"
+    )
     fig.tight_layout()
     fig.savefig(png, dpi=90)
     plt.close(fig)

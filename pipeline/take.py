@@ -1,4 +1,5 @@
 """Reading recordings (layout: capture.recording) and camera-model folders, with one-line errors."""
+
 from __future__ import annotations
 
 import pathlib
@@ -13,7 +14,6 @@ from capture.rig import Rig, parse_rig
 from recon.errors import InputError  # noqa: F401 (re-exported: pipeline code raises it)
 from recon.geometry import Volume
 
-
 FRAME_DTYPES = (np.uint8, np.uint16)
 
 
@@ -22,8 +22,9 @@ def _check_take(f: h5py.File, path: str, names: list[str], index: np.ndarray, ts
     if len(set(names)) != len(names) or not names:
         raise InputError(f"{path}: /framesets attribute cameras must name each camera once, got {names}")
     if index.ndim != 2 or index.shape[1] != len(names) or not np.issubdtype(index.dtype, np.integer):
-        raise InputError(f"{path}: /framesets/index must be an integer [T, {len(names)}] array, "
-                         f"got {index.dtype} {index.shape}")
+        raise InputError(
+            f"{path}: /framesets/index must be an integer [T, {len(names)}] array, got {index.dtype} {index.shape}"
+        )
     if ts.shape != (len(index),) or not np.issubdtype(ts.dtype, np.integer):
         raise InputError(f"{path}: /framesets/timestamp_ns must be integer [{len(index)}], got {ts.dtype} {ts.shape}")
     for c, n in enumerate(names):
@@ -31,14 +32,22 @@ def _check_take(f: h5py.File, path: str, names: list[str], index: np.ndarray, ts
         if key not in f or not isinstance(f[key], h5py.Dataset):
             raise InputError(f"{path}: framesets name camera {n!r} but /{key} is missing")
         ds = f[key]
-        if ds.ndim not in (3, 4) or ds.ndim == 4 and ds.shape[3] != 3 or ds.dtype not in FRAME_DTYPES \
-                or min(ds.shape[1:3], default=0) < 1:
-            raise InputError(f"{path}: /{key} must be [N, H, W] or [N, H, W, 3] uint8/uint16, "
-                             f"got {ds.dtype} {ds.shape}")
+        if (
+            ds.ndim not in (3, 4)
+            or ds.ndim == 4
+            and ds.shape[3] != 3
+            or ds.dtype not in FRAME_DTYPES
+            or min(ds.shape[1:3], default=0) < 1
+        ):
+            raise InputError(
+                f"{path}: /{key} must be [N, H, W] or [N, H, W, 3] uint8/uint16, got {ds.dtype} {ds.shape}"
+            )
         col = index[:, c] if len(index) else np.zeros(0, int)
         if len(col) and (col.min() < -1 or col.max() >= ds.shape[0]):
-            raise InputError(f"{path}: /framesets/index column {n!r} holds {col.min()}..{col.max()}, "
-                             f"outside -1..{ds.shape[0] - 1} (the camera's frames)")
+            raise InputError(
+                f"{path}: /framesets/index column {n!r} holds {col.min()}..{col.max()}, "
+                f"outside -1..{ds.shape[0] - 1} (the camera's frames)"
+            )
 
 
 class Take:
@@ -56,7 +65,9 @@ class Take:
             try:
                 text = self.f.attrs["rig"]
                 self.rig: Rig = parse_rig(text.decode() if isinstance(text, bytes) else str(text), f"{path}:/rig")
-                self.names = [n.decode() if isinstance(n, bytes) else str(n) for n in self.f["framesets"].attrs["cameras"]]
+                self.names = [
+                    n.decode() if isinstance(n, bytes) else str(n) for n in self.f["framesets"].attrs["cameras"]
+                ]
                 self.index = self.f["framesets/index"][()]
                 self.frameset_ts = self.f["framesets/timestamp_ns"][()]
             except KeyError as e:

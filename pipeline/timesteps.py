@@ -1,4 +1,5 @@
 """The --timesteps argument shared by process, reconstruct and render (no other imports: no cycles)."""
+
 from __future__ import annotations
 
 import argparse

@@ -29,7 +29,22 @@ from typing import Any, cast
 import mrcal
 import numpy as np
 
-from . import blobs, hull as visual_hull, ibr, imaging, refine, render, resample, resolution, select, slices, solve, twoview
+from . import (
+    blobs,
+    ibr,
+    imaging,
+    refine,
+    render,
+    resample,
+    resolution,
+    select,
+    slices,
+    solve,
+    twoview,
+)
+from . import (
+    hull as visual_hull,
+)
 from .geometry import Volume, camera_center
 from .imaging import default_eps, default_I_inf
 from .options import COLOUR_MODES, ReconOptions

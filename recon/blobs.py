@@ -6,6 +6,7 @@ integral along a line at perpendicular distance d from mu is (Eq. 5.8)
 A 3D blob exp(-|p - mu|^2 / 2 sigma^2) / (2 pi sigma^2)^(3/2) integrates along a line to
     exp(-d^2 / 2 sigma^2) / (2 pi sigma^2).
 """
+
 from __future__ import annotations
 
 import numpy as np
@@ -61,7 +62,7 @@ def line_matrix(origins, directions, centres, sigmas, scale=None):
     rows, cols, vals = [], [], []
     chunk = max(1, 2_000_000 // max(len(c), 1))
     for a in range(0, len(o), chunk):
-        oo, uu = o[a:a + chunk], u[a:a + chunk]
+        oo, uu = o[a : a + chunk], u[a : a + chunk]
         d = np.abs(uu[:, :1] * (c[None, :, 1] - oo[:, 1:2]) - uu[:, 1:2] * (c[None, :, 0] - oo[:, :1]))
         li, bi = np.nonzero(d < TRUNCATE * s[None, :])
         rows.append(li + a)

@@ -7,6 +7,7 @@ re-exported by pipeline.errors. The command line turns FirerigError, and only it
 Subclasses also derive from ValueError (bad input) or RuntimeError (a device or resource refused), so
 code that caught those before keeps working.
 """
+
 from __future__ import annotations
 
 

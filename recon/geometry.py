@@ -3,6 +3,7 @@
 Cameras are mrcal cameramodels whose extrinsics map world points to camera coordinates
 (rt_cam_ref); rays come from mrcal.unproject, points are projected with mrcal.project.
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -29,7 +30,7 @@ class Volume:
         object.__setattr__(self, "hi", tuple(float(v) for v in hi))
         object.__setattr__(self, "shape", tuple(int(v) for v in self.shape))
 
-    def with_shape(self, shape) -> "Volume":
+    def with_shape(self, shape) -> Volume:
         return Volume(self.lo, self.hi, tuple(shape))
 
     @property

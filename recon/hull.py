@@ -7,6 +7,7 @@ every camera in whose image it projects sees foreground there; a camera that doe
 not constrain it. recon.api uses it to keep blob candidates (the uniform tiling and the resampled
 positions) inside the hull, which removes haze outside the fire and shrinks the unknowns.
 """
+
 from __future__ import annotations
 
 import mrcal
@@ -49,8 +50,8 @@ def foreground_mask(depth, k: float, dilate_px: int, floor: float = 0.0, min_pix
         fg = (sizes >= min_pixels)[labels] & fg
     if dilate_px > 0:
         r = int(dilate_px)
-        yy, xx = np.mgrid[-r:r + 1, -r:r + 1]
-        fg = ndimage.binary_dilation(fg, structure=xx ** 2 + yy ** 2 <= r * r)
+        yy, xx = np.mgrid[-r : r + 1, -r : r + 1]
+        fg = ndimage.binary_dilation(fg, structure=xx**2 + yy**2 <= r * r)
     return fg
 
 
@@ -61,8 +62,9 @@ class VisualHull:
         self.masks, self.cameras = masks, cameras
 
     @classmethod
-    def from_depth(cls, depth: dict, cameras: dict, k: float = 3.0, dilate_px: int = 2,
-                   floor: float = 0.0) -> VisualHull:
+    def from_depth(
+        cls, depth: dict, cameras: dict, k: float = 3.0, dilate_px: int = 2, floor: float = 0.0
+    ) -> VisualHull:
         return cls({n: foreground_mask(d, k, dilate_px, floor) for n, d in depth.items()}, cameras)
 
     def contains(self, points) -> np.ndarray:
@@ -98,14 +100,16 @@ class VisualHull:
         return float(np.mean([self.slice_mask(z, xs, ys).mean() for z in zs]))
 
 
-def hull_for(depth: dict, cameras: dict, k: float, blob_sigma_m: float, volume: Volume,
-             margin_px: int = 1, floor: float = 0.0) -> VisualHull:
+def hull_for(
+    depth: dict, cameras: dict, k: float, blob_sigma_m: float, volume: Volume, margin_px: int = 1, floor: float = 0.0
+) -> VisualHull:
     """The hull recon.api uses: masks dilated by margin_px plus one blob sigma in pixels (at the volume's
     centre, the largest over the cameras), so that blobs reaching into the hull are kept; floor: the least
     optical depth counted as foreground (recon.api: one quantization step of the images)."""
     from .geometry import camera_center
 
     centre = 0.5 * (np.asarray(volume.lo) + np.asarray(volume.hi))
-    sigma_px = max(blob_sigma_m * m.intrinsics()[1][0] / np.linalg.norm(centre - camera_center(m))
-                   for m in cameras.values())
+    sigma_px = max(
+        blob_sigma_m * m.intrinsics()[1][0] / np.linalg.norm(centre - camera_center(m)) for m in cameras.values()
+    )
     return VisualHull.from_depth(depth, cameras, k, margin_px + int(np.ceil(sigma_px)), floor)

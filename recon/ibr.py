@@ -37,6 +37,7 @@ reproduced; the blended L is clamped at 0 (cubic overshoot). Colour: one set of 
 channels' summed density, each channel's own L distributed by them (exact per channel at the inputs).
 Saturated pixels enter at the transform's L_max, so an input view comes back clamped to [I_bg, I_max].
 """
+
 from __future__ import annotations
 
 import dataclasses
@@ -47,8 +48,8 @@ import numpy as np
 import scipy.ndimage
 import scipy.spatial
 
-from .errors import OptionError
 from . import imaging
+from .errors import OptionError
 from .geometry import Volume, camera_center
 from .render import render_image
 
@@ -137,7 +138,7 @@ class _View:
         self._rays = None
 
     @classmethod
-    def of(cls, model: mrcal.cameramodel) -> "_View":
+    def of(cls, model: mrcal.cameramodel) -> _View:
         return cls(model)
 
     @property
@@ -189,12 +190,13 @@ def _sample_weights(view: _View, pix: np.ndarray, rho: np.ndarray, volume: Volum
     w = np.empty((len(depths), len(pix)))
     inside = np.zeros((len(depths), len(pix)), bool)
     for a in range(0, len(depths), _CHUNK):
-        d = depths[a:a + _CHUNK]
+        d = depths[a : a + _CHUNK]
         pts = view.centre + d[:, None, None] * dirs[None]  # (k, P, 3)
         idx = ((pts - lo) / voxel - 0.5)[..., ::-1]
-        w[a:a + len(d)] = scipy.ndimage.map_coordinates(rho, idx.reshape(-1, 3).T, order=1, mode="constant",
-                                                        cval=0.0).reshape(len(d), -1)
-        inside[a:a + len(d)] = np.all((pts >= lo) & (pts <= np.asarray(volume.hi)), axis=-1)
+        w[a : a + len(d)] = scipy.ndimage.map_coordinates(
+            rho, idx.reshape(-1, 3).T, order=1, mode="constant", cval=0.0
+        ).reshape(len(d), -1)
+        inside[a : a + len(d)] = np.all((pts >= lo) & (pts <= np.asarray(volume.hi)), axis=-1)
     w = np.clip(w, 0.0, None)
     total = w.sum(axis=0)
     empty = total <= 0
@@ -207,6 +209,7 @@ def _sample_weights(view: _View, pix: np.ndarray, rho: np.ndarray, volume: Volum
 
 
 # ------------------------------------------------------------------------------------------- blending
+
 
 def view_directions(cameras: list[mrcal.cameramodel], volume: Volume) -> np.ndarray:
     """Unit directions (n, 3) from the box's centre to each camera's centre."""
@@ -264,6 +267,7 @@ def blend_weights(directions, novel) -> tuple[np.ndarray, np.ndarray]:
 
 # --------------------------------------------------------------------------------------------- kernels
 
+
 @numba.njit(cache=True)
 def _ldi_runs(w, depths, n):
     """Per column p of w (K, P) (sums 1): `n` runs of equal mass along k; returns the runs' mass-weighted
@@ -305,8 +309,7 @@ def _deposit(out, x, y, r, val, scale):
     """Add scale * val (C,) around (x, y) into out (H, W, C) with a unit-sum tent kernel of half-width
     max(r, 1) pixels (bilinear at 1); mass falling outside the image is lost."""
     H, W, C = out.shape
-    if not (np.isfinite(x) and np.isfinite(y) and np.isfinite(r)) or x < -r - 1 or y < -r - 1 or x > W + r \
-            or y > H + r:
+    if not (np.isfinite(x) and np.isfinite(y) and np.isfinite(r)) or x < -r - 1 or y < -r - 1 or x > W + r or y > H + r:
         return
     if r <= 1.0:
         x0, y0 = int(np.floor(x)), int(np.floor(y))
@@ -354,15 +357,21 @@ def _splat_billboards(p_cam, q, area, a, omega, max_half, out):
         if p_cam[i, 2] <= 0.0:
             continue
         x, y = q[i, 0], q[i, 1]
-        if not (np.isfinite(x) and np.isfinite(y)) or x < -max_half - 1 or y < -max_half - 1 \
-                or x > W + max_half or y > H + max_half:
+        if (
+            not (np.isfinite(x) and np.isfinite(y))
+            or x < -max_half - 1
+            or y < -max_half - 1
+            or x > W + max_half
+            or y > H + max_half
+        ):
             continue
         cx, cy = min(max(x, 0.0), W - 1.0), min(max(y, 0.0), H - 1.0)
         x0, y0 = min(int(cx), max(W - 2, 0)), min(int(cy), max(H - 2, 0))
         fx, fy = cx - x0, cy - y0
         x1, y1 = min(x0 + 1, W - 1), min(y0 + 1, H - 1)
-        om = (1 - fy) * ((1 - fx) * omega[y0, x0] + fx * omega[y0, x1]) + fy * ((1 - fx) * omega[y1, x0]
-                                                                                + fx * omega[y1, x1])
+        om = (1 - fy) * ((1 - fx) * omega[y0, x0] + fx * omega[y0, x1]) + fy * (
+            (1 - fx) * omega[y1, x0] + fx * omega[y1, x1]
+        )
         r2 = p_cam[i, 0] ** 2 + p_cam[i, 1] ** 2 + p_cam[i, 2] ** 2
         J = area[i] / (r2 * om)
         _deposit(out, x, y, min(np.sqrt(J), max_half), a[i], J)
@@ -393,10 +402,16 @@ class ImageBasedRenderer:
             raise OptionError(f"no camera model for input view {', '.join(missing)}")
         first = np.asarray(views.images[names[0]])
         self.channels = 1 if first.ndim == 2 else first.shape[2]
-        if rho.shape[:3] != volume.shape or rho.ndim not in (3, 4) or (rho.ndim == 4) != (self.channels > 1) \
-                or (rho.ndim == 4 and rho.shape[3] != self.channels):
-            raise OptionError(f"density shape {rho.shape} does not match the volume {volume.shape} with "
-                             f"{self.channels} channel(s) of input images")
+        if (
+            rho.shape[:3] != volume.shape
+            or rho.ndim not in (3, 4)
+            or (rho.ndim == 4) != (self.channels > 1)
+            or (rho.ndim == 4 and rho.shape[3] != self.channels)
+        ):
+            raise OptionError(
+                f"density shape {rho.shape} does not match the volume {volume.shape} with "
+                f"{self.channels} channel(s) of input images"
+            )
         self.density, self.volume, self.sigma_t = rho, volume, float(sigma_t)
         I_inf = default_I_inf(first) if views.I_inf is None else views.I_inf
         self.I_inf = np.broadcast_to(np.asarray(I_inf, float), (self.channels,)).copy()
@@ -413,9 +428,15 @@ class ImageBasedRenderer:
             img = img.reshape(H, W, self.channels)
             bg = views.background[n] if isinstance(views.background, dict) else views.background
             bg = np.asarray(0.0 if bg is None else bg, float)
-            self.L[n] = np.stack([imaging.to_line_integral(img[..., c], self.I_inf[c],
-                                                           bg[..., c] if bg.ndim == 3 else bg, self.eps)[0].ravel()
-                                  for c in range(self.channels)], axis=-1)
+            self.L[n] = np.stack(
+                [
+                    imaging.to_line_integral(img[..., c], self.I_inf[c], bg[..., c] if bg.ndim == 3 else bg, self.eps)[
+                        0
+                    ].ravel()
+                    for c in range(self.channels)
+                ],
+                axis=-1,
+            )
         self.directions = view_directions([views.cameras[n] for n in names], volume)
         self._mlvr: dict = {}
         self._ldi: dict = {}
@@ -448,8 +469,11 @@ class ImageBasedRenderer:
             v = self.views[name]
             H, W = v.shape
             depths, pix, w = self._weights(name, layers)
-            dd = (depths[-1] - depths[0]) / max(len(depths) - 1, 1) if len(depths) > 1 else \
-                float(np.subtract(*v.depth_range(self.volume)[::-1]))
+            dd = (
+                (depths[-1] - depths[0]) / max(len(depths) - 1, 1)
+                if len(depths) > 1
+                else float(np.subtract(*v.depth_range(self.volume)[::-1]))
+            )
             coef = np.zeros((len(depths), self.channels, H * W), np.float32)
             scale = v.v_z[pix] / dd
             for c in range(self.channels):
@@ -458,8 +482,7 @@ class ImageBasedRenderer:
             for k in range(len(depths)):  # zeros beyond the image (it saw nothing there); interpolating splines
                 for c in range(self.channels):
                     if coef[k, c].any():
-                        coef[k, c] = scipy.ndimage.spline_filter(coef[k, c], order=3, mode="mirror",
-                                                                 output=np.float64)
+                        coef[k, c] = scipy.ndimage.spline_filter(coef[k, c], order=3, mode="mirror", output=np.float64)
             self._mlvr[key] = (depths, dd, coef)
         return self._mlvr[key]
 
@@ -476,15 +499,19 @@ class ImageBasedRenderer:
             d = dep[keep]
             r = d / v.v_z[p_idx]  # distance from the camera centre
             pos = v.centre + r[:, None] * v.rays[p_idx]
-            area = r ** 2 * v.omega.ravel()[p_idx]
+            area = r**2 * v.omega.ravel()[p_idx]
             a = share[keep][:, None] * self.L[name][p_idx]
             self._ldi[key] = (pos, area, a)
         return self._ldi[key]
 
     # ------------------------------------------------------------------ per novel view
     def _novel_view(self, model: mrcal.cameramodel) -> _View:
-        key = (model.intrinsics()[0], np.asarray(model.intrinsics()[1], float).tobytes(),
-               np.asarray(model.rt_cam_ref(), float).tobytes(), tuple(int(v) for v in model.imagersize()))
+        key = (
+            model.intrinsics()[0],
+            np.asarray(model.intrinsics()[1], float).tobytes(),
+            np.asarray(model.rt_cam_ref(), float).tobytes(),
+            tuple(int(v) for v in model.imagersize()),
+        )
         if key not in self._novel:
             if len(self._novel) > 4:
                 self._novel.clear()
@@ -504,7 +531,7 @@ class ImageBasedRenderer:
         acc = np.zeros((len(uz), self.channels))
         H, W = v.shape
         for a in range(0, len(depths), _CHUNK):
-            d = depths[a:a + _CHUNK]
+            d = depths[a : a + _CHUNK]
             live = [k for k in range(a, a + len(d)) if coef[k].any()]
             if not live:
                 continue
@@ -514,13 +541,20 @@ class ImageBasedRenderer:
             q = v.project_camera(pts.reshape(-1, 3)).reshape(len(live), -1, 2)
             for j, k in enumerate(live):
                 qq = q[j]
-                good = front[j] & np.all(np.isfinite(qq), axis=1) & (qq[:, 0] > -2) & (qq[:, 0] < W + 1) \
-                    & (qq[:, 1] > -2) & (qq[:, 1] < H + 1)
+                good = (
+                    front[j]
+                    & np.all(np.isfinite(qq), axis=1)
+                    & (qq[:, 0] > -2)
+                    & (qq[:, 0] < W + 1)
+                    & (qq[:, 1] > -2)
+                    & (qq[:, 1] < H + 1)
+                )
                 if not good.any():
                     continue
                 for c in range(self.channels):
                     acc[good, c] += scipy.ndimage.map_coordinates(
-                        coef[k, c], [qq[good, 1] + _PAD, qq[good, 0] + _PAD], order=3, prefilter=False, mode="mirror")
+                        coef[k, c], [qq[good, 1] + _PAD, qq[good, 0] + _PAD], order=3, prefilter=False, mode="mirror"
+                    )
         out[ok] = acc * (dd / uz)[:, None]
         return out
 
@@ -547,12 +581,16 @@ class ImageBasedRenderer:
         L = np.zeros((H * W, self.channels))
         for i, wt in zip(idx, wts):
             n = self.names[i]
-            L += wt * (self.warp_mlvr(n, novel, layers) if method == "mlvr" else
-                       self.warp_ldi(n, novel, DEFAULT_LDI_LAYERS if layers is None else layers))
+            L += wt * (
+                self.warp_mlvr(n, novel, layers)
+                if method == "mlvr"
+                else self.warp_ldi(n, novel, DEFAULT_LDI_LAYERS if layers is None else layers)
+            )
         return np.clip(L, 0.0, None).reshape(H, W, self.channels)
 
-    def render(self, model: mrcal.cameramodel, method: str = "ldi", layers: int | None = None,
-               background=0.0) -> np.ndarray:
+    def render(
+        self, model: mrcal.cameramodel, method: str = "ldi", layers: int | None = None, background=0.0
+    ) -> np.ndarray:
         """Image (H, W) or (H, W, C) float64 in the input's intensity units (Eq. 5.5 over `background`,
         scalar or (H, W)[, C]). method 'ray' ray-traces the density (recon.render) instead."""
         _check_model(model)
@@ -560,17 +598,35 @@ class ImageBasedRenderer:
         bg = np.asarray(0.0 if background is None else background, float)
         if method == "ray":
             rho = self.density if self.density.ndim == 4 else self.density[..., None]
-            img = np.stack([render_image(rho[..., c], self.volume, model, self.sigma_t, float(self.I_inf[c]),
-                                         bg[..., c] if bg.ndim == 3 else bg) for c in range(self.channels)], -1)
+            img = np.stack(
+                [
+                    render_image(
+                        rho[..., c],
+                        self.volume,
+                        model,
+                        self.sigma_t,
+                        float(self.I_inf[c]),
+                        bg[..., c] if bg.ndim == 3 else bg,
+                    )
+                    for c in range(self.channels)
+                ],
+                -1,
+            )
         else:
             L = self.line_integrals(model, method, layers)
-            img = np.stack([imaging.forward(L[..., c], float(self.I_inf[c]), bg[..., c] if bg.ndim == 3 else bg)
-                            for c in range(self.channels)], -1)
+            img = np.stack(
+                [
+                    imaging.forward(L[..., c], float(self.I_inf[c]), bg[..., c] if bg.ndim == 3 else bg)
+                    for c in range(self.channels)
+                ],
+                -1,
+            )
         return img[..., 0] if self.channels == 1 else img
 
 
-def render_reconstruction(rec, model: mrcal.cameramodel, method: str = "ldi", layers: int | None = None,
-                          shape=None, background=None) -> np.ndarray:
+def render_reconstruction(
+    rec, model: mrcal.cameramodel, method: str = "ldi", layers: int | None = None, shape=None, background=None
+) -> np.ndarray:
     """recon.api.Reconstruction.render's image-based path: warps `rec.inputs` (the images it was made from)
     through rec.density(shape); the renderer is kept on `rec`, so a turntable builds its layers once."""
     _check_model(model)

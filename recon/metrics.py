@@ -1,4 +1,5 @@
 """Error figures (thesis §5.3.6: MSE on input and held-out views; 3D error where truth exists)."""
+
 from __future__ import annotations
 
 import numpy as np

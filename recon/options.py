@@ -241,9 +241,13 @@ def _binning(o: ReconOptions) -> None:
         except ValueError:
             ok = False
         if not ok:
-            raise OptionError(f"option binning must be 'auto', 'auto:P' (P > 0), an integer >= 1 or name -> integer, got {v!r}")
+            raise OptionError(
+                f"option binning must be 'auto', 'auto:P' (P > 0), an integer >= 1 or name -> integer, got {v!r}"
+            )
         return
     values = v.values() if isinstance(v, dict) else [v]
     for f in values:
         if isinstance(f, bool) or not isinstance(f, numbers.Integral) or not 1 <= int(f) <= 4096:
-            raise OptionError(f"option binning must be 'auto', 'auto:P', an integer 1..4096 or name -> integer, got {v!r}")
+            raise OptionError(
+                f"option binning must be 'auto', 'auto:P', an integer 1..4096 or name -> integer, got {v!r}"
+            )

@@ -19,6 +19,7 @@ Gaussians on its voxel plane, linear between slice planes), b every pixel's opti
 L-BFGS-B (scipy.optimize) warm-started from the slice weights, for a fixed number of iterations: each
 costs about one projection and one back-projection of every camera.
 """
+
 from __future__ import annotations
 
 import numba
@@ -61,8 +62,10 @@ def blob_voxel_matrix(slices, volume: Volume) -> scipy.sparse.csr_matrix:
         offset += len(c)
     if not rows:
         return scipy.sparse.csr_matrix((Z * Y * X, offset), dtype=np.float32)
-    return scipy.sparse.csr_matrix((np.concatenate(vals).astype(np.float32),
-                                    (np.concatenate(rows), np.concatenate(cols))), shape=(Z * Y * X, offset))
+    return scipy.sparse.csr_matrix(
+        (np.concatenate(vals).astype(np.float32), (np.concatenate(rows), np.concatenate(cols))),
+        shape=(Z * Y * X, offset),
+    )
 
 
 @numba.njit(cache=True)
@@ -71,8 +74,12 @@ def _plane_entries(centres, sigmas, xs, ys, truncate):
     of each blob's normalized 2D Gaussian at the voxel centres within `truncate` sigmas in x and y."""
     nx, ny = len(xs), len(ys)
     dx, dy = xs[1] - xs[0] if nx > 1 else 1.0, ys[1] - ys[0] if ny > 1 else 1.0
-    lo_x, lo_y, hi_x, hi_y = np.empty(len(sigmas), np.int64), np.empty(len(sigmas), np.int64), \
-        np.empty(len(sigmas), np.int64), np.empty(len(sigmas), np.int64)
+    lo_x, lo_y, hi_x, hi_y = (
+        np.empty(len(sigmas), np.int64),
+        np.empty(len(sigmas), np.int64),
+        np.empty(len(sigmas), np.int64),
+        np.empty(len(sigmas), np.int64),
+    )
     total = 0
     for b in range(len(sigmas)):
         r = truncate * sigmas[b]
@@ -121,7 +128,11 @@ class BlobVoxelOperator:
         self.i, self.f = _plane_weights(slices, volume)
         counts = np.array([len(s.sigmas) for s in slices], np.int64)
         self.offsets = np.concatenate([[0], np.cumsum(counts)])
-        c = np.concatenate([np.asarray(s.centres, float).reshape(-1, 2) for s in slices]) if counts.sum() else np.zeros((0, 2))
+        c = (
+            np.concatenate([np.asarray(s.centres, float).reshape(-1, 2) for s in slices])
+            if counts.sum()
+            else np.zeros((0, 2))
+        )
         sig = np.concatenate([np.asarray(s.sigmas, float) for s in slices]) if counts.sum() else np.zeros(0)
         self.box, self.gx, self.gy, self.px, self.py = _blob_factors(c, sig, xs, ys, blobs.TRUNCATE)
         self.n_slices, self.r = len(slices), int(counts.sum())
@@ -217,8 +228,9 @@ def _blob_gather(offsets, box, gx, gy, px, py, planes, out):
             out[b] = acc
 
 
-def refine_weights(slices, depth: dict, cameras: dict, volume: Volume, iterations: int,
-                   dropped: dict | None = None, dtype=np.float32) -> dict:
+def refine_weights(
+    slices, depth: dict, cameras: dict, volume: Volume, iterations: int, dropped: dict | None = None, dtype=np.float32
+) -> dict:
     """Re-fit the weights of `slices` in place against every pixel's exact ray (module docstring).
 
     slices: recon.api.SliceSolution list (weights (r, C)); depth: name -> (H, W, C) optical depth
@@ -230,28 +242,38 @@ def refine_weights(slices, depth: dict, cameras: dict, volume: Volume, iteration
     """
     names = sorted(depth)
     ops = [render.ray_operator(volume, cameras[n]) for n in names]
-    keep = [np.ones(len(op.rays), bool) if dropped is None else ~np.asarray(dropped[n]).ravel()[op.rays]
-            for op, n in zip(ops, names)]  # of each operator's rays (those that cross the box)
+    keep = [
+        np.ones(len(op.rays), bool) if dropped is None else ~np.asarray(dropped[n]).ravel()[op.rays]
+        for op, n in zip(ops, names)
+    ]  # of each operator's rays (those that cross the box)
     E = BlobVoxelOperator(slices, volume, dtype)
     sizes = np.cumsum([0] + [len(s.sigmas) for s in slices])
     W0 = np.concatenate([s.weights for s in slices])  # (r_total, C)
     n_seen = max(sum(int(k.sum()) for k in keep), 1)
     before, after = [], []
     for c in range(W0.shape[1]):
-        bs = [np.where(k, np.asarray(depth[n])[..., c].ravel()[op.rays], 0.0).astype(dtype)
-              for op, k, n in zip(ops, keep, names)]
+        bs = [
+            np.where(k, np.asarray(depth[n])[..., c].ravel()[op.rays], 0.0).astype(dtype)
+            for op, k, n in zip(ops, keep, names)
+        ]
 
         def cost(w, bs=bs):
             v = E.apply(w)
             res = [np.where(k, op.project(v) - b, 0.0).astype(dtype) for op, k, b in zip(ops, keep, bs)]
             g = E.adjoint(sum(op.backproject(r) for op, r in zip(ops, res)))
             return 0.5 * float(sum(r.astype(float) @ r for r in res)), g.astype(np.float64)
+
         w0 = np.maximum(W0[:, c], 0.0)
         before.append(np.sqrt(2 * cost(w0)[0] / n_seen))
         if iterations > 0 and len(w0):
-            out = scipy.optimize.minimize(cost, w0, jac=True, method="L-BFGS-B",
-                                          bounds=scipy.optimize.Bounds(0.0, np.inf),
-                                          options=dict(maxiter=int(iterations)))
+            out = scipy.optimize.minimize(
+                cost,
+                w0,
+                jac=True,
+                method="L-BFGS-B",
+                bounds=scipy.optimize.Bounds(0.0, np.inf),
+                options=dict(maxiter=int(iterations)),
+            )
             W0[:, c] = np.maximum(out.x, 0.0)
         after.append(np.sqrt(2 * cost(W0[:, c])[0] / n_seen))
     for s, a, b in zip(slices, sizes[:-1], sizes[1:]):

@@ -11,6 +11,7 @@ samples in numba kernels, parallel over rays, for P @ rho and P^T r. Its results
 number of threads (P^T r sums fixed blocks of rays in a fixed order), so a process's output is the same
 on one core or many.
 """
+
 from __future__ import annotations
 
 import collections
@@ -45,7 +46,7 @@ def _ray_chords(volume: Volume, model: mrcal.cameramodel, step: float | None, ch
     hit = np.nonzero(t1 > t0)[0]
     n = np.zeros(H * W, np.int64)
     for a in range(0, len(hit), chunk):
-        idx = hit[a:a + chunk]
+        idx = hit[a : a + chunk]
         n[idx] = max(int(np.ceil((t1[idx] - t0[idx]).max() / step)), 1)
     return origin, dirs, np.where(n > 0, t0, 0.0), t1, n
 
@@ -60,7 +61,7 @@ def _ray_samples(volume: Volume, model: mrcal.cameramodel, step: float | None, c
     lo, voxel = np.asarray(volume.lo), volume.voxel
     hit = np.flatnonzero(n)
     for a in range(0, len(hit), chunk):
-        idx = hit[a:a + chunk]
+        idx = hit[a : a + chunk]
         k = int(n[idx[0]])  # one segment count per chunk
         frac = (np.arange(k) + 0.5) / k  # midpoints of k equal segments per ray
         length = t1[idx] - t0[idx]
@@ -69,8 +70,9 @@ def _ray_samples(volume: Volume, model: mrcal.cameramodel, step: float | None, c
         yield idx, ((pts - lo) / voxel - 0.5)[..., ::-1].reshape(-1, 3), length / k
 
 
-def ray_line_integrals(density, volume: Volume, model: mrcal.cameramodel, step: float | None = None,
-                       chunk: int = 8192) -> np.ndarray:
+def ray_line_integrals(
+    density, volume: Volume, model: mrcal.cameramodel, step: float | None = None, chunk: int = 8192
+) -> np.ndarray:
     """∫ rho ds along every pixel's ray: (H, W) float64, in density units x metres.
 
     density: (Z, Y, X) on the voxel centres of `volume` (trilinear in between, 0 outside).
@@ -89,12 +91,21 @@ def ray_line_integrals(density, volume: Volume, model: mrcal.cameramodel, step: 
 
 def _model_key(volume: Volume, model: mrcal.cameramodel, step) -> tuple:
     lensmodel, intrinsics = model.intrinsics()
-    return (volume.lo, volume.hi, volume.shape, lensmodel, np.asarray(intrinsics, float).tobytes(),
-            np.asarray(model.rt_cam_ref(), float).tobytes(), tuple(int(v) for v in model.imagersize()), step)
+    return (
+        volume.lo,
+        volume.hi,
+        volume.shape,
+        lensmodel,
+        np.asarray(intrinsics, float).tobytes(),
+        np.asarray(model.rt_cam_ref(), float).tobytes(),
+        tuple(int(v) for v in model.imagersize()),
+        step,
+    )
 
 
-def ray_matrix(volume: Volume, model: mrcal.cameramodel, step: float | None = None,
-               chunk: int = 8192) -> scipy.sparse.csr_matrix:
+def ray_matrix(
+    volume: Volume, model: mrcal.cameramodel, step: float | None = None, chunk: int = 8192
+) -> scipy.sparse.csr_matrix:
     """Sparse (H * W, Z * Y * X) float32 P with (P @ rho.ravel()).reshape(H, W) = ray_line_integrals(rho, ...).
 
     The same rays, midpoint samples and trilinear weights (0 beyond the outer voxel centres). Built in
@@ -109,12 +120,16 @@ def ray_matrix(volume: Volume, model: mrcal.cameramodel, step: float | None = No
     Z, Y, X = volume.shape
     W, H = (int(v) for v in model.imagersize())
     origin, dirs, t0, t1, n = _ray_chords(volume, model, step, chunk)
-    indptr, indices, data = _ray_matrix_csr(origin, dirs, t0, t1, n, np.asarray(volume.lo, float), volume.voxel,
-                                            Z, Y, X)
+    indptr, indices, data = _ray_matrix_csr(
+        origin, dirs, t0, t1, n, np.asarray(volume.lo, float), volume.voxel, Z, Y, X
+    )
     P = scipy.sparse.csr_matrix((data, indices, indptr), shape=(H * W, Z * Y * X))
     _ray_matrix_cache[key] = P
-    while len(_ray_matrix_cache) > 1 and sum(
-            m.data.nbytes + m.indices.nbytes + m.indptr.nbytes for m in _ray_matrix_cache.values()) > RAY_MATRIX_CACHE_BYTES:
+    while (
+        len(_ray_matrix_cache) > 1
+        and sum(m.data.nbytes + m.indices.nbytes + m.indptr.nbytes for m in _ray_matrix_cache.values())
+        > RAY_MATRIX_CACHE_BYTES
+    ):
         _ray_matrix_cache.popitem(last=False)
     return P
 
@@ -200,7 +215,9 @@ def _project(origin, dirs, t0, t1, n, lo, voxel, Z, Y, X, rho, out):
             b = (iz * Y + iy) * X + ix
             gy, gx = 1.0 - fy, 1.0 - fx
             lo_ = gy * (gx * rho[b] + fx * rho[b + ex]) + fy * (gx * rho[b + ey] + fx * rho[b + ey + ex])
-            hi_ = gy * (gx * rho[b + ez] + fx * rho[b + ez + ex]) + fy * (gx * rho[b + ez + ey] + fx * rho[b + ez + ey + ex])
+            hi_ = gy * (gx * rho[b + ez] + fx * rho[b + ez + ex]) + fy * (
+                gx * rho[b + ez + ey] + fx * rho[b + ez + ey + ex]
+            )
             acc += lo_ + fz * (hi_ - lo_)
         out[l] = acc * seg
 
@@ -290,8 +307,18 @@ class RayOperator:
 
     def _args(self):
         Z, Y, X = self.volume.shape
-        return (self.origin, self.dirs, self.t0, self.t1, self.n, np.asarray(self.volume.lo, float),
-                np.asarray(self.volume.voxel, float), Z, Y, X)
+        return (
+            self.origin,
+            self.dirs,
+            self.t0,
+            self.t1,
+            self.n,
+            np.asarray(self.volume.lo, float),
+            np.asarray(self.volume.voxel, float),
+            Z,
+            Y,
+            X,
+        )
 
     @property
     def nbytes(self) -> int:
@@ -333,8 +360,13 @@ class RayOperator:
         return blocks[0].copy() if B > 1 else blocks[0]
 
 
-def ray_operator(volume: Volume, model: mrcal.cameramodel, step: float | None = None, chunk: int = 8192,
-                 max_matrix_bytes: int | None = None) -> RayOperator:
+def ray_operator(
+    volume: Volume,
+    model: mrcal.cameramodel,
+    step: float | None = None,
+    chunk: int = 8192,
+    max_matrix_bytes: int | None = None,
+) -> RayOperator:
     """The RayOperator of `model` on `volume` (ray_matrix's rays and samples), kept in a per-process LRU
     cache of at most RAY_OPERATOR_CACHE_BYTES keyed as ray_matrix's, so a recording's timesteps share it.
     max_matrix_bytes: keep the matrix if its estimated size is at most this (default
@@ -360,13 +392,22 @@ def ray_operator(volume: Volume, model: mrcal.cameramodel, step: float | None = 
         matrix = scipy.sparse.csr_matrix((data, indices, indptr), shape=(len(args[4]), Z * Y * X))
     op = RayOperator(volume, (H, W), hit[live], *args, matrix=matrix)
     _ray_operator_cache[key] = op
-    while len(_ray_operator_cache) > 1 and sum(o.nbytes for o in _ray_operator_cache.values()) > RAY_OPERATOR_CACHE_BYTES:
+    while (
+        len(_ray_operator_cache) > 1 and sum(o.nbytes for o in _ray_operator_cache.values()) > RAY_OPERATOR_CACHE_BYTES
+    ):
         _ray_operator_cache.popitem(last=False)
     return op
 
 
-def render_image(density, volume: Volume, model: mrcal.cameramodel, sigma_t: float, I_inf: float,
-                 background=0.0, step: float | None = None) -> np.ndarray:
+def render_image(
+    density,
+    volume: Volume,
+    model: mrcal.cameramodel,
+    sigma_t: float,
+    I_inf: float,
+    background=0.0,
+    step: float | None = None,
+) -> np.ndarray:
     """Noise-free image (H, W) float64 in intensity units (Eq. 5.5) of `density` seen by `model`.
 
     Any image size: the line integrals are ray_operator's matrix-free kernels (its chords cached per

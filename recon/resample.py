@@ -7,6 +7,7 @@ set so that the distance to a neighbour is k * sigma: the nearest ('nn'), the ne
 the blob projects to at least half a pixel ('nn-min'), or the furthest Delaunay neighbour ('delaunay'),
 which guarantees every point of the slice lies within k sigmas of some blob.
 """
+
 from __future__ import annotations
 
 import numpy as np

@@ -14,6 +14,7 @@ So `recon.reconstruct(binning="auto")` bins each camera by the integer factor
 n_slices unset it solves `slice_count` slices: one per voxel plane, or fewer where even the binned pixels
 are coarser than the voxels (a preview from small images). Both are stored in the result's options.
 """
+
 from __future__ import annotations
 
 import math
@@ -57,8 +58,9 @@ def binned_model(model: mrcal.cameramodel, f: int = 2) -> mrcal.cameramodel:
     intr[:2] /= f
     intr[2:4] = (intr[2:4] + 0.5) / f - 0.5
     W, H = (int(v) for v in model.imagersize())
-    return mrcal.cameramodel(intrinsics=(lensmodel, intr), imagersize=np.array([W // f, H // f]),
-                             rt_cam_ref=model.rt_cam_ref())
+    return mrcal.cameramodel(
+        intrinsics=(lensmodel, intr), imagersize=np.array([W // f, H // f]), rt_cam_ref=model.rt_cam_ref()
+    )
 
 
 def auto_factor(model: mrcal.cameramodel, volume: Volume, pixels_per_voxel: float = PIXELS_PER_VOXEL) -> int:
@@ -78,8 +80,10 @@ def factors(binning, cameras: dict, volume: Volume) -> dict[str, int]:
         except ValueError:
             ppv = -1.0
         if head != "auto" or not ppv > 0:
-            raise ValueError(f"binning {binning!r}: expected 'auto', 'auto:P' (P > 0 pixels a voxel), an integer >= 1 "
-                             "or camera name -> integer")
+            raise ValueError(
+                f"binning {binning!r}: expected 'auto', 'auto:P' (P > 0 pixels a voxel), an integer >= 1 "
+                "or camera name -> integer"
+            )
         return {n: auto_factor(m, volume, ppv) for n, m in cameras.items()}
     given = binning if isinstance(binning, dict) else {n: binning for n in cameras}
     out = {}
@@ -107,8 +111,9 @@ def match(images: dict, cameras: dict, volume: Volume, binning="auto", backgroun
     imgs = {n: bin_image(images[n], fs[n], keep_dtype=False) for n in images}
     cams = {n: binned_model(cameras[n], fs[n]) for n in cameras}
     if isinstance(background, dict):
-        background = {n: (bin_image(b, fs[n], keep_dtype=False) if np.ndim(b) >= 2 else b)
-                      for n, b in background.items()}
+        background = {
+            n: (bin_image(b, fs[n], keep_dtype=False) if np.ndim(b) >= 2 else b) for n, b in background.items()
+        }
     return imgs, cams, background, fs
 
 

@@ -6,6 +6,7 @@ tiling for every timestep, Eq. 5.9) are the same every time: computed once here 
 rays' operators have their own cache (recon.render.ray_operator). Keys hash the inputs' bytes, so a
 changed camera, box or blob set is never served a stale entry.
 """
+
 from __future__ import annotations
 
 import collections
@@ -33,8 +34,12 @@ def _digest(*arrays) -> bytes:
 
 def _model_digest(model: mrcal.cameramodel) -> bytes:
     lensmodel, intrinsics = model.intrinsics()
-    return _digest(np.frombuffer(lensmodel.encode(), np.uint8), np.asarray(intrinsics, float),
-                   np.asarray(model.rt_cam_ref(), float), np.asarray(model.imagersize(), np.int64))
+    return _digest(
+        np.frombuffer(lensmodel.encode(), np.uint8),
+        np.asarray(intrinsics, float),
+        np.asarray(model.rt_cam_ref(), float),
+        np.asarray(model.imagersize(), np.int64),
+    )
 
 
 def _remember(cache: collections.OrderedDict, key, make, limit: int):
@@ -57,5 +62,9 @@ def slice_rays(model: mrcal.cameramodel, volume: Volume, zs, make):
 def line_matrix(system, centres, sigmas):
     """blobs.line_matrix of a slice system's rays (recon.slices.SliceSystem) and a blob set, cached."""
     key = _digest(system.origins, system.directions, system.scale, centres, sigmas)
-    return _remember(_matrices, key, lambda: blobs.line_matrix(system.origins, system.directions, centres, sigmas,
-                                                               system.scale), CACHE_ENTRIES)
+    return _remember(
+        _matrices,
+        key,
+        lambda: blobs.line_matrix(system.origins, system.directions, centres, sigmas, system.scale),
+        CACHE_ENTRIES,
+    )

@@ -31,6 +31,7 @@ The thesis solved this with Matlab's lsqlin (§5.3.5), which "does not converge 
 all three solvers here stop on the KKT conditions of the convex problem:
     x >= 0,  g = A^T (A x - b) >= 0,  x_i g_i = 0.
 """
+
 from __future__ import annotations
 
 import numba
@@ -245,7 +246,7 @@ def _extend(cp, ri, cv, c, cols, n_old, nW, AW, G, cw):
         for p in range(a, e):
             AW[ri[p], pj] += cv[p]
         Gj = G[pj]
-        Gj[:pj + 1] = 0.0
+        Gj[: pj + 1] = 0.0
         m = pj + 1
         p = a
         while p + 4 <= e:  # four rows of AW per pass over Gj
@@ -268,7 +269,7 @@ def _widen(M, rows, cap):
     """M in the top-left corner of a zeroed (rows, cap) array."""
     out = np.zeros((rows, cap))
     n = min(rows, M.shape[0])
-    out[:n, :M.shape[1]] = M[:n]
+    out[:n, : M.shape[1]] = M[:n]
     return out
 
 

@@ -3,6 +3,7 @@
 simulators(n, *args): a context manager yielding n running simulators (bench.capture); the
 module-scoped `sims` fixture holds three; streaming(sim, settings) yields a started AravisCamera.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -11,8 +12,8 @@ import shutil
 
 import pytest
 
-from capture.base import CameraSettings, CaptureError
 from bench.capture import FAKE_GV_CAMERA, fake_gige_cameras, fake_rig_text, port_free  # noqa: F401
+from capture.base import CameraSettings, CaptureError
 
 try:
     from capture.aravis import AravisCamera, _aravis, gige_frame_gap  # noqa: F401

@@ -9,6 +9,7 @@ exactly one `firerig: error:` line on stderr, or exit 0 where the input is valid
 hang and every input file unchanged (sha256 before and after). Prints one line per case and the counts
 per class.
 """
+
 from __future__ import annotations
 
 import argparse
@@ -49,25 +50,49 @@ def build_cases(d: pathlib.Path, inp: dict) -> list[tuple[str, str, list[str], s
     (d / "notes.png").write_text("my notes, not an image\n")
     add("output", "process -o take --force", ["process", take, "--cameras", cams, "-o", take, "--force"])
     add("output", "process -o take", ["process", take, "--cameras", cams, "-o", take])
-    add("output", "process -o symlink-to-take --force", ["process", take, "--cameras", cams, "-o", d / "link.h5", "--force"])
-    add("output", "process -o hardlink-of-take --force", ["process", take, "--cameras", cams, "-o", d / "hard.h5", "--force"])
+    add(
+        "output",
+        "process -o symlink-to-take --force",
+        ["process", take, "--cameras", cams, "-o", d / "link.h5", "--force"],
+    )
+    add(
+        "output",
+        "process -o hardlink-of-take --force",
+        ["process", take, "--cameras", cams, "-o", d / "hard.h5", "--force"],
+    )
     add("output", "process --log take", ["process", take, "--cameras", cams, "-o", o("p.h5"), "--log", take])
-    add("output", "process --log camera model", ["process", take, "--cameras", cams, "-o", o("p.h5"), "--log",
-                                                 f"{cams}/cam0.cameramodel"])
+    add(
+        "output",
+        "process --log camera model",
+        ["process", take, "--cameras", cams, "-o", o("p.h5"), "--log", f"{cams}/cam0.cameramodel"],
+    )
     add("output", "render -o density", ["render", dens, "--turntable", "--frames", "1", "-o", dens])
-    add("output", "render -o a symlink to the take (.h5)", ["render", dens, "--turntable", "--frames", "1", "-o",
-                                                              d / "link.h5"])
-    add("output", "render over a text file named .png", ["render", dens, "--turntable", "--frames", "1", "--size",
-                                                          "32x24", "-o", d / "notes.png"])
+    add(
+        "output",
+        "render -o a symlink to the take (.h5)",
+        ["render", dens, "--turntable", "--frames", "1", "-o", d / "link.h5"],
+    )
+    add(
+        "output",
+        "render over a text file named .png",
+        ["render", dens, "--turntable", "--frames", "1", "--size", "32x24", "-o", d / "notes.png"],
+    )
     add("output", "evaluate --png take", ["evaluate", dens, "--take", take, "--cameras", cams, "--png", take])
     add("output", "record -o rig", ["record", rig, "--frames", "1", "-o", rig])
     add("output", "record -o density (another kind)", ["record", rig, "--frames", "1", "-o", dens])
     add("output", "sim-chessboard -o take", ["sim-chessboard", rig, "--views", "3", "-o", take])
     add("output", "inspect --plot density", ["inspect", dens, "--plot", dens])
-    add("output", "render into a missing folder", ["render", dens, "--turntable", "--frames", "1", "-o",
-                                                   d / "nowhere" / "r.png"])
-    add("output", "render a valid turntable", ["render", dens, "--turntable", "--frames", "2", "--size", "32x24",
-                                              "-o", o("ok.gif")], "ok")
+    add(
+        "output",
+        "render into a missing folder",
+        ["render", dens, "--turntable", "--frames", "1", "-o", d / "nowhere" / "r.png"],
+    )
+    add(
+        "output",
+        "render a valid turntable",
+        ["render", dens, "--turntable", "--frames", "2", "--size", "32x24", "-o", o("ok.gif")],
+        "ok",
+    )
 
     # 2. rig files (record and sim-models: validated before any camera opens)
     variants = {
@@ -102,7 +127,7 @@ def build_cases(d: pathlib.Path, inp: dict) -> list[tuple[str, str, list[str], s
         p.write_text(rig_variant(base, a, b))
         add("rig", f"record: {name}", ["record", p, "--frames", "1", "-o", o(f"r{len(cases)}.h5")])
     p = d / "rig-cameras-string.toml"
-    p.write_text('cameras = "cam0"\n' + base[:base.index("[[cameras]]")])
+    p.write_text('cameras = "cam0"\n' + base[: base.index("[[cameras]]")])
     add("rig", "record: cameras a string", ["record", p, "--frames", "1", "-o", o("rcs.h5")])
     (d / "binary.toml").write_bytes(bytes(range(256)))
     add("rig", "record: a binary file", ["record", d / "binary.toml", "--frames", "1", "-o", o("rb.h5")])
@@ -130,8 +155,12 @@ def build_cases(d: pathlib.Path, inp: dict) -> list[tuple[str, str, list[str], s
         if name.startswith("density"):
             exp = "either" if either else "error"
             add("hdf5", f"render: {name}", ["render", p, "--turntable", "--frames", "1", "-o", o(f"{p.stem}.png")], exp)
-            add("hdf5", f"evaluate: {name}", ["evaluate", p, "--take", take, "--cameras", cams, "--png",
-                                              o(f"{p.stem}-e.png")], exp)
+            add(
+                "hdf5",
+                f"evaluate: {name}",
+                ["evaluate", p, "--take", take, "--cameras", cams, "--png", o(f"{p.stem}-e.png")],
+                exp,
+            )
             add("hdf5", f"process resume onto: {name}", ["process", take, "--cameras", cams, "-o", p])
         if name.startswith("take") and not either:
             add("hdf5", f"process: {name}", ["process", p, "--cameras", cams, "-o", o(f"{p.stem}-p.h5")])
@@ -139,50 +168,78 @@ def build_cases(d: pathlib.Path, inp: dict) -> list[tuple[str, str, list[str], s
     # 4. structure of takes, density files and camera models
     def take_edit(name, fn):
         return fx.edited_take(take, d / f"take-{name}.h5", fn)
+
     t_idx1d = take_edit("index1d", lambda f: fx.replace_dataset(f, "framesets/index", np.zeros(2, np.int64)))
     t_range = take_edit("range", lambda f: fx.replace_dataset(f, "framesets/index", np.full((2, 3), 7, np.int64)))
     t_norig = take_edit("norig", lambda f: f.attrs.__delitem__("rig"))
     t_float = take_edit("float", lambda f: fx.replace_dataset(f, "framesets/index", np.zeros((2, 3))))
-    for name, p in (("frameset index 1-D", t_idx1d), ("frameset index out of range", t_range),
-                    ("no rig attribute", t_norig), ("float frameset index", t_float)):
+    for name, p in (
+        ("frameset index 1-D", t_idx1d),
+        ("frameset index out of range", t_range),
+        ("no rig attribute", t_norig),
+        ("float frameset index", t_float),
+    ):
         add("structure", f"inspect: take with {name}", ["inspect", p])
         add("structure", f"process: take with {name}", ["process", p, "--cameras", cams, "-o", o(f"{p.stem}.h5")])
-    d3 = fx.edited_take(dens, d / "dens-3d.h5", lambda f: fx.replace_dataset(
-        f, "density", np.zeros((2, 6, 6), np.float32)))
+    d3 = fx.edited_take(
+        dens, d / "dens-3d.h5", lambda f: fx.replace_dataset(f, "density", np.zeros((2, 6, 6), np.float32))
+    )
     dnan = fx.edited_take(dens, d / "dens-nan.h5", lambda f: fx.replace_dataset(f, "x", np.full(6, np.nan)))
     for name, p in (("3-D /density", d3), ("NaN x axis", dnan)):
         add("structure", f"inspect: density with {name}", ["inspect", p])
-        add("structure", f"render: density with {name}", ["render", p, "--turntable", "--frames", "1", "-o",
-                                                          o(f"{p.stem}.png")])
+        add(
+            "structure",
+            f"render: density with {name}",
+            ["render", p, "--turntable", "--frames", "1", "-o", o(f"{p.stem}.png")],
+        )
 
     def zero_focal(m):
         import mrcal
+
         lens, intr = m.intrinsics()
         intr = intr.copy()
         intr[:2] = 0
-        return mrcal.cameramodel(intrinsics=(lens, intr), imagersize=m.imagersize(), rt_cam_ref=m.extrinsics_rt_fromref())
+        return mrcal.cameramodel(
+            intrinsics=(lens, intr), imagersize=m.imagersize(), rt_cam_ref=m.extrinsics_rt_fromref()
+        )
+
     c_zero = fx.model_folder(cams, d / "cams-zero-focal", zero_focal)
     c_miss = fx.model_folder(cams, d / "cams-missing", drop=["cam1"])
     c_garb = fx.model_folder(cams, d / "cams-garbage")
     (c_garb / "cam0.cameramodel").write_text("not a model {")
     c_empty = d / "cams-empty"
     c_empty.mkdir()
-    for name, c in (("zero focal length", c_zero), ("a camera without a model", c_miss),
-                    ("an unreadable model", c_garb), ("no models", c_empty), ("no such folder", d / "absent")):
+    for name, c in (
+        ("zero focal length", c_zero),
+        ("a camera without a model", c_miss),
+        ("an unreadable model", c_garb),
+        ("no models", c_empty),
+        ("no such folder", d / "absent"),
+    ):
         add("structure", f"process: cameras with {name}", ["process", take, "--cameras", c, "-o", o(f"c-{c.name}.h5")])
 
     # 5. options
     P = ["process", take, "--cameras", cams, "-o"]
-    for name, extra in (("--set k=abc", ["--set", "k=abc"]), ("--set blobs_per_ray=1e9", ["--set", "blobs_per_ray=1e9"]),
-                        ("--set bogus=1", ["--set", "bogus=1"]), ("--set solver=magic", ["--set", "solver=magic"]),
-                        ("--set refine_iterations=-3", ["--set", "refine_iterations=-3"]),
-                        ("--set k (no =)", ["--set", "k"]), ("--timesteps 5:9 (out of range)", ["--timesteps", "5:9"]),
-                        ("--timesteps -1", ["--timesteps", "-1"]), ("--timesteps abc", ["--timesteps", "abc"]),
-                        ("--workers 0", ["--workers", "0"]), ("--scheduler junk", ["--scheduler", "junk"]),
-                        ("--preset bogus", ["--preset", "bogus"])):
+    for name, extra in (
+        ("--set k=abc", ["--set", "k=abc"]),
+        ("--set blobs_per_ray=1e9", ["--set", "blobs_per_ray=1e9"]),
+        ("--set bogus=1", ["--set", "bogus=1"]),
+        ("--set solver=magic", ["--set", "solver=magic"]),
+        ("--set refine_iterations=-3", ["--set", "refine_iterations=-3"]),
+        ("--set k (no =)", ["--set", "k"]),
+        ("--timesteps 5:9 (out of range)", ["--timesteps", "5:9"]),
+        ("--timesteps -1", ["--timesteps", "-1"]),
+        ("--timesteps abc", ["--timesteps", "abc"]),
+        ("--workers 0", ["--workers", "0"]),
+        ("--scheduler junk", ["--scheduler", "junk"]),
+        ("--preset bogus", ["--preset", "bogus"]),
+    ):
         add("options", f"process {name}", [*P, o(f"opt{len(cases)}.h5"), *extra])
-    add("options", "reconstruct --blobs-per-ray 1e9", ["reconstruct", take, "--cameras", cams, "-o", o("rc.h5"),
-                                                        "--blobs-per-ray", "1e9"])
+    add(
+        "options",
+        "reconstruct --blobs-per-ray 1e9",
+        ["reconstruct", take, "--cameras", cams, "-o", o("rc.h5"), "--blobs-per-ray", "1e9"],
+    )
     add("options", "sim-chessboard --views 0", ["sim-chessboard", rig, "--views", "0", "-o", o("cb.h5")])
     add("options", "record --frames 0", ["record", rig, "--frames", "0", "-o", o("f0.h5")])
     add("options", "record --seconds -1", ["record", rig, "--seconds", "-1", "-o", o("s1.h5")])
@@ -191,8 +248,11 @@ def build_cases(d: pathlib.Path, inp: dict) -> list[tuple[str, str, list[str], s
     add("options", "render --frames 0", ["render", dens, "--turntable", "-o", o("fr0.png"), "--frames", "0"])
     add("options", "render --fps 0", ["render", dens, "--turntable", "--frames", "1", "-o", o("fps.gif"), "--fps", "0"])
     add("options", "render -o .bmp", ["render", dens, "--turntable", "--frames", "1", "-o", o("x.bmp")])
-    add("options", "evaluate --timestep 99", ["evaluate", dens, "--take", take, "--cameras", cams, "--png", o("e99.png"),
-                                              "--timestep", "99"])
+    add(
+        "options",
+        "evaluate --timestep 99",
+        ["evaluate", dens, "--take", take, "--cameras", cams, "--png", o("e99.png"), "--timestep", "99"],
+    )
     add("options", "unknown command", ["frobnicate"])
     return cases
 
@@ -201,9 +261,13 @@ class Runner:
     """tests.cli_server for `tree`: one interpreter, a fork per case (bounded by `timeout`)."""
 
     def __init__(self, tree: pathlib.Path):
-        self.p = subprocess.Popen([sys.executable, str(ROOT / "tests" / "cli_server.py"), str(tree)],
-                                  stdin=subprocess.PIPE, stdout=subprocess.PIPE, text=True,
-                                  env={**os.environ, "PYTHONPATH": str(tree)})
+        self.p = subprocess.Popen(
+            [sys.executable, str(ROOT / "tests" / "cli_server.py"), str(tree)],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            text=True,
+            env={**os.environ, "PYTHONPATH": str(tree)},
+        )
 
     def __call__(self, argv, timeout: float) -> tuple[int | None, str]:
         self.p.stdin.write(json.dumps([argv, timeout]) + "\n")
@@ -242,6 +306,7 @@ def main(argv=None) -> int:
     ap.add_argument("--dir", help="folder for the inputs (default: a temporary one)")
     a = ap.parse_args(argv)
     from pipeline.cli import main as cli
+
     with tempfile.TemporaryDirectory() as tmp:
         d = pathlib.Path(a.dir or tmp)
         inp = fx.make_inputs(d / "inputs", cli)

@@ -2,6 +2,7 @@
 (from the tree given as argv[1]), then forks a child per request (JSON lines on stdin: [argv, timeout]),
 the child's stderr going to a file; replies one JSON line [exit status or null for a hang, stderr].
 Used by tests.bad_inputs. No HDF5 file is open in the parent when it forks."""
+
 import json
 import os
 import signal
@@ -30,6 +31,7 @@ def run(argv, timeout):
                 rc = e.code if isinstance(e.code, int) else (0 if e.code is None else 2)
             except BaseException:
                 import traceback
+
                 traceback.print_exc()
                 rc = 1
             sys.stderr.flush()

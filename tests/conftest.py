@@ -1,4 +1,5 @@
 """Shared fixtures: a small simulated take with its true camera models, recorded once per session."""
+
 import pathlib
 
 import pytest

@@ -1,12 +1,13 @@
 """Test-only wrapper: `python -m tests.kill_after N firerig-args...` runs the CLI and SIGKILLs the process
 once N timesteps are stored (exactly N with one worker), by patching DensityWriter.commit from outside the
 product code (the kill hook used to live in pipeline.process)."""
+
 import os
 import signal
 import sys
 
-from pipeline.cli import main  # first: pins BLAS before numpy loads
 from pipeline import density
+from pipeline.cli import main  # first: pins BLAS before numpy loads
 
 
 def patch(n: int) -> None:

@@ -1,6 +1,7 @@
 """Small inputs for the reliability tests and tests/bad_inputs.py: a tiny simulated rig (two 48 x 36
 cameras and a held-out one, a 16^3 scene), its take, its true camera models and a density file written by
 pipeline.density.DensityWriter directly (no reconstruction), plus damaged copies made from them."""
+
 from __future__ import annotations
 
 import hashlib
@@ -63,14 +64,24 @@ def write_density(path, take_path, cameras_dir, T: int = 2, shape=(6, 6, 6)) -> 
     from recon.geometry import Volume
 
     vol = Volume((-0.16, -0.16, 0.0), (0.16, 0.16, 0.48), shape)
-    prov = {"take": str(take_path), "take_sha256": sha256(take_path), "cameras_dir": str(cameras_dir),
-            "cameras": ["cam0", "cam1"], "camera_sha256": {}, "parameters": {"sigma_t": 12.0, "I_inf": 240.0},
-            "preset": "fast", "timesteps": [0, T], "shape": list(shape), "background_images": []}
+    prov = {
+        "take": str(take_path),
+        "take_sha256": sha256(take_path),
+        "cameras_dir": str(cameras_dir),
+        "cameras": ["cam0", "cam1"],
+        "camera_sha256": {},
+        "parameters": {"sigma_t": 12.0, "I_inf": 240.0},
+        "preset": "fast",
+        "timesteps": [0, T],
+        "shape": list(shape),
+        "background_images": [],
+    }
     w = DensityWriter(str(path), vol, np.arange(T) * 0.01, prov)
     rng = np.random.default_rng(0)
     for t in range(T):
-        w.commit(t, rng.random(shape).astype(np.float32), (np.zeros((1, 3)), np.ones(1) * 0.01, np.ones(1)),
-                 {"seconds": 0.1})
+        w.commit(
+            t, rng.random(shape).astype(np.float32), (np.zeros((1, 3)), np.ones(1) * 0.01, np.ones(1)), {"seconds": 0.1}
+        )
     assert w.close()
 
 
@@ -99,7 +110,7 @@ def flipped(src, dst, at: float = 0.5, n: int = 4096) -> pathlib.Path:
     """A copy with n bytes inverted from fraction `at` of the file (the superblock intact)."""
     data = bytearray(pathlib.Path(src).read_bytes())
     i = max(512, int(len(data) * at))
-    data[i:i + n] = bytes(255 - b for b in data[i:i + n])
+    data[i : i + n] = bytes(255 - b for b in data[i : i + n])
     pathlib.Path(dst).write_bytes(bytes(data))
     return pathlib.Path(dst)
 
@@ -107,6 +118,7 @@ def flipped(src, dst, at: float = 0.5, n: int = 4096) -> pathlib.Path:
 def edited_take(src, dst, edit) -> pathlib.Path:
     """A copy of a take with edit(h5py.File) applied (opened r+)."""
     import h5py
+
     shutil.copy(src, dst)
     with h5py.File(dst, "r+") as f:
         edit(f)
@@ -123,6 +135,7 @@ def replace_dataset(f, key, data) -> None:
 def model_folder(src_dir, dst_dir, edit=None, drop=()) -> pathlib.Path:
     """A copy of a camera-model folder without models `drop`; edit(mrcal.cameramodel) -> model, for cam0."""
     import mrcal
+
     dst = pathlib.Path(dst_dir)
     if dst.exists():
         shutil.rmtree(dst)

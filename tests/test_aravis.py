@@ -4,6 +4,7 @@ Each simulator gets its own 127.0.0.x address (added to lo for the test and remo
 The simulator honours software trigger (it polls for triggers at 25 Hz), TriggerSource Line0 (never fires),
 PixelFormat Mono8/Mono16/RGB8/Bayer*8, and loses packets on request (-r, per thousand).
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -15,8 +16,16 @@ import numpy as np
 import pytest
 
 from capture.base import CameraSettings, CaptureError, CaptureTimeout
-from tests.aravis_sim import (AravisCamera, _aravis, fake_rig_text, gige_frame_gap, port_free, sims,  # noqa: F401
-                              simulators, streaming)
+from tests.aravis_sim import (
+    AravisCamera,
+    _aravis,
+    fake_rig_text,
+    gige_frame_gap,
+    port_free,
+    sims,  # noqa: F401
+    simulators,
+    streaming,
+)
 
 
 def _gaps(frames):
@@ -42,8 +51,9 @@ def test_open_by_address_serial_and_device_id(sims):
 
 
 def test_software_trigger_n_frames_consecutive(sims):
-    settings = CameraSettings(roi=(8, 4, 64, 48), pixel_format="Mono8", exposure_us=2000, gain_db=1,
-                              frame_rate_hz=100, trigger="software")
+    settings = CameraSettings(
+        roi=(8, 4, 64, 48), pixel_format="Mono8", exposure_us=2000, gain_db=1, frame_rate_hz=100, trigger="software"
+    )
     with streaming(sims[0], settings, n_buffers=4, packet_size=1000, socket_buffer=1 << 20) as cam:
         assert cam.get_feature("TriggerMode") == "On" and cam.get_feature("TriggerSource") == "Software"
         assert cam.get_feature("TriggerSelector") == "FrameStart" and cam._cam.gv_get_packet_size() == 1000
@@ -101,8 +111,13 @@ def test_three_cameras_software_triggered_together(sims):
 
 
 def test_hardware_trigger_waits_for_the_line(sims):
-    settings = CameraSettings(pixel_format="Mono8", roi=(0, 0, 32, 32), trigger="hardware", trigger_line="Line0",
-                              trigger_activation="RisingEdge")
+    settings = CameraSettings(
+        pixel_format="Mono8",
+        roi=(0, 0, 32, 32),
+        trigger="hardware",
+        trigger_line="Line0",
+        trigger_activation="RisingEdge",
+    )
     with streaming(sims[1], settings) as cam:
         assert (cam.get_feature("TriggerSource"), cam.get_feature("TriggerMode")) == ("Line0", "On")
         assert cam.get_feature("TriggerActivation") == "RisingEdge"
@@ -300,8 +315,10 @@ def test_action_trigger_on_the_plain_simulator_is_a_one_line_error(sims):
         with pytest.raises(CaptureError) as e:
             cam.configure(CameraSettings(trigger="action"))
         assert time.monotonic() - t0 < 2
-        assert str(e.value) == ("camera cam5: cannot arm action triggers: no ActionDeviceKey, ActionGroupKey, "
-                                "ActionGroupMask feature; the camera does not support GigE Vision action commands")
+        assert str(e.value) == (
+            "camera cam5: cannot arm action triggers: no ActionDeviceKey, ActionGroupKey, "
+            "ActionGroupMask feature; the camera does not support GigE Vision action commands"
+        )
         cap = cam._dev.read_register(REG_GVCP_CAPABILITY)
         cap = cap[-1] if isinstance(cap, tuple) else cap
         assert not cap & (CAP_ACTION | CAP_SCHEDULED_ACTION)
@@ -337,10 +354,14 @@ def test_action_trigger_armed_through_genicam_then_the_unanswered_command_is_an_
     """A simulator whose GenICam file declares the action features (on spare registers) and Action1: arming
     runs through real Aravis and lands in the device's registers; the simulator still ignores ACTION_CMD, so
     trigger() raises one line within the retries (no frame comes, no hang)."""
+
     def add_actions(text):
-        text = text.replace('<EnumEntry Name="Software" NameSpace="Standard">\n\t\t\t<Value>1</Value>\n\t\t</EnumEntry>',
-                            '<EnumEntry Name="Software" NameSpace="Standard">\n\t\t\t<Value>1</Value>\n\t\t</EnumEntry>'
-                            '\n\t\t<EnumEntry Name="Action1" NameSpace="Standard"><Value>2</Value></EnumEntry>', 1)
+        text = text.replace(
+            '<EnumEntry Name="Software" NameSpace="Standard">\n\t\t\t<Value>1</Value>\n\t\t</EnumEntry>',
+            '<EnumEntry Name="Software" NameSpace="Standard">\n\t\t\t<Value>1</Value>\n\t\t</EnumEntry>'
+            '\n\t\t<EnumEntry Name="Action1" NameSpace="Standard"><Value>2</Value></EnumEntry>',
+            1,
+        )
         assert "Action1" in text
         return text.replace("</RegisterDescription>", ACTION_NODES + "</RegisterDescription>")
 
@@ -353,7 +374,7 @@ def test_action_trigger_armed_through_genicam_then_the_unanswered_command_is_an_
             assert (cam.get_feature("TriggerSource"), cam.get_feature("TriggerMode")) == ("Action1", "On")
             assert cam.get_feature("TriggerSelector") == "FrameStart"
             assert (cam.get_feature("ActionGroupKey"), cam.get_feature("ActionGroupMask")) == (0x22, 0x1)
-            dev_key = cam._dev.read_register(0x3a0)
+            dev_key = cam._dev.read_register(0x3A0)
             assert (dev_key[-1] if isinstance(dev_key, tuple) else dev_key) == 0x11  # write-only: the register
             cam.start()
             t0 = time.monotonic()

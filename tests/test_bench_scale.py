@@ -1,5 +1,6 @@
 """bench.scale's ScalarFlow loader (NeRF cameras into firerig's z-up world) and its preset list;
 skipped without ../shared/data/scalarflow."""
+
 import json
 
 import numpy as np
@@ -9,8 +10,9 @@ from bench import scale as S
 from recon import presets
 from recon.geometry import camera_center, project
 
-pytestmark = pytest.mark.skipif(not (S.SCALARFLOW / "info.json").is_file(),
-                                reason=f"no ScalarFlow data at {S.SCALARFLOW}")
+pytestmark = pytest.mark.skipif(
+    not (S.SCALARFLOW / "info.json").is_file(), reason=f"no ScalarFlow data at {S.SCALARFLOW}"
+)
 
 
 def test_scalarflow_cameras_see_the_box_from_its_side_and_below_its_top():

@@ -1,12 +1,13 @@
 """The independent-scene bench: its renderer agrees with recon.render where they should, and it runs."""
+
 import csv
 
 import numpy as np
 
-from capture.rig import load_rig
 from bench import harness, scenes
 from bench import independent as bs
 from bench import real as bench_real
+from capture.rig import load_rig
 from pipeline.cli import main
 from recon.geometry import Volume
 from recon.render import render_image
@@ -16,7 +17,7 @@ def _smooth_density(vol):
     zs, ys, xs = np.meshgrid(vol.axis("z"), vol.axis("y"), vol.axis("x"), indexing="ij")
     # ~0 at the box's faces, where the two renderers' edge conventions differ (recon.render: trilinear to 0
     # half a voxel outside the centres; the march: the edge voxels' values up to the faces)
-    return np.exp(-(xs ** 2 + (ys - 0.01) ** 2) / (2 * 0.04 ** 2) - (zs - 0.24) ** 2 / (2 * 0.06 ** 2)).astype(np.float32)
+    return np.exp(-(xs**2 + (ys - 0.01) ** 2) / (2 * 0.04**2) - (zs - 0.24) ** 2 / (2 * 0.06**2)).astype(np.float32)
 
 
 def test_supersampled_march_agrees_with_recon_render_on_a_smooth_field():
@@ -28,10 +29,10 @@ def test_supersampled_march_agrees_with_recon_render_on_a_smooth_field():
     rho = _smooth_density(vol)
     ref = render_image(rho, vol, m, 12.0, 240.0, 0.0)
     one = bs.supersampled_render(rho, vol.lo, vol.hi, m, 12.0, 240.0, 0.0, samples_per_voxel=8, subpixels=1)
-    rel = np.sqrt(np.mean((one - ref) ** 2)) / np.sqrt(np.mean(ref ** 2))
+    rel = np.sqrt(np.mean((one - ref) ** 2)) / np.sqrt(np.mean(ref**2))
     assert rel < 0.01 and ref.max() > 100
     four = bs.supersampled_render(rho, vol.lo, vol.hi, m, 12.0, 240.0, 0.0, samples_per_voxel=4, subpixels=2)
-    rel4 = np.sqrt(np.mean((four - ref) ** 2)) / np.sqrt(np.mean(ref ** 2))
+    rel4 = np.sqrt(np.mean((four - ref) ** 2)) / np.sqrt(np.mean(ref**2))
     assert 1e-4 < rel4 < 0.05
 
 

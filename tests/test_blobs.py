@@ -1,4 +1,5 @@
 """Analytic blob line integrals (Eq. 5.8) against numerical integration; the tiling; the system matrix."""
+
 import numpy as np
 import pytest
 import scipy.integrate
@@ -26,9 +27,11 @@ def test_2d_line_integral_matches_quadrature(sigma, d_over_sigma):
 
 def test_3d_line_integral_matches_quadrature():
     sigma, d = 0.05, 0.03
+
     def G(s):
         r2 = d**2 + s**2
         return np.exp(-r2 / (2 * sigma**2)) / (2 * np.pi * sigma**2) ** 1.5
+
     numeric, _ = scipy.integrate.quad(G, -1, 1, epsrel=1e-12)
     assert blobs.line_integral_3d(d, sigma) == pytest.approx(numeric, rel=1e-9)
 

@@ -1,4 +1,5 @@
 """calib/: simulated chessboard take -> corners -> mrcal calibration -> world frame, report, rectification."""
+
 import argparse
 import json
 
@@ -124,8 +125,10 @@ def test_rectified_rows(calibrated, rig, true_models):
         for i, n in enumerate((a, b)):  # the maps send those rectified pixels back to the input pixels
             Nel, Naz = rp.maps[i].shape[:2]
             assert np.all((qr[i] >= 0) & (qr[i] < [Naz - 1, Nel - 1]))
-            back = np.stack([scipy.ndimage.map_coordinates(rp.maps[i][..., k], qr[i][:, ::-1].T, order=1)
-                             for k in range(2)], axis=-1)
+            back = np.stack(
+                [scipy.ndimage.map_coordinates(rp.maps[i][..., k], qr[i][:, ::-1].T, order=1) for k in range(2)],
+                axis=-1,
+            )
             np.testing.assert_allclose(back, project(true_models[n], P), atol=0.01)
     with pytest.raises(CalibError):
         calib.rectify_pair(list(models.values())[:3], (rig.volume_min, rig.volume_max))

@@ -5,6 +5,7 @@ noise alone (shot + read noise at the rig's settings) sets a floor of a few perc
 from 5 views measured 0.13 on this scene (2026-12, this repo); the test allows 0.2. It has teeth: the
 same pipeline with one camera model yawed by 1.5 degrees (a realistic calibration blunder) exceeds it.
 """
+
 import h5py
 import hdf5plugin  # noqa: F401
 import mrcal
@@ -12,9 +13,9 @@ import numpy as np
 import pytest
 
 import recon
-from recon.metrics import relative_rmse
 from pipeline.cli import main
 from pipeline.take import Take, load_camera_models
+from recon.metrics import relative_rmse
 
 HELDOUT_BOUND = 0.2
 
@@ -77,13 +78,17 @@ def test_recording_layout(sim_take):
         assert a.max() > 50 and np.abs(a - b).mean() > 0.05
 
 
-@pytest.mark.parametrize("argv,needle", [
-    (["record", "rigs/nope.toml", "--frames", "1", "-o", "x.h5"], "cannot read rig file"),
-    (["reconstruct", "missing.h5", "--cameras", ".", "-o", "d.h5"], "no such"),
-    (["record", "rigs/sim-5cam.toml", "--frames", "0", "-o", "x.h5"], "--frames must be >= 1"),
-])
+@pytest.mark.parametrize(
+    "argv,needle",
+    [
+        (["record", "rigs/nope.toml", "--frames", "1", "-o", "x.h5"], "cannot read rig file"),
+        (["reconstruct", "missing.h5", "--cameras", ".", "-o", "d.h5"], "no such"),
+        (["record", "rigs/sim-5cam.toml", "--frames", "0", "-o", "x.h5"], "--frames must be >= 1"),
+    ],
+)
 def test_bad_input_is_one_line_and_exit_2(argv, needle, capsys, tmp_path, monkeypatch):
     import pathlib
+
     monkeypatch.chdir(pathlib.Path(__file__).resolve().parents[1])
     argv = [a if not a.endswith(".h5") or a.startswith("missing") else str(tmp_path / a) for a in argv]
     assert main(argv) == 2
@@ -101,7 +106,9 @@ def test_corrupt_take_gives_one_line_error(tmp_path, capsys, sim_take):
 def test_simulated_background_part_sees_the_empty_scene(sim_take, tmp_path):
     """`record --part background` on the simulated rig renders the scene without the flame."""
     import shutil
+
     from .conftest import SIM_RIG
+
     take = tmp_path / "take.h5"
     shutil.copy(sim_take[0], take)
     assert main(["record", str(SIM_RIG), "--frames", "2", "--part", "background", "-o", str(take)]) == 0

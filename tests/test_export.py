@@ -1,6 +1,7 @@
 """`firerig export` and the Python helpers (pipeline.io): each format read back with its own library
 (VTK, pynrrd, tifffile, zarr, xarray) gives the same values, spacing (m) and origin (m); the snippet of
 docs/export.md runs; uncompressed density files open without hdf5plugin."""
+
 import pathlib
 import re
 import subprocess
@@ -52,6 +53,7 @@ def test_axes_are_the_ones_the_tests_assume():
 def test_vti_and_pvd_read_back_with_vtk(density, tmp_path):
     from vtkmodules.util.numpy_support import vtk_to_numpy
     from vtkmodules.vtkIOXML import vtkXMLImageDataReader
+
     path, rho = density
     out = tmp_path / "vti"
     export(path, "vti", out, "--timesteps", "1:3")
@@ -74,6 +76,7 @@ def test_vti_and_pvd_read_back_with_vtk(density, tmp_path):
 
 def test_nrrd_reads_back_with_pynrrd(density, tmp_path):
     import nrrd
+
     path, rho = density
     export(path, "nrrd", tmp_path / "n")
     files = sorted((tmp_path / "n").glob("*.nrrd"))
@@ -88,6 +91,7 @@ def test_nrrd_reads_back_with_pynrrd(density, tmp_path):
 
 def test_ome_tiff_reads_back_with_tifffile(density, tmp_path):
     import tifffile
+
     path, rho = density
     export(path, "tiff", tmp_path / "t", "--timesteps", "1")
     (f,) = (tmp_path / "t").glob("*.ome.tif")
@@ -108,6 +112,7 @@ def test_ome_tiff_reads_back_with_tifffile(density, tmp_path):
 def test_zarr_reads_back_with_zarr_and_xarray(density, tmp_path):
     import xarray as xr
     import zarr
+
     path, rho = density
     out = tmp_path / "d.zarr"
     export(path, "zarr", out)
@@ -121,17 +126,20 @@ def test_zarr_reads_back_with_zarr_and_xarray(density, tmp_path):
     assert shift["translation"] == pytest.approx([0.0, *ORIGIN[::-1]])
     ds = xr.open_zarr(str(out), consolidated=False)
     assert ds["density"].dims == ("time", "z", "y", "x")
-    assert float(ds["density"].sel(time=0.02, x=ORIGIN[0] + 0.08, y=ORIGIN[1] + 0.12, z=ORIGIN[2] + 0.2,
-                                   method="nearest")) == pytest.approx(2.235)
+    assert float(
+        ds["density"].sel(time=0.02, x=ORIGIN[0] + 0.08, y=ORIGIN[1] + 0.12, z=ORIGIN[2] + 0.2, method="nearest")
+    ) == pytest.approx(2.235)
     assert ds["x"].attrs["units"] == "m" and ds["density"].attrs["units"] == "1"
 
 
 def test_bad_requests_fail_in_one_line(density, tmp_path, capsys):
     path, _ = density
-    cases = [(["--format", "vdb", "-o", str(tmp_path / "v")], "no OpenVDB Python binding"),
-             (["--format", "vti", "-o", str(path)], "the output is the input"),
-             (["--format", "nrrd", "-o", str(tmp_path), "--timesteps", "7:9"], "exists"),
-             (["--format", "nrrd", "-o", str(tmp_path / "x"), "--timesteps", "7:9"], "no stored timesteps")]
+    cases = [
+        (["--format", "vdb", "-o", str(tmp_path / "v")], "no OpenVDB Python binding"),
+        (["--format", "vti", "-o", str(path)], "the output is the input"),
+        (["--format", "nrrd", "-o", str(tmp_path), "--timesteps", "7:9"], "exists"),
+        (["--format", "nrrd", "-o", str(tmp_path / "x"), "--timesteps", "7:9"], "no stored timesteps"),
+    ]
     for argv, needle in cases:
         assert main(["export", str(path), *argv]) == 2
         err = capsys.readouterr().err.strip().splitlines()
@@ -142,6 +150,7 @@ def test_bad_requests_fail_in_one_line(density, tmp_path, capsys):
 
 def test_io_helpers_and_units(density):
     from pipeline.io import load_density, open_density
+
     path, rho = density
     da = open_density(path, slice(1, 3))
     assert da.dims == ("time", "z", "y", "x") and list(da["timestep"].values) == [1, 2]
@@ -155,8 +164,10 @@ def test_io_helpers_and_units(density):
 def test_uncompressed_density_opens_without_hdf5plugin(tmp_path):
     path = tmp_path / "plain.h5"
     rho = write_density(path, T=1, compress=False)
-    code = ("import sys, h5py; f = h5py.File(sys.argv[1]); assert 'hdf5plugin' not in sys.modules; "
-            "print(float(f['density'][0, 5, 3, 2]))")
+    code = (
+        "import sys, h5py; f = h5py.File(sys.argv[1]); assert 'hdf5plugin' not in sys.modules; "
+        "print(float(f['density'][0, 5, 3, 2]))"
+    )
     done = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True, text=True, check=True)
     assert float(done.stdout) == pytest.approx(float(rho[0, 5, 3, 2]))
     with h5py.File(path) as f:

@@ -1,6 +1,7 @@
 """Faults, against real arv-fake-gv-camera-0.8 simulators: the recorder killed with SIGKILL, a camera
 killed mid-take, the disk filling up (a 2 MB tmpfs, and an injected ENOSPC), a wrong address and an
 unsupported pixel format."""
+
 from __future__ import annotations
 
 import errno
@@ -46,8 +47,12 @@ def kill_after_three_flushes(proc):
 def test_sigkill_leaves_a_readable_file_with_every_flushed_frame(tmp_path):
     with simulators(3) as fakes:  # its own: a killed client holds a simulator's control for a while
         rig, out = rig_file(tmp_path, fakes, mode="free-run", rate_hz=20.0), tmp_path / "take.h5"
-        proc = subprocess.Popen([sys.executable, "-m", "pipeline.cli", "record", rig, "--seconds", "60", "-o",
-                                 str(out)], cwd=ROOT, stderr=subprocess.PIPE, stdout=subprocess.DEVNULL)
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "pipeline.cli", "record", rig, "--seconds", "60", "-o", str(out)],
+            cwd=ROOT,
+            stderr=subprocess.PIPE,
+            stdout=subprocess.DEVNULL,
+        )
         saved, err = kill_after_three_flushes(proc)
     assert len(saved) >= 3 and saved[-1] > 0, err.decode(errors="replace")
     with pytest.raises(OSError, match="h5clear"):
@@ -66,6 +71,7 @@ def test_sigkill_leaves_a_readable_file_with_every_flushed_frame(tmp_path):
 def test_a_camera_killed_mid_take(tmp_path, capsys):
     with simulators(3) as fakes:
         rig, out = rig_file(tmp_path, fakes, mode="software", rate_hz=10.0), tmp_path / "take.h5"
+
         def kill_when_recording():
             while not out.exists():
                 time.sleep(0.05)
@@ -111,6 +117,7 @@ def test_disk_full_stops_cleanly(sims, tmp_path, capsys):
 
 def test_injected_enospc_stops_cleanly(sims, tmp_path, capsys, monkeypatch):
     from capture.recording import RecordingWriter
+
     append, calls = RecordingWriter.append, []
 
     def failing_append(self, name, frame):
@@ -131,9 +138,15 @@ def test_injected_enospc_stops_cleanly(sims, tmp_path, capsys, monkeypatch):
 def test_bad_camera_is_one_line_and_exit_2(sims, tmp_path, capsys, kind):
     if kind == "address":
         address = next(f"127.0.0.{i}" for i in range(250, 200, -1) if port_free(f"127.0.0.{i}"))
-        rig, needle = rig_file(tmp_path, [sims[0], type(sims[0])(address, "x", None)]), f"no camera answers at '{address}'"
+        rig, needle = (
+            rig_file(tmp_path, [sims[0], type(sims[0])(address, "x", None)]),
+            f"no camera answers at '{address}'",
+        )
     else:
-        rig, needle = rig_file(tmp_path, sims, pixel_format="Mono12"), "camera cam0: pixel format 'Mono12' is not offered"
+        rig, needle = (
+            rig_file(tmp_path, sims, pixel_format="Mono12"),
+            "camera cam0: pixel format 'Mono12' is not offered",
+        )
     assert main(["record", rig, "--frames", "3", "-o", str(tmp_path / "t.h5")]) == 2
     err = capsys.readouterr().err.strip()
     assert err.startswith("firerig: error:") and needle in err and len(err.splitlines()) == 1, err

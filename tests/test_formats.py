@@ -1,4 +1,5 @@
 """calib.formats: each format's own projection of a known point agrees with the imported mrcal model."""
+
 import json
 import math
 
@@ -36,9 +37,18 @@ def test_nerf_known_point_and_y_up(tmp_path):
     W, H, angle = 200, 300, 0.6
     c2w = look_c2w([0.3, 0.1, 1.2], np.array([0.0, 0.2, 0.0]), np.array([0.0, 1.0, 0.0]))
     path = tmp_path / "transforms.json"
-    path.write_text(json.dumps({"camera_angle_x": angle, "w": W, "h": H,
-                                "frames": [{"file_path": "./images/camA.png", "transform_matrix": c2w.tolist()}],
-                                "voxel_matrix": np.eye(4).tolist(), "voxel_scale": [0.5, 0.4, 0.3]}))
+    path.write_text(
+        json.dumps(
+            {
+                "camera_angle_x": angle,
+                "w": W,
+                "h": H,
+                "frames": [{"file_path": "./images/camA.png", "transform_matrix": c2w.tolist()}],
+                "voxel_matrix": np.eye(4).tolist(),
+                "voxel_scale": [0.5, 0.4, 0.3],
+            }
+        )
+    )
     models, extras = formats.read_calibration(path)
     assert extras["format"] == "nerf" and extras["up"] == "y" and list(models) == ["camA"]
     m = models["camA"]
@@ -62,12 +72,23 @@ def test_opencv_known_point_with_distortion(tmp_path):
 
     def node(a):
         a = np.atleast_2d(a)
-        return ("!!opencv-matrix\n   rows: %d\n   cols: %d\n   dt: d\n   data: [%s]"
-                % (a.shape[0], a.shape[1], ", ".join(repr(float(v)) for v in a.ravel())))
-    text = ("%YAML:1.0\n---\ncameras:\n  c0:\n    camera_matrix: " + node(K).replace("\n", "\n  ")
-            + "\n    distortion_coefficients: " + node(dist).replace("\n", "\n  ")
-            + "\n    rvec: " + node(rvec).replace("\n", "\n  ") + "\n    tvec: " + node(tvec).replace("\n", "\n  ")
-            + "\n    image_width: 320\n    image_height: 240\nvolume:\n  min: [-0.1, -0.1, 0]\n  max: [0.1, 0.1, 0.3]\n")
+        return "!!opencv-matrix\n   rows: %d\n   cols: %d\n   dt: d\n   data: [%s]" % (
+            a.shape[0],
+            a.shape[1],
+            ", ".join(repr(float(v)) for v in a.ravel()),
+        )
+
+    text = (
+        "%YAML:1.0\n---\ncameras:\n  c0:\n    camera_matrix: "
+        + node(K).replace("\n", "\n  ")
+        + "\n    distortion_coefficients: "
+        + node(dist).replace("\n", "\n  ")
+        + "\n    rvec: "
+        + node(rvec).replace("\n", "\n  ")
+        + "\n    tvec: "
+        + node(tvec).replace("\n", "\n  ")
+        + "\n    image_width: 320\n    image_height: 240\nvolume:\n  min: [-0.1, -0.1, 0]\n  max: [0.1, 0.1, 0.3]\n"
+    )
     path = tmp_path / "calib.yaml"
     path.write_text(text)
     models, extras = formats.read_calibration(path)
@@ -79,8 +100,9 @@ def test_opencv_known_point_with_distortion(tmp_path):
     np.testing.assert_allclose(extras["box"][1], [0.1, 0.1, 0.3])
 
 
-@pytest.mark.parametrize("fmt,suffix", [("nerf", ".json"), ("opencv", ".json"), ("opencv", ".yaml"),
-                                        ("mrcal", ".cameramodel")])
+@pytest.mark.parametrize(
+    "fmt,suffix", [("nerf", ".json"), ("opencv", ".json"), ("opencv", ".yaml"), ("mrcal", ".cameramodel")]
+)
 def test_round_trips(tmp_path, fmt, suffix):
     """Write models in a format, read them back (world z up, no turn): every pixel of a point cloud agrees."""
     rng = np.random.default_rng(3)
@@ -90,8 +112,9 @@ def test_round_trips(tmp_path, fmt, suffix):
         pos = np.array([1.2 * math.cos(az), 1.2 * math.sin(az), 0.3])
         rt = mrcal.rt_from_Rt(np.vstack([*(R := _look(pos, [0, 0, 0.2])), -R @ pos]))
         intr = [450.0 + i, 455.0, 159.5, 121.0] + ([-0.05, 0.01, 0.001, 0.0] if lens != "LENSMODEL_PINHOLE" else [])
-        models[f"cam{i}"] = mrcal.cameramodel(intrinsics=(lens, np.array(intr)), imagersize=np.array([320, 240]),
-                                              rt_cam_ref=rt)
+        models[f"cam{i}"] = mrcal.cameramodel(
+            intrinsics=(lens, np.array(intr)), imagersize=np.array([320, 240]), rt_cam_ref=rt
+        )
     if fmt == "mrcal":
         path = tmp_path / "models"
         path.mkdir()
@@ -117,8 +140,11 @@ def _look(pos, target):
 
 def test_downscale_model_matches_binned_pixels():
     """A point at pixel (u, v) of the full image lands at ((u - (f-1)/2)/f, ...) of the f x f binned one."""
-    m = mrcal.cameramodel(intrinsics=("LENSMODEL_PINHOLE", np.array([500.0, 500.0, 200.0, 150.0])),
-                          imagersize=np.array([401, 301]), rt_cam_ref=np.zeros(6))
+    m = mrcal.cameramodel(
+        intrinsics=("LENSMODEL_PINHOLE", np.array([500.0, 500.0, 200.0, 150.0])),
+        imagersize=np.array([401, 301]),
+        rt_cam_ref=np.zeros(6),
+    )
     s = formats.downscale_model(m, 4)
     assert list(s.imagersize()) == [100, 75]
     p = np.array([[0.01, -0.02, 1.0], [0.1, 0.05, 2.0]])
@@ -130,13 +156,18 @@ def test_bad_files_one_line(tmp_path):
     bad.write_text("{not json")
     with pytest.raises(formats.FormatError, match="not valid JSON"):
         formats.read_calibration(bad, "nerf")
-    bad.write_text(json.dumps({"frames": [{"file_path": "a", "transform_matrix": [[1, 0], [0, 1]]}], "w": 4, "h": 4,
-                               "camera_angle_x": 1}))
+    bad.write_text(
+        json.dumps(
+            {"frames": [{"file_path": "a", "transform_matrix": [[1, 0], [0, 1]]}], "w": 4, "h": 4, "camera_angle_x": 1}
+        )
+    )
     with pytest.raises(formats.FormatError, match="transform_matrix must be a finite 4 x 4"):
         formats.read_calibration(bad)
     y = tmp_path / "c.yaml"
-    y.write_text("cameras:\n  a:\n    K: [[1, 0, 0], [0, 1, 0], [0, 0, 1]]\n    dist: [0.1, 0.2, 0.3]\n"
-                 "    R: [[1, 0, 0], [0, 1, 0], [0, 0, 1]]\n    t: [0, 0, 1]\n    image_size: [4, 4]\n")
+    y.write_text(
+        "cameras:\n  a:\n    K: [[1, 0, 0], [0, 1, 0], [0, 0, 1]]\n    dist: [0.1, 0.2, 0.3]\n"
+        "    R: [[1, 0, 0], [0, 1, 0], [0, 0, 1]]\n    t: [0, 0, 1]\n    image_size: [4, 4]\n"
+    )
     with pytest.raises(formats.FormatError, match="3 distortion coefficients"):
         formats.read_calibration(y)
     with pytest.raises(formats.FormatError, match="up axis"):

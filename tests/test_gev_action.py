@@ -1,6 +1,7 @@
 """GigE Vision action commands: the sender and scheduler against an in-process responder that checks every
 field against the specification (GigE Vision 2.0 ACTION_CMD), on loopback UDP; no camera needed.
 What arv-fake-gv-camera-0.8 answers (nothing: it implements no action command) is in tests/test_aravis.py."""
+
 from __future__ import annotations
 
 import socket
@@ -9,17 +10,16 @@ import time
 import pytest
 
 from capture.base import CaptureError
-from capture.gev_action import (ActionError, ActionResponder, ActionScheduler, ActionSender, action_packet,
-                                parse_ack)
+from capture.gev_action import ActionError, ActionResponder, ActionScheduler, ActionSender, action_packet, parse_ack
 
 KEYS = dict(device_key=0x12345678, group_key=0x00000024, group_mask=0x00000005)
 
 
 def test_packet_bytes_follow_the_specification():
     # written out by hand from the specification: 0x42, flags, 0x0100, length, req_id, then the payload
-    plain = bytes.fromhex("42 01 0100 000c 0007" "12345678 00000024 00000005")
+    plain = bytes.fromhex("42 01 0100 000c 000712345678 00000024 00000005")
     assert action_packet(0x12345678, 0x24, 0x5, req_id=7) == plain
-    scheduled = bytes.fromhex("42 81 0100 0014 ffff" "12345678 00000024 00000005" "0000 0123 4567 89ab")
+    scheduled = bytes.fromhex("42 81 0100 0014 ffff12345678 00000024 000000050000 0123 4567 89ab")
     assert action_packet(0x12345678, 0x24, 0x5, req_id=0xFFFF, action_time=0x0123456789AB) == scheduled
     assert action_packet(1, 2, 3, req_id=1, ack_required=False)[1] == 0x00
     assert parse_ack(bytes.fromhex("0000 0101 0000 0007")) == (0, 0x0101, 0, 7)
@@ -95,17 +95,21 @@ def test_no_ack_is_a_one_line_error_not_a_hang():
         elapsed = time.monotonic() - t0
         sender.close()
     assert 0.3 <= elapsed < 1.0
-    assert str(e.value) == (f"no ACTION_ACK from {mute.address} after 3 tries of 100 ms (req_id 1): wrong action "
-                            "keys, or the camera does not implement GigE Vision action commands")
+    assert str(e.value) == (
+        f"no ACTION_ACK from {mute.address} after 3 tries of 100 ms (req_id 1): wrong action "
+        "keys, or the camera does not implement GigE Vision action commands"
+    )
     assert e.value.failed == {mute.address} and isinstance(e.value, CaptureError)
 
 
-@pytest.mark.parametrize("keys", [dict(KEYS, device_key=0x12345679), dict(KEYS, group_key=0x25),
-                                  dict(KEYS, group_mask=0x2)])
+@pytest.mark.parametrize(
+    "keys", [dict(KEYS, device_key=0x12345679), dict(KEYS, group_key=0x25), dict(KEYS, group_mask=0x2)]
+)
 def test_a_camera_ignores_an_action_not_for_it(keys):
     with ActionResponder(**KEYS) as cam:
-        sender = ActionSender([cam.address], keys["device_key"], keys["group_key"], keys["group_mask"],
-                              timeout_s=0.05, retries=0)
+        sender = ActionSender(
+            [cam.address], keys["device_key"], keys["group_key"], keys["group_mask"], timeout_s=0.05, retries=0
+        )
         with pytest.raises(ActionError, match="no ACTION_ACK"):
             sender.send(1)
         sender.close()
@@ -128,8 +132,7 @@ def test_broadcast_first_then_unicast_to_the_silent():
     wire.bind(("127.0.0.1", 0))
     wire.settimeout(1)
     with ActionResponder(**KEYS) as cam:
-        sender = ActionSender([cam.address], **KEYS, broadcast="127.0.0.1:%d" % wire.getsockname()[1],
-                              timeout_s=0.05)
+        sender = ActionSender([cam.address], **KEYS, broadcast="127.0.0.1:%d" % wire.getsockname()[1], timeout_s=0.05)
         r = sender.send(42)
         sender.close()
     first = wire.recv(64)
@@ -255,6 +258,8 @@ def test_recorder_in_action_mode_one_command_per_frameset(tmp_path):
 
 def test_a_send_the_kernel_refuses_is_one_line():
     sender = ActionSender(["255.255.255.255"], **KEYS)  # broadcast without SO_BROADCAST: EACCES, nothing sent
-    with pytest.raises(ActionError, match=r"^cannot send the action command to 255.255.255.255:3956: Permission denied$"):
+    with pytest.raises(
+        ActionError, match=r"^cannot send the action command to 255.255.255.255:3956: Permission denied$"
+    ):
         sender.send(1)
     sender.close()

@@ -1,4 +1,5 @@
 """recon.hull: the noise estimate, the hull of two orthogonal views, and reconstruct(hull=...)."""
+
 import warnings
 
 import mrcal
@@ -14,7 +15,7 @@ from recon.render import render_image
 def test_noise_sigma_ignores_the_flame_and_clipping():
     rng = np.random.default_rng(0)
     yy, xx = np.mgrid[0:120, 0:160]
-    flame = 0.5 * np.exp(-((xx - 80) ** 2 + (yy - 60) ** 2) / (2 * 15.0 ** 2))
+    flame = 0.5 * np.exp(-((xx - 80) ** 2 + (yy - 60) ** 2) / (2 * 15.0**2))
     noise = rng.normal(0, 0.01, flame.shape)
     assert abs(hull.noise_sigma(flame + noise) - 0.01) < 0.0015
     clipped = np.maximum(flame + noise, 0)  # a black background clips half the noise to exactly 0
@@ -25,18 +26,25 @@ def test_noise_sigma_ignores_the_flame_and_clipping():
 def _camera(az_deg, size=(96, 96), f=150.0):
     a = np.radians(az_deg)
     pos = [1.0 * np.cos(a), 1.0 * np.sin(a), 0.1]
-    return mrcal.cameramodel(intrinsics=("LENSMODEL_PINHOLE", np.array([f, f, (size[0] - 1) / 2, (size[1] - 1) / 2])),
-                             imagersize=np.array(size), rt_cam_ref=look_at_rt_cam_ref(pos, [0, 0, 0.1]))
+    return mrcal.cameramodel(
+        intrinsics=("LENSMODEL_PINHOLE", np.array([f, f, (size[0] - 1) / 2, (size[1] - 1) / 2])),
+        imagersize=np.array(size),
+        rt_cam_ref=look_at_rt_cam_ref(pos, [0, 0, 0.1]),
+    )
 
 
 def _ball_scene():
     vol = Volume((-0.15, -0.15, 0.0), (0.15, 0.15, 0.2), (20, 30, 30))
     zs, ys, xs = np.meshgrid(vol.axis("z"), vol.axis("y"), vol.axis("x"), indexing="ij")
-    rho = np.exp(-((xs - 0.04) ** 2 + (ys + 0.03) ** 2 + (zs - 0.1) ** 2) / (2 * 0.025 ** 2)).astype(np.float32)
+    rho = np.exp(-((xs - 0.04) ** 2 + (ys + 0.03) ** 2 + (zs - 0.1) ** 2) / (2 * 0.025**2)).astype(np.float32)
     cams = {f"c{a}": _camera(a) for a in (0, 45, 90)}
     rng = np.random.default_rng(1)
-    imgs = {n: np.clip(np.rint(render_image(rho, vol, m, 10.0, 240.0) + rng.normal(0, 0.8, (96, 96))), 0,
-                       255).astype(np.uint8) for n, m in cams.items()}
+    imgs = {
+        n: np.clip(np.rint(render_image(rho, vol, m, 10.0, 240.0) + rng.normal(0, 0.8, (96, 96))), 0, 255).astype(
+            np.uint8
+        )
+        for n, m in cams.items()
+    }
     return vol, rho, cams, imgs
 
 
@@ -59,8 +67,9 @@ def test_reconstruct_with_hull_keeps_blobs_in_the_hull():
         off = recon.reconstruct(imgs, cams, vol, I_inf=240.0, sigma_t=10.0, refine_iterations=3, binning=1)
         on = recon.reconstruct(imgs, cams, vol, I_inf=240.0, sigma_t=10.0, refine_iterations=3, hull=3.0, binning=1)
     assert on.options["coarse_blobs"] < 0.6 * off.options["coarse_blobs"]
-    depth = {n: recon.imaging.to_line_integral(im.astype(float), 240.0, 0.0, 1.0)[0][..., None]
-             for n, im in imgs.items()}
+    depth = {
+        n: recon.imaging.to_line_integral(im.astype(float), 240.0, 0.0, 1.0)[0][..., None] for n, im in imgs.items()
+    }
     used = hull.hull_for(depth, cams, 3.0, on.options["blob_spacing"] / on.options["k"], vol, floor=-np.log1p(-1 / 240))
     # the blobs, tiled or resampled, are centred in the hull (resampled ones to within half a cell of 1/96
     # of the box), and without it many are not

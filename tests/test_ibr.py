@@ -1,4 +1,5 @@
 """recon.ibr: image-based rendering of a reconstruction (thesis §5.4: MLVR, volumetric LDI, view blending)."""
+
 import warnings
 
 import mrcal
@@ -26,17 +27,23 @@ def camera(az_deg: float, el_deg: float = 0.0, size=SIZE, distortion=(-0.05, 0.0
     target = np.array([0.0, 0.0, 0.24])
     az, el = np.radians(az_deg), np.radians(el_deg)
     pos = target + 1.2 * np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
-    return mrcal.cameramodel(intrinsics=("LENSMODEL_OPENCV4", np.array([f, f, (W - 1) / 2, (H - 1) / 2, *distortion])),
-                             imagersize=np.array([W, H]), rt_cam_ref=look_at_rt_cam_ref(pos, target))
+    return mrcal.cameramodel(
+        intrinsics=("LENSMODEL_OPENCV4", np.array([f, f, (W - 1) / 2, (H - 1) / 2, *distortion])),
+        imagersize=np.array([W, H]),
+        rt_cam_ref=look_at_rt_cam_ref(pos, target),
+    )
 
 
 def blobs_density(shape=VOL.shape) -> np.ndarray:
     vol = VOL.with_shape(shape)
     z, y, x = np.meshgrid(vol.axis("z"), vol.axis("y"), vol.axis("x"), indexing="ij")
     rho = np.zeros(shape)
-    for (cx, cy, cz), s, w in (((0.0, 0.0, 0.12), 0.05, 1.0), ((0.05, -0.04, 0.26), 0.035, 0.8),
-                               ((-0.05, 0.04, 0.36), 0.03, 0.6)):
-        rho += w * np.exp(-((x - cx) ** 2 + (y - cy) ** 2 + (z - cz) ** 2) / (2 * s ** 2))
+    for (cx, cy, cz), s, w in (
+        ((0.0, 0.0, 0.12), 0.05, 1.0),
+        ((0.05, -0.04, 0.26), 0.035, 0.8),
+        ((-0.05, 0.04, 0.36), 0.03, 0.6),
+    ):
+        rho += w * np.exp(-((x - cx) ** 2 + (y - cy) ** 2 + (z - cz) ** 2) / (2 * s**2))
     return (rho * 0.25).astype(np.float32)
 
 
@@ -71,8 +78,11 @@ def test_an_input_view_is_reproduced_exactly(renderer, method, layers):
         img = renderer.render(CAMS[n], method, layers)
         assert np.abs(img - in_range(IMAGES[n])).max() < 1e-6 * I_INF
         # the warp itself, not only the blending, reproduces it: the view warped into its own camera
-        L = renderer.warp_mlvr(n, renderer._novel_view(CAMS[n]), layers) if method == "mlvr" else \
-            renderer.warp_ldi(n, renderer._novel_view(CAMS[n]), layers)
+        L = (
+            renderer.warp_mlvr(n, renderer._novel_view(CAMS[n]), layers)
+            if method == "mlvr"
+            else renderer.warp_ldi(n, renderer._novel_view(CAMS[n]), layers)
+        )
         assert np.abs(L[:, 0] - renderer.L[n][:, 0]).max() < 1e-7 * max(renderer.L[n].max(), 1.0)
     # ray tracing the imperfect density does not
     assert np.abs(renderer.render(CAMS["c0"], "ray") - in_range(IMAGES["c0"])).max() > 5
@@ -87,7 +97,9 @@ def test_background_images_and_colour_are_reproduced():
     imgs = {}
     for n, m in cams.items():
         L = SIGMA_T * ray_line_integrals(TRUTH, VOL, m)
-        imgs[n] = np.stack([imaging.forward(L * s, I_inf[c], bgs[n][..., c]) for c, s in enumerate((1.0, 0.7, 1.3))], -1)
+        imgs[n] = np.stack(
+            [imaging.forward(L * s, I_inf[c], bgs[n][..., c]) for c, s in enumerate((1.0, 0.7, 1.3))], -1
+        )
     rho = np.stack([RECON, 0.5 * RECON, RECON], axis=-1)
     r = ibr.ImageBasedRenderer(rho, VOL, SIGMA_T, ibr.InputViews(imgs, cams, bgs, I_inf, 0.5))
     for method in ("mlvr", "ldi"):
@@ -114,7 +126,9 @@ def test_an_empty_reconstruction_gives_the_background():
     rng = np.random.default_rng(2)
     bgs = {n: rng.uniform(5, 20, (SIZE[1], SIZE[0])) for n in CAMS}
     empty = {n: bgs[n].copy() for n in CAMS}  # the inputs show the background alone
-    r = ibr.ImageBasedRenderer(np.zeros(VOL.shape, np.float32), VOL, SIGMA_T, ibr.InputViews(empty, CAMS, bgs, I_INF, 1.0))
+    r = ibr.ImageBasedRenderer(
+        np.zeros(VOL.shape, np.float32), VOL, SIGMA_T, ibr.InputViews(empty, CAMS, bgs, I_INF, 1.0)
+    )
     novel_bg = rng.uniform(5, 20, (SIZE[1], SIZE[0]))
     for method in ("ray", "mlvr", "ldi"):
         assert np.array_equal(r.render(camera(30.0, 10.0), method, background=novel_bg), novel_bg)
@@ -137,6 +151,7 @@ def test_blend_weights_delaunay_and_its_fallbacks():
     def dirs(pairs):
         a = np.radians(np.asarray(pairs, float))
         return np.stack([np.cos(a[:, 1]) * np.cos(a[:, 0]), np.cos(a[:, 1]) * np.sin(a[:, 0]), np.sin(a[:, 1])], 1)
+
     ring = dirs([(a, 0.0) for a in (0, 90, 180, 270)])
     idx, w = ibr.blend_weights(ring, dirs([(100, 0)])[0])  # one ring: the two bracketing views
     assert sorted(idx) == [1, 2] and w[list(idx).index(1)] > w[list(idx).index(2)] and np.isclose(w.sum(), 1)
@@ -163,8 +178,16 @@ def test_reconstruction_render_keeps_its_inputs_and_checks_its_arguments():
     cams = {n: CAMS[n] for n in ("c0", "c2", "c4")}
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        rec = recon.reconstruct({n: np.rint(IMAGES[n]).astype(np.uint8) for n in cams}, cams, VOL.with_shape((12, 16, 16)), I_inf=I_INF,
-                                sigma_t=SIGMA_T, blobs_per_ray=0.15, resample_steps=0, refine_iterations=0)
+        rec = recon.reconstruct(
+            {n: np.rint(IMAGES[n]).astype(np.uint8) for n in cams},
+            cams,
+            VOL.with_shape((12, 16, 16)),
+            I_inf=I_INF,
+            sigma_t=SIGMA_T,
+            blobs_per_ray=0.15,
+            resample_steps=0,
+            refine_iterations=0,
+        )
     assert set(rec.inputs.images) == set(cams) and rec.inputs.images["c2"].dtype == np.uint8
     # the default stays ray tracing, unchanged
     assert np.array_equal(rec.render(cams["c2"]), render_image(rec.density(), rec.volume, cams["c2"], SIGMA_T, I_INF))
@@ -172,9 +195,13 @@ def test_reconstruction_render_keeps_its_inputs_and_checks_its_arguments():
         assert np.abs(rec.render(cams["c2"], method=method) - in_range(rec.inputs.images["c2"])).max() < 1e-6 * I_INF
     novel = camera(30.0, 5.0)
     assert rec.render(novel, method="ldi", layers=5).shape == (SIZE[1], SIZE[0])
-    for kwargs, text in ((dict(method="splat"), "unknown rendering method"), (dict(method="ldi", layers=0), "positive"),
-                         (dict(method="mlvr", layers=-3), "positive"), (dict(method="ldi", layers=2.5), "positive"),
-                         (dict(method="ray", layers=4), "mlvr and ldi")):
+    for kwargs, text in (
+        (dict(method="splat"), "unknown rendering method"),
+        (dict(method="ldi", layers=0), "positive"),
+        (dict(method="mlvr", layers=-3), "positive"),
+        (dict(method="ldi", layers=2.5), "positive"),
+        (dict(method="ray", layers=4), "mlvr and ldi"),
+    ):
         with pytest.raises(ValueError, match=text) as e:
             rec.render(novel, **kwargs)
         assert "\n" not in str(e.value)
@@ -196,34 +223,122 @@ def test_cli_render_and_evaluate_by_method(sim_take, tmp_path, capsys):
 
     take, cams = sim_take
     dens = tmp_path / "d.h5"
-    assert main(["process", str(take), "--cameras", str(cams), "-o", str(dens), "--preset", "fast", "--timesteps", "0",
-                 "--workers", "1"]) == 0
+    assert (
+        main(
+            [
+                "process",
+                str(take),
+                "--cameras",
+                str(cams),
+                "-o",
+                str(dens),
+                "--preset",
+                "fast",
+                "--timesteps",
+                "0",
+                "--workers",
+                "1",
+            ]
+        )
+        == 0
+    )
     capsys.readouterr()
     errs = {}
     for method in ("ray", "ldi"):
-        assert main(["evaluate", str(dens), "--take", str(take), "--cameras", str(cams), "--png",
-                     str(tmp_path / f"{method}.png"), "--method", method]) == 0
+        assert (
+            main(
+                [
+                    "evaluate",
+                    str(dens),
+                    "--take",
+                    str(take),
+                    "--cameras",
+                    str(cams),
+                    "--png",
+                    str(tmp_path / f"{method}.png"),
+                    "--method",
+                    method,
+                ]
+            )
+            == 0
+        )
         line = [s for s in capsys.readouterr().out.splitlines() if s.startswith("  held-out camera val0")][0]
         errs[method] = float(line.split("relative RMSE ")[1].split()[0])
     assert errs["ldi"] < 0.8 * errs["ray"], errs  # the held-out val0, between cam1 and cam2
     png = tmp_path / "cam2.png"
-    assert main(["render", str(dens), "--camera", str(cams / "cam2.cameramodel"), "-o", str(png), "--method", "ldi",
-                 "--layers", "5", "--plain"]) == 0
+    assert (
+        main(
+            [
+                "render",
+                str(dens),
+                "--camera",
+                str(cams / "cam2.cameramodel"),
+                "-o",
+                str(png),
+                "--method",
+                "ldi",
+                "--layers",
+                "5",
+                "--plain",
+            ]
+        )
+        == 0
+    )
     with Take(take) as t:
         recorded = t.images(0, ["cam2"])["cam2"]
     from pipeline.render_cmd import to_rgb  # an input camera: its own image, through the colour map (a value
+
     # 1e-9 below a colour-map bin's edge may land in the next bin, hence "almost every pixel")
-    same = np.all(np.asarray(Image.open(png)) == to_rgb(np.clip(recorded, 0, 239.0), 239.0), axis=-1)  # --plain: 0..I_inf - 1 DN
+    same = np.all(
+        np.asarray(Image.open(png)) == to_rgb(np.clip(recorded, 0, 239.0), 239.0), axis=-1
+    )  # --plain: 0..I_inf - 1 DN
     assert same.mean() > 0.99
     gif = tmp_path / "t.gif"
-    assert main(["render", str(dens), "--turntable", "--frames", "2", "--size", "48x36", "-o", str(gif),
-                 "--method", "mlvr", "--layers", "8"]) == 0
+    assert (
+        main(
+            [
+                "render",
+                str(dens),
+                "--turntable",
+                "--frames",
+                "2",
+                "--size",
+                "48x36",
+                "-o",
+                str(gif),
+                "--method",
+                "mlvr",
+                "--layers",
+                "8",
+            ]
+        )
+        == 0
+    )
     assert Image.open(gif).n_frames == 2
     capsys.readouterr()
-    for argv, needle in ((["render", str(dens), "--turntable", "-o", str(gif), "--method", "ldi", "--layers", "0"],
-                          "layers must be a positive integer"),
-                         (["evaluate", str(dens), "--take", str(take), "--cameras", str(cams), "--png", str(png),
-                           "--method", "ray", "--layers", "3"], "not to ray tracing")):
+    for argv, needle in (
+        (
+            ["render", str(dens), "--turntable", "-o", str(gif), "--method", "ldi", "--layers", "0"],
+            "layers must be a positive integer",
+        ),
+        (
+            [
+                "evaluate",
+                str(dens),
+                "--take",
+                str(take),
+                "--cameras",
+                str(cams),
+                "--png",
+                str(png),
+                "--method",
+                "ray",
+                "--layers",
+                "3",
+            ],
+            "not to ray tracing",
+        ),
+    ):
         assert main(argv) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and err[0].startswith("firerig: error:") and needle in err[0], err
@@ -240,6 +355,7 @@ def test_the_benchs_scalarflow_loader():
     import json
 
     from recon.geometry import project
+
     info = json.loads((folder / "info.json").read_text())
     lo, hi = bench_render.scalarflow_box(info)
     assert np.all(hi > lo) and np.isclose(hi[2] - lo[2], 0.73635, atol=1e-4)  # voxel_scale's y is the height

@@ -1,4 +1,5 @@
 """The image-formation transform (Eqs. 5.4-5.6) inverts the forward model (5.3, 5.5), extremes included."""
+
 import numpy as np
 import pytest
 

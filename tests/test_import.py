@@ -1,4 +1,5 @@
 """`firerig import`: videos / image sequences + a calibration -> a take and z-up models that agree with them."""
+
 import json
 import math
 import pathlib
@@ -29,10 +30,16 @@ def make_capture(tmp_path, video=True):
     src.mkdir()
     for k, az in enumerate((-0.5, 0.0, 0.5)):
         name = f"cam{k}"
-        c2w = look_c2w([1.0 * math.sin(az), 0.3, 1.0 * math.cos(az)], np.array([0.0, 0.3, 0.0]),
-                       np.array([0.0, 1.0, 0.0]))
-        entry = {"file_name": f"{name}.avi" if video else name, "transform_matrix": c2w.tolist(),
-                 "camera_angle_x": ANGLE, "camera_hw": [H, W], "frame_rate": 25}
+        c2w = look_c2w(
+            [1.0 * math.sin(az), 0.3, 1.0 * math.cos(az)], np.array([0.0, 0.3, 0.0]), np.array([0.0, 1.0, 0.0])
+        )
+        entry = {
+            "file_name": f"{name}.avi" if video else name,
+            "transform_matrix": c2w.tolist(),
+            "camera_angle_x": ANGLE,
+            "camera_hw": [H, W],
+            "frame_rate": 25,
+        }
         (test if k == 1 else frames).append(entry)
         imgs = []
         for i in range(N):
@@ -54,8 +61,9 @@ def make_capture(tmp_path, video=True):
     M = np.eye(4)
     M[:3, 3] = [-0.2, 0.0, -0.2]
     cal = tmp_path / "info.json"
-    cal.write_text(json.dumps({"train_videos": frames, "test_videos": test, "voxel_matrix": M.tolist(),
-                               "voxel_scale": scale}))
+    cal.write_text(
+        json.dumps({"train_videos": frames, "test_videos": test, "voxel_matrix": M.tolist(), "voxel_scale": scale})
+    )
     return src, cal
 
 
@@ -68,8 +76,22 @@ def dot_centre(img):
 def test_import_nerf_capture(tmp_path, video, capsys):
     src, cal = make_capture(tmp_path, video)
     out, cams = tmp_path / "take.h5", tmp_path / "cams"
-    rc = main(["import", str(src), "--calibration", str(cal), "-o", str(out), "--cameras-out", str(cams),
-               "--downscale", "2", "--frames", "1:5"])
+    rc = main(
+        [
+            "import",
+            str(src),
+            "--calibration",
+            str(cal),
+            "-o",
+            str(out),
+            "--cameras-out",
+            str(cams),
+            "--downscale",
+            "2",
+            "--frames",
+            "1:5",
+        ]
+    )
     assert rc == 0, capsys.readouterr().err
     models = load_camera_models(cams)
     with Take(out) as take:
@@ -103,8 +125,10 @@ def test_import_bad_input_one_line(tmp_path, capsys):
         (["--frames", "50:60"], "has no frame 50"),
     ]
     for extra, msg in cases:
-        rc = main(["import", str(src), "--calibration", str(cal), "-o", str(out), "--cameras-out",
-                   str(tmp_path / "c")] + extra)
+        rc = main(
+            ["import", str(src), "--calibration", str(cal), "-o", str(out), "--cameras-out", str(tmp_path / "c")]
+            + extra
+        )
         err = capsys.readouterr().err
         assert rc == 2 and msg in err and len(err.strip().splitlines()) == 1, (extra, err)
         assert not out.exists()
@@ -117,30 +141,51 @@ def test_import_bad_input_one_line(tmp_path, capsys):
     assert rc == 2 and "not valid JSON" in capsys.readouterr().err
 
 
-@pytest.mark.skipif(not (SCALARFLOW / "info.json").exists(),
-                    reason=f"ScalarFlow captures not present at {SCALARFLOW} (see its README): real-data import not run")
+@pytest.mark.skipif(
+    not (SCALARFLOW / "info.json").exists(),
+    reason=f"ScalarFlow captures not present at {SCALARFLOW} (see its README): real-data import not run",
+)
 def test_import_scalarflow_box_around_smoke(tmp_path):
     """ScalarFlow (y-up NeRF): in every view the box projects around the smoke, with up in the world up in
     the image and the young plume in the lower half of the box (it rises from the bottom)."""
     import matplotlib.path
 
     out, cams = tmp_path / "sf.h5", tmp_path / "cams"
-    assert main(["import", str(SCALARFLOW), "--calibration", str(SCALARFLOW / "info.json"), "-o", str(out),
-                 "--cameras-out", str(cams), "--downscale", "4", "--frames", "10:12"]) == 0
+    assert (
+        main(
+            [
+                "import",
+                str(SCALARFLOW),
+                "--calibration",
+                str(SCALARFLOW / "info.json"),
+                "-o",
+                str(out),
+                "--cameras-out",
+                str(cams),
+                "--downscale",
+                "4",
+                "--frames",
+                "10:12",
+            ]
+        )
+        == 0
+    )
     models = load_camera_models(cams)
     with Take(out) as take:
         assert take.holdout_cameras() == ["train02"] and len(take.input_cameras()) == 4
         vol = take.volume()
         lo, hi = np.array(vol.lo), np.array(vol.hi)
-        corners = np.array([[(lo, hi)[i][0], (lo, hi)[j][1], (lo, hi)[k][2]]
-                            for i in (0, 1) for j in (0, 1) for k in (0, 1)])
+        corners = np.array(
+            [[(lo, hi)[i][0], (lo, hi)[j][1], (lo, hi)[k][2]] for i in (0, 1) for j in (0, 1) for k in (0, 1)]
+        )
         mid = 0.5 * (lo + hi)
         for n, img in take.images(1).items():
             assert img.shape == (480, 270) and img.dtype == np.uint8
             p = project(models[n], corners)
             from scipy.spatial import ConvexHull
+
             outline = matplotlib.path.Path(p[ConvexHull(p).vertices])
-            yy, xx = np.mgrid[0:img.shape[0], 0:img.shape[1]]
+            yy, xx = np.mgrid[0 : img.shape[0], 0 : img.shape[1]]
             inside = outline.contains_points(np.c_[xx.ravel(), yy.ravel()]).reshape(img.shape)
             s = img.astype(float)
             assert s[inside].sum() / s.sum() > 0.99, n

@@ -14,6 +14,7 @@ Python API: a stand-in module with the same objects (CameraManager, Camera, Requ
 FrameMetadata, MappedFrameBuffer) replays scripted sequence gaps and failed buffers into the backend and the
 recorder's drop detection. That part runs everywhere; the real-library part skips with the reason.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -31,8 +32,8 @@ import types
 import numpy as np
 import pytest
 
-from capture.base import CameraSettings, CaptureError, CaptureTimeout
 from capture.backends import list_cameras, open_camera
+from capture.base import CameraSettings, CaptureError, CaptureTimeout
 from capture.libcamera import NOT_INSTALLED, LibcameraCamera, to_image
 from capture.rig import CameraSpec
 from capture.sync import DropDetector
@@ -46,11 +47,14 @@ def _child_path() -> str:
     spec = importlib.util.find_spec("libcamera")
     return os.pathsep.join([str(ROOT)] + ([str(pathlib.Path(spec.origin).parents[1])] if spec else []))
 
+
 CAN_UNSHARE = shutil.which("unshare") is not None and os.geteuid() == 0
 needs_real = pytest.mark.skipif(
     not (HAVE_BINDINGS and CAN_UNSHARE),
     reason="libcamera Python bindings are not built (make libcamera LIBCAMERA_SRC=<libcamera source tarball>)"
-    if not HAVE_BINDINGS else "needs root and unshare(1) for a private mount namespace (sysfs media folder)")
+    if not HAVE_BINDINGS
+    else "needs root and unshare(1) for a private mount namespace (sysfs media folder)",
+)
 
 VIRTUAL_YAML = """\
 %YAML 1.1
@@ -84,13 +88,16 @@ def run_virtual(scenario: str, timeout: float = 60) -> dict:
     virtual = prefix / "share" / "libcamera" / "pipeline" / "virtual"
     with tempfile.NamedTemporaryFile("w", suffix=".yaml", delete=False) as f:
         f.write(VIRTUAL_YAML)
-    script = (f'set -e; mount -t tmpfs firerig-sysbus /sys/bus; mkdir -p /sys/bus/media/devices; '
-              f'mount -t tmpfs firerig-virtual "{virtual}"; cp "{f.name}" "{virtual}/virtual.yaml"; '
-              f'exec "{sys.executable}" -m tests.test_libcamera {scenario}')
+    script = (
+        f"set -e; mount -t tmpfs firerig-sysbus /sys/bus; mkdir -p /sys/bus/media/devices; "
+        f'mount -t tmpfs firerig-virtual "{virtual}"; cp "{f.name}" "{virtual}/virtual.yaml"; '
+        f'exec "{sys.executable}" -m tests.test_libcamera {scenario}'
+    )
     env = dict(os.environ, PYTHONPATH=_child_path(), LIBCAMERA_LOG_LEVELS="*:ERROR")
     try:
-        p = subprocess.run(["unshare", "-m", "bash", "-c", script], cwd=ROOT, env=env, capture_output=True,
-                           text=True, timeout=timeout)
+        p = subprocess.run(
+            ["unshare", "-m", "bash", "-c", script], cwd=ROOT, env=env, capture_output=True, text=True, timeout=timeout
+        )
     finally:
         os.unlink(f.name)
     lines = [line for line in p.stdout.splitlines() if line.startswith("{")]
@@ -129,8 +136,13 @@ class _Scenarios:
         after = LibcameraCamera("after", 0)
         after.open()  # released: can be acquired again
         after.close()
-        return {"rows": rows, "ids": ids, "busy": busy, "absent": absent,
-                "version": libcamera.CameraManager.singleton().version}
+        return {
+            "rows": rows,
+            "ids": ids,
+            "busy": busy,
+            "absent": absent,
+            "version": libcamera.CameraManager.singleton().version,
+        }
 
     @staticmethod
     def configure():
@@ -138,11 +150,13 @@ class _Scenarios:
         with LibcameraCamera("c", 0) as cam:
             cam.configure(CameraSettings(roi=(0, 0, 320, 240)))
             out["geom"] = list(cam._geom)
-            for key, settings in (("size", CameraSettings(roi=(0, 0, 123, 77))),
-                                  ("format", CameraSettings(pixel_format="Mono8", roi=(0, 0, 640, 480))),
-                                  ("offset", CameraSettings(roi=(8, 0, 320, 240))),
-                                  ("control", CameraSettings(exposure_us=1000)),
-                                  ("trigger", CameraSettings(trigger="software"))):
+            for key, settings in (
+                ("size", CameraSettings(roi=(0, 0, 123, 77))),
+                ("format", CameraSettings(pixel_format="Mono8", roi=(0, 0, 640, 480))),
+                ("offset", CameraSettings(roi=(8, 0, 320, 240))),
+                ("control", CameraSettings(exposure_us=1000)),
+                ("trigger", CameraSettings(trigger="software")),
+            ):
                 try:
                     cam.configure(settings)
                     out[key] = None
@@ -173,11 +187,18 @@ class _Scenarios:
         det = DropDetector("libcamera", period_ns=None)
         seqs = [det.add(f) for f in frames]
         img = frames[-1].image
-        return {"ids": [f.frame_id for f in frames], "seqs": seqs, "ts": [f.device_timestamp_ns for f in frames],
-                "host": [f.host_timestamp_ns for f in frames], "status": [f.status for f in frames],
-                "shape": list(img.shape), "dtype": str(img.dtype), "levels": int(len(np.unique(img))),
-                "bars": [int(v) for v in img[120, ::40, 0]],
-                "counts": [det.counts.lost, det.counts.incomplete, det.counts.out_of_order]}
+        return {
+            "ids": [f.frame_id for f in frames],
+            "seqs": seqs,
+            "ts": [f.device_timestamp_ns for f in frames],
+            "host": [f.host_timestamp_ns for f in frames],
+            "status": [f.status for f in frames],
+            "shape": list(img.shape),
+            "dtype": str(img.dtype),
+            "levels": int(len(np.unique(img))),
+            "bars": [int(v) for v in img[120, ::40, 0]],
+            "counts": [det.counts.lost, det.counts.incomplete, det.counts.out_of_order],
+        }
 
     @staticmethod
     def record():
@@ -187,9 +208,11 @@ class _Scenarios:
 
         from pipeline.record import record
 
-        rig = ('name = "lc2"\n[sync]\nmode = "free-run"\nframe_rate_hz = 30\n[volume]\nmin = [0, 0, 0]\n'
-               'max = [1, 1, 1]\n[camera_defaults]\nbackend = "libcamera"\nbuffers = "memfd"\nsize = [320, 240]\n'
-               '[[cameras]]\nname = "v0"\ncamera = "Virtual0"\n[[cameras]]\nname = "v1"\ncamera = "Virtual1"\n')
+        rig = (
+            'name = "lc2"\n[sync]\nmode = "free-run"\nframe_rate_hz = 30\n[volume]\nmin = [0, 0, 0]\n'
+            'max = [1, 1, 1]\n[camera_defaults]\nbackend = "libcamera"\nbuffers = "memfd"\nsize = [320, 240]\n'
+            '[[cameras]]\nname = "v0"\ncamera = "Virtual0"\n[[cameras]]\nname = "v1"\ncamera = "Virtual1"\n'
+        )
         with tempfile.TemporaryDirectory() as d:
             path = os.path.join(d, "rig.toml")
             with open(path, "w") as f:
@@ -197,10 +220,15 @@ class _Scenarios:
             summary = record(path, os.path.join(d, "take.h5"), frames=6, quiet=True)
             with h5py.File(os.path.join(d, "take.h5"), "r") as f:
                 keys = sorted(f.keys())
-        return {"framesets": summary.framesets, "dropped": summary.dropped, "lost": summary.lost_cameras,
-                "written": {n: r.written for n, r in summary.cameras.items()}, "keys": keys,
-                "counts": {n: vars(r.counts) for n, r in summary.cameras.items()},
-                "fps": {n: r.fps for n, r in summary.cameras.items()}}
+        return {
+            "framesets": summary.framesets,
+            "dropped": summary.dropped,
+            "lost": summary.lost_cameras,
+            "written": {n: r.written for n, r in summary.cameras.items()},
+            "keys": keys,
+            "counts": {n: vars(r.counts) for n, r in summary.cameras.items()},
+            "fps": {n: r.fps for n, r in summary.cameras.items()},
+        }
 
 
 @needs_real
@@ -217,13 +245,18 @@ def test_real_libcamera_enumerates_and_acquires_virtual_cameras():
 def test_real_libcamera_configure_and_validation_failures():
     r = run_virtual("configure")
     assert r["geom"][:4] == ["NV12", 320, 240, 320]
-    assert r["size"] == ("camera c: size 123x77 is not offered by Virtual0 (libcamera adjusted it to 640x480; "
-                         "offered: 320x240, 400x240, 480x320, 640x360, 640x480)")  # the sizes libcamera lists
-    assert r["format"] == ("camera c: pixel format R8 is not offered by Virtual0 (libcamera adjusted it to NV12; "
-                           "offered: NV12)")
+    assert r["size"] == (
+        "camera c: size 123x77 is not offered by Virtual0 (libcamera adjusted it to 640x480; "
+        "offered: 320x240, 400x240, 480x320, 640x360, 640x480)"
+    )  # the sizes libcamera lists
+    assert r["format"] == (
+        "camera c: pixel format R8 is not offered by Virtual0 (libcamera adjusted it to NV12; offered: NV12)"
+    )
     assert r["offset"] == "camera c: libcamera ROI offsets are not supported; give [0, 0, w, h]"
-    assert r["control"] == ("camera c: Virtual0 has no control AeEnable, ExposureTime (leave exposure_us/gain_db/"
-                            "frame_rate_hz unset for it)")
+    assert r["control"] == (
+        "camera c: Virtual0 has no control AeEnable, ExposureTime (leave exposure_us/gain_db/"
+        "frame_rate_hz unset for it)"
+    )
     assert r["trigger"] == "camera c: libcamera cameras only free-run (trigger = 'software')"
 
 
@@ -233,8 +266,10 @@ def test_real_libcamera_buffer_allocation_failure_is_one_line():
     heaps = os.path.exists("/dev/dma_heap") or os.path.exists("/dev/udmabuf")
     if heaps:
         pytest.skip("this machine has a dma-buf provider: libcamera's allocator works here")
-    assert r["error"] == ("camera c: libcamera cannot allocate frame buffers for Virtual1: No buffer space available "
-                          "(this machine has neither /dev/dma_heap nor /dev/udmabuf)")
+    assert r["error"] == (
+        "camera c: libcamera cannot allocate frame buffers for Virtual1: No buffer space available "
+        "(this machine has neither /dev/dma_heap nor /dev/udmabuf)"
+    )
     assert r["requests"] == 0
 
 
@@ -266,9 +301,14 @@ def test_real_libcamera_without_sysfs_media_devices_is_one_line():
     if os.path.isdir("/sys/bus/media/devices"):
         pytest.skip("this machine has media devices")
     code = "from capture.libcamera import list_devices\ntry:\n    list_devices()\nexcept Exception as e:\n    print(e)"
-    p = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60,
-                       env=dict(os.environ, PYTHONPATH=_child_path(),
-                                LIBCAMERA_LOG_LEVELS="*:FATAL"))
+    p = subprocess.run(
+        [sys.executable, "-c", code],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=60,
+        env=dict(os.environ, PYTHONPATH=_child_path(), LIBCAMERA_LOG_LEVELS="*:FATAL"),
+    )
     assert p.stdout.strip().startswith("libcamera cannot start its camera manager: ")
     assert p.stdout.strip().endswith("(no /sys/bus/media/devices: this kernel has no media controller devices)")
 
@@ -347,10 +387,15 @@ class FakeLibcamera:
                 fake.log.append("release")
 
             def generate_configuration(self_, roles):
-                sc = types.SimpleNamespace(pixel_format="R8", size=types.SimpleNamespace(width=fake.w, height=fake.h),
-                                           stride=fake.w + 8, frame_size=(fake.w + 8) * fake.h, buffer_count=0,
-                                           stream=Stream(),
-                                           formats=types.SimpleNamespace(pixel_formats=["R8"], sizes=lambda f: []))
+                sc = types.SimpleNamespace(
+                    pixel_format="R8",
+                    size=types.SimpleNamespace(width=fake.w, height=fake.h),
+                    stride=fake.w + 8,
+                    frame_size=(fake.w + 8) * fake.h,
+                    buffer_count=0,
+                    stream=Stream(),
+                    formats=types.SimpleNamespace(pixel_formats=["R8"], sizes=lambda f: []),
+                )
                 return types.SimpleNamespace(at=lambda i: sc, validate=lambda: fake.ConfigStatus.Valid)
 
             def configure(self_, config):
@@ -372,7 +417,9 @@ class FakeLibcamera:
                 fb = req.buffers[req.stream]
                 img = (np.arange(fake.h)[:, None] + np.arange(fake.w + 8)[None, :] + seq) % 256
                 os.pwrite(fb.planes[0].fd, img.astype(np.uint8).tobytes(), 0)
-                fb.metadata = types.SimpleNamespace(sequence=seq, timestamp=ts, status=getattr(fake.MetaStatus, mstatus))
+                fb.metadata = types.SimpleNamespace(
+                    sequence=seq, timestamp=ts, status=getattr(fake.MetaStatus, mstatus)
+                )
                 req.status = getattr(fake.RequestStatus, rstatus)
                 req.metadata = {_ControlId("SensorTimestamp"): ts}
                 fake.ready.append(req)
@@ -418,10 +465,15 @@ class FakeLibcamera:
 
         self.module = types.SimpleNamespace(
             CameraManager=types.SimpleNamespace(singleton=lambda m=Manager(): m),
-            StreamRole=types.SimpleNamespace(Viewfinder=1), PixelFormat=str, Size=lambda w, h: types.SimpleNamespace(
-                width=w, height=h), CameraConfiguration=types.SimpleNamespace(Status=self.ConfigStatus),
-            FrameBufferAllocator=Allocator, Request=types.SimpleNamespace(Status=self.RequestStatus),
-            FrameMetadata=types.SimpleNamespace(Status=self.MetaStatus), controls=types.SimpleNamespace())
+            StreamRole=types.SimpleNamespace(Viewfinder=1),
+            PixelFormat=str,
+            Size=lambda w, h: types.SimpleNamespace(width=w, height=h),
+            CameraConfiguration=types.SimpleNamespace(Status=self.ConfigStatus),
+            FrameBufferAllocator=Allocator,
+            Request=types.SimpleNamespace(Status=self.RequestStatus),
+            FrameMetadata=types.SimpleNamespace(Status=self.MetaStatus),
+            controls=types.SimpleNamespace(),
+        )
 
     @contextlib.contextmanager
     def installed(self, monkeypatch):
@@ -434,10 +486,15 @@ class FakeLibcamera:
 
 
 # sequence gaps (3, 4 and 8 never delivered), a failed buffer, a cancelled request
-SCRIPT = [(0, 1_000_000_000, "Complete", "Success"), (1, 1_033_333_333, "Complete", "Success"),
-          (2, 1_066_666_666, "Complete", "Success"), (5, 1_166_666_666, "Complete", "Success"),
-          (6, 1_200_000_000, "Complete", "Error"), (7, 1_233_333_333, "Cancelled", "Cancelled"),
-          (9, 1_300_000_000, "Complete", "Success")]
+SCRIPT = [
+    (0, 1_000_000_000, "Complete", "Success"),
+    (1, 1_033_333_333, "Complete", "Success"),
+    (2, 1_066_666_666, "Complete", "Success"),
+    (5, 1_166_666_666, "Complete", "Success"),
+    (6, 1_200_000_000, "Complete", "Error"),
+    (7, 1_233_333_333, "Cancelled", "Cancelled"),
+    (9, 1_300_000_000, "Complete", "Success"),
+]
 
 
 def test_sequence_gaps_and_failed_requests_reach_the_drop_detection(monkeypatch):

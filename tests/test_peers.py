@@ -1,5 +1,6 @@
 """recon.peers on the sim rig's slice rays: a Gaussian-blob phantom with analytic line integrals (Eq. 5.8),
 so the voxel peers' own projector is not the one that made the data."""
+
 import numpy as np
 import pytest
 
@@ -21,8 +22,13 @@ def phantom():
     rays = [slices.slice_rays(cams[n], VOL, 0.24, slices.fan_angles(cams[n], VOL)) for n in sorted(cams)]
     rng = np.random.default_rng(3)
     c, s, w = rng.uniform(-0.08, 0.08, (6, 2)), rng.uniform(0.015, 0.03, 6), rng.uniform(0.02, 0.05, 6)
-    bs = [blobs.line_matrix(np.broadcast_to(r.origin, (r.valid.sum(), 2)), r.directions[r.valid], c, s,
-                            r.path_scale[r.valid]) @ w for r in rays]
+    bs = [
+        blobs.line_matrix(
+            np.broadcast_to(r.origin, (r.valid.sum(), 2)), r.directions[r.valid], c, s, r.path_scale[r.valid]
+        )
+        @ w
+        for r in rays
+    ]
     xs, ys = VOL.axis("x"), VOL.axis("y")
     return rays, bs, xs, ys, blobs.evaluate_2d(c, s, w, xs, ys)
 
@@ -51,7 +57,9 @@ def test_skimage_nonnegative_sart_beats_fbp(phantom):
 
 @needs_astra
 def test_astra_nonnegative_sart_sirt_beat_cgls(phantom):
-    (sart, e_sart), (sirt, e_sirt), (cgls, e_cgls) = (_run(m, phantom) for m in ("astra_sart", "astra_sirt", "astra_cgls"))
+    (sart, e_sart), (sirt, e_sirt), (cgls, e_cgls) = (
+        _run(m, phantom) for m in ("astra_sart", "astra_sirt", "astra_cgls")
+    )
     assert sart.min() >= 0 and sirt.min() >= 0 and cgls.min() < 0
     assert max(e_sart, e_sirt) < 0.3 < e_cgls
 
@@ -75,10 +83,13 @@ def test_unknown_method_and_non_square_grid_are_refused(phantom):
 def test_peer_reconstruct_full_volume_from_images():
     """Images of a known density rendered by recon.render, reconstructed slice by slice: (Z, Y, X)."""
     from recon.render import render_image
+
     cams = {n: m for n, m in sim_camera_models(load_rig(SIM_RIG)).items() if n in ("cam0", "cam2", "cam4")}
     vol = Volume((-0.16, -0.16, 0.20), (0.16, 0.16, 0.28), (3, 32, 32))
-    rho = np.broadcast_to(blobs.evaluate_2d(np.array([[0.02, -0.03]]), np.array([0.04]), np.array([0.002]),
-                                            vol.axis("x"), vol.axis("y")), vol.shape).astype(np.float32)
+    rho = np.broadcast_to(
+        blobs.evaluate_2d(np.array([[0.02, -0.03]]), np.array([0.04]), np.array([0.002]), vol.axis("x"), vol.axis("y")),
+        vol.shape,
+    ).astype(np.float32)
     images = {n: render_image(rho, vol, m, 12.0, 240.0, step=0.004) for n, m in cams.items()}
     method = "astra_sirt" if peers.astra_available() else "skimage_sart"
     out = peers.peer_reconstruct(images, cams, vol, method=method, I_inf=240.0, sigma_t=12.0, iterations=20)
@@ -90,16 +101,18 @@ def test_sirt3d_uses_the_exact_rays():
     """SIRT on every pixel's exact ray: non-negative, and its exact-ray misfit shrinks below what slice SART
     (whose rays stay in their slice) can reach on a scene that varies along z."""
     from recon.render import ray_matrix, render_image
+
     cams = {n: m for n, m in sim_camera_models(load_rig(SIM_RIG)).items() if n.startswith("cam")}
     vol = Volume((-0.16, -0.16, 0.0), (0.16, 0.16, 0.48), (48, 24, 24))
     z, y, x = np.meshgrid(vol.axis("z"), vol.axis("y"), vol.axis("x"), indexing="ij")
-    rho = (np.exp(-((x - 0.03) ** 2 + y ** 2) / (2 * 0.03 ** 2)) * np.exp(-((z - 0.36) ** 2) / (2 * 0.04 ** 2)))
+    rho = np.exp(-((x - 0.03) ** 2 + y**2) / (2 * 0.03**2)) * np.exp(-((z - 0.36) ** 2) / (2 * 0.04**2))
     rho = rho.astype(np.float32)
     images = {n: render_image(rho, vol, m, 12.0, 240.0) for n, m in cams.items()}
     kw = dict(I_inf=240.0, sigma_t=12.0)
 
     def misfit(est):  # exact-ray residual in line-integral units, over all input pixels
         return np.sqrt(np.mean([np.mean((ray_matrix(vol, cams[n]) @ (est - rho).ravel()) ** 2) for n in cams]))
+
     fits = [peers.peer_reconstruct(images, cams, vol, method="sirt3d", iterations=i, **kw) for i in (20, 200)]
     assert all(f.shape == vol.shape and f.dtype == np.float32 and f.min() >= 0 for f in fits)
     slice_peer = "astra_sart" if peers.astra_available() else "skimage_sart"

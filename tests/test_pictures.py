@@ -1,6 +1,7 @@
 """Pictures with scale (pipeline.pictures, `render`, `inspect --slices`): a render of the simulator's truth
 through the held-out camera is the recorded image in DN; annotated frames carry the colour bar and the box;
 a turntable plays the timesteps while it turns; slices show the truth beside the reconstruction."""
+
 import json
 
 import h5py
@@ -27,8 +28,15 @@ def truth_density(sim_take, tmp_path_factory):
     with Take(take_path) as take:
         sc = take.rig.scene
         params = {"sigma_t": float(sc["sigma_t"]), "I_inf": float(sc["I_inf"]), "background": float(sc["background"])}
-        prov = {"take": str(take_path), "take_sha256": sha256(take_path), "cameras_dir": str(cams),
-                "cameras": take.input_cameras(), "parameters": params, "timesteps": [0, 2], "preset": "truth"}
+        prov = {
+            "take": str(take_path),
+            "take_sha256": sha256(take_path),
+            "cameras_dir": str(cams),
+            "cameras": take.input_cameras(),
+            "parameters": params,
+            "timesteps": [0, 2],
+            "preset": "truth",
+        }
         w = DensityWriter(path, take.volume(), [0.0, 0.01], prov)
         for t in range(2):
             w.commit(t, take.truth_density(t), [np.zeros((0, 3)), np.zeros(0), np.zeros(0)], {})
@@ -44,7 +52,7 @@ def test_grey_render_is_in_the_recordings_dn(truth_density, sim_take, tmp_path):
     grey = np.asarray(Image.open(out)).astype(float)
     assert grey.shape == recorded.shape
     diff = grey - recorded
-    assert np.sqrt(np.mean(diff ** 2)) < 3.0  # shot and read noise only: same scale, same DN
+    assert np.sqrt(np.mean(diff**2)) < 3.0  # shot and read noise only: same scale, same DN
     assert abs(grey.max() - recorded.max()) < 8 and recorded.max() > 100
 
 
@@ -63,20 +71,37 @@ def test_annotated_frame_has_colour_bar_and_box(truth_density, sim_take):
     inner = frame[top:, :W]
     corner = np.rint(project(model, np.array([volume.lo]))[0]).astype(int)
     r, c = corner[1] + top, corner[0]
-    patch = frame[r - 1:r + 2, c - 1:c + 2].reshape(-1, 3).astype(int)
+    patch = frame[r - 1 : r + 2, c - 1 : c + 2].reshape(-1, 3).astype(int)
     assert np.any((patch[:, 2] - patch[:, 0]) > 80)  # the (light blue) box line passes the box's corner
     far = np.abs(recorded.astype(int) - inner[..., 0].astype(int))[::7, ::7]
     assert np.median(far) <= 1
     # the colour bar: a column of greys from black (bottom) to white (top), right of the image
-    bar = frame[top + 20:frame.shape[0] - 20, W + 14]
+    bar = frame[top + 20 : frame.shape[0] - 20, W + 14]
     assert bar[0].mean() > 230 and bar[-1].mean() < 25 and np.all(np.diff(bar[:, 0].astype(int)) <= 1)
 
 
 def test_turntable_plays_the_timesteps_and_frames_the_box(truth_density, tmp_path):
     path = truth_density[0]
     gif = tmp_path / "turn.gif"
-    assert main(["render", str(path), "--turntable", "--frames", "4", "--size", "80x60", "--grey",
-                 "--elevation", "40", "-o", str(gif)]) == 0
+    assert (
+        main(
+            [
+                "render",
+                str(path),
+                "--turntable",
+                "--frames",
+                "4",
+                "--size",
+                "80x60",
+                "--grey",
+                "--elevation",
+                "40",
+                "-o",
+                str(gif),
+            ]
+        )
+        == 0
+    )
     im = Image.open(gif)
     assert im.n_frames == 4 and im.size == (80, 60)
     with h5py.File(path) as f:

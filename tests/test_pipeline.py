@@ -1,7 +1,7 @@
 """`firerig process` and friends on the simulated take: workers and Dask agree bit for bit, a killed run
 resumes to the same data, mismatched or corrupt inputs are refused in one line, inspect and render work."""
+
 import json
-import os
 import pathlib
 import re
 import shutil
@@ -17,10 +17,10 @@ from PIL import Image
 
 from pipeline.cli import main
 from pipeline.density import sha256
-from pipeline.take import Take
-from recon.presets import PRESETS
 from pipeline.render_cmd import turntable_cameras
+from pipeline.take import Take
 from recon.geometry import Volume, project
+from recon.presets import PRESETS
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 TIMING = ("quality/seconds", "quality/task_seconds")
@@ -56,7 +56,11 @@ def runs(sim_take, tmp_path_factory):
     take, cams = sim_take
     d = tmp_path_factory.mktemp("process")
     outs = {}
-    for name, how in (("w1", ["--workers", "1"]), ("w2", ["--workers", "2"]), ("dask", ["--scheduler", "local-dask:2"])):
+    for name, how in (
+        ("w1", ["--workers", "1"]),
+        ("w2", ["--workers", "2"]),
+        ("dask", ["--scheduler", "local-dask:2"]),
+    ):
         outs[name] = d / f"{name}.h5"
         assert main(process_argv(take, cams, outs[name], *how)) == 0
     return outs
@@ -67,7 +71,9 @@ def test_workers_and_dask_write_identical_complete_files(runs, sim_take):
     assert_same_data(runs["w1"], runs["w2"])
     assert_same_data(runs["w1"], runs["dask"])
     with h5py.File(runs["w2"]) as f:
-        assert f.attrs["complete"] and f.attrs["signal"] == "density" and list(f.attrs["axes"]) == ["time", "z", "y", "x"]
+        assert (
+            f.attrs["complete"] and f.attrs["signal"] == "density" and list(f.attrs["axes"]) == ["time", "z", "y", "x"]
+        )
         d = f["density"]
         assert d.shape == (2, 96, 64, 64) and d.chunks == (1, 96, 64, 64)
         assert d.id.get_create_plist().get_filter(0)[3] == b"blosc"
@@ -89,8 +95,9 @@ def test_resume_after_kill_gives_the_uninterrupted_data(runs, sim_take, tmp_path
     take, cams = sim_take
     out = tmp_path / "killed.h5"
     argv = process_argv(take, cams, out, "--workers", "1")
-    killed = subprocess.run([sys.executable, "-m", "tests.kill_after", "1", *argv], cwd=ROOT, capture_output=True,
-                            timeout=120)
+    killed = subprocess.run(
+        [sys.executable, "-m", "tests.kill_after", "1", *argv], cwd=ROOT, capture_output=True, timeout=120
+    )
     assert killed.returncode == -9
     assert main(["inspect", str(out)]) == 0
     assert "1/2 timesteps stored, INCOMPLETE" in capsys.readouterr().out
@@ -117,10 +124,12 @@ def test_changed_inputs_or_parameters_refused_unless_forced(runs, sim_take, tmp_
     m = mrcal.cameramodel(str(cams / "cam1.cameramodel"))
     m.rt_cam_ref(m.rt_cam_ref() + [0, 0, 0, 0.001, 0, 0])
     m.write(str(other_cams / "cam1.cameramodel"))
-    for argv, needle in ((process_argv(take, cams, out, "--set", "n_slices=24"), "different parameters"),
-                         (process_argv(take, cams, out, "--timesteps", "0"), "different timesteps"),
-                         (process_argv(other_take, cams, out), "different take_sha256"),
-                         (process_argv(take, other_cams, out), "different camera_sha256")):
+    for argv, needle in (
+        (process_argv(take, cams, out, "--set", "n_slices=24"), "different parameters"),
+        (process_argv(take, cams, out, "--timesteps", "0"), "different timesteps"),
+        (process_argv(other_take, cams, out), "different take_sha256"),
+        (process_argv(take, other_cams, out), "different camera_sha256"),
+    ):
         assert main(argv) == 2
         one_line_error(capsys, needle + "; rerun with --force to start over")
     assert sha256(out) == before
@@ -134,19 +143,22 @@ def test_mismatched_or_truncated_inputs_refused_in_one_line(sim_take, tmp_path, 
     small = tmp_path / "small"
     shutil.copytree(cams, small)
     m = mrcal.cameramodel(str(cams / "cam2.cameramodel"))
-    mrcal.cameramodel(intrinsics=m.intrinsics(), imagersize=np.array([160, 120]),
-                      rt_cam_ref=m.rt_cam_ref()).write(str(small / "cam2.cameramodel"))
+    mrcal.cameramodel(intrinsics=m.intrinsics(), imagersize=np.array([160, 120]), rt_cam_ref=m.rt_cam_ref()).write(
+        str(small / "cam2.cameramodel")
+    )
     strangers = tmp_path / "strangers"
     strangers.mkdir()
     shutil.copy(cams / "cam0.cameramodel", strangers / "other.cameramodel")
     truncated = tmp_path / "truncated.h5"
     truncated.write_bytes(take.read_bytes()[: take.stat().st_size // 2])
     out = tmp_path / "never.h5"
-    for argv, needle in ((process_argv(take, small, out), "cam2.cameramodel is 160x120, the take's cam2 frames are 320x240"),
-                         (process_argv(take, strangers, out), "none of the take's input cameras"),
-                         (process_argv(truncated, cams, out), "truncated.h5: truncated HDF5 file"),
-                         (process_argv(take, cams, out, "--set", "bogus=1"), "--set 'bogus=1'"),
-                         (process_argv(take, cams, out, "--scheduler", "nowhere"), "expected local-dask:N")):
+    for argv, needle in (
+        (process_argv(take, small, out), "cam2.cameramodel is 160x120, the take's cam2 frames are 320x240"),
+        (process_argv(take, strangers, out), "none of the take's input cameras"),
+        (process_argv(truncated, cams, out), "truncated.h5: truncated HDF5 file"),
+        (process_argv(take, cams, out, "--set", "bogus=1"), "--set 'bogus=1'"),
+        (process_argv(take, cams, out, "--scheduler", "nowhere"), "expected local-dask:N"),
+    ):
         assert main(argv) == 2
         one_line_error(capsys, needle)
     assert not out.exists()
@@ -159,11 +171,13 @@ def test_corrupt_files_give_one_line_errors(sim_take, tmp_path, capsys):
     other = tmp_path / "other.h5"
     with h5py.File(other, "w") as f:
         f["x"] = 1
-    for argv, needle in ((["inspect", str(garbage)], "garbage.h5: not a readable HDF5 file"),
-                         (["inspect", str(other)], "neither a firerig recording nor a density file"),
-                         (["render", str(garbage), "--turntable", "-o", str(tmp_path / "a.gif")], "not a readable"),
-                         (process_argv(take, cams, garbage), "exists and is not a readable HDF5 file"),
-                         (process_argv(take, cams, other), "exists and is not a resumable firerig density file")):
+    for argv, needle in (
+        (["inspect", str(garbage)], "garbage.h5: not a readable HDF5 file"),
+        (["inspect", str(other)], "neither a firerig recording nor a density file"),
+        (["render", str(garbage), "--turntable", "-o", str(tmp_path / "a.gif")], "not a readable"),
+        (process_argv(take, cams, garbage), "exists and is not a readable HDF5 file"),
+        (process_argv(take, cams, other), "exists and is not a resumable firerig density file"),
+    ):
         assert main(argv) == 2
         one_line_error(capsys, needle)
 
@@ -225,6 +239,12 @@ def test_the_takes_background_is_used(runs, sim_take, tmp_path):
     out = tmp_path / "d.h5"
     assert main(process_argv(with_bg, cams, out, "--timesteps", "0", "--workers", "1")) == 0
     with h5py.File(out) as f, h5py.File(runs["w1"]) as g:
-        assert json.loads(f.attrs["provenance"])["background_images"] == ["cam0", "cam1", "cam2", "cam3", "cam4",
-                                                                          "val0"]
+        assert json.loads(f.attrs["provenance"])["background_images"] == [
+            "cam0",
+            "cam1",
+            "cam2",
+            "cam3",
+            "cam4",
+            "val0",
+        ]
         assert not np.array_equal(f["density"][0], g["density"][0])  # Eq. 5.6 instead of 5.4

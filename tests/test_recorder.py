@@ -1,5 +1,6 @@
 """Drop detection and frameset assembly (injected frames), and the recorder against 3 real
 arv-fake-gv-camera-0.8 simulators on loopback: software trigger, free-run, parts of a take."""
+
 from __future__ import annotations
 
 import re
@@ -19,19 +20,24 @@ def frame(fid, ts=0, status="ok", host=0):
     return Frame(np.zeros((2, 2), np.uint8), ts, host, fid, status)
 
 
-@pytest.mark.parametrize("backend,ids,lost,seqs", [
-    ("aravis", [65534, 65535, 1, 2], 0, [0, 1, 2, 3]),  # the GigE wrap skips 0
-    ("aravis", [65534, 65535, 3], 2, [0, 1, 4]),  # ids 1 and 2 lost across the wrap
-    ("sim", [65535, 0, 2], 1, [0, 1, 3]),  # the simulator wraps at 65536
-    ("v4l2", [7, 8, 11], 2, [0, 1, 4]),  # plain sequence numbers
-    ("aravis", [10, -1, 12, 13], 0, [0, 1, 2, 3]),  # an unknown id (failed buffer) is the frame between
-    ("aravis", [10, 11, 11], 0, [0, 1, 2]),  # a repeat is not a loss
-])
+@pytest.mark.parametrize(
+    "backend,ids,lost,seqs",
+    [
+        ("aravis", [65534, 65535, 1, 2], 0, [0, 1, 2, 3]),  # the GigE wrap skips 0
+        ("aravis", [65534, 65535, 3], 2, [0, 1, 4]),  # ids 1 and 2 lost across the wrap
+        ("sim", [65535, 0, 2], 1, [0, 1, 3]),  # the simulator wraps at 65536
+        ("v4l2", [7, 8, 11], 2, [0, 1, 4]),  # plain sequence numbers
+        ("aravis", [10, -1, 12, 13], 0, [0, 1, 2, 3]),  # an unknown id (failed buffer) is the frame between
+        ("aravis", [10, 11, 11], 0, [0, 1, 2]),  # a repeat is not a loss
+    ],
+)
 def test_frame_id_gaps(backend, ids, lost, seqs):
     d = DropDetector(backend)
     assert [d.add(frame(i, status="incomplete" if i < 0 else "ok")) for i in ids] == seqs
     assert d.counts.lost == lost and d.counts.frames == len(ids)
-    assert d.counts.incomplete == ids.count(-1) and d.counts.out_of_order == (backend == "aravis" and ids[-1] == ids[-2])
+    assert d.counts.incomplete == ids.count(-1) and d.counts.out_of_order == (
+        backend == "aravis" and ids[-1] == ids[-2]
+    )
 
 
 def test_timestamp_gaps_and_incomplete_buffers():
@@ -112,6 +118,7 @@ def test_software_trigger_three_cameras(sims, tmp_path, capsys):
         ts = f["framesets/timestamp_ns"][()]
         assert np.all(np.diff(ts) > 0)
     from PIL import Image
+
     assert Image.open(png).size == (2 * 128, 2 * 96)  # a 2x2 grid of the three cameras
 
 
@@ -140,6 +147,7 @@ def test_background_part_added_to_a_take(sims, tmp_path, capsys):
     rc, out = record(tmp_path, sims, "--frames", "3", "--part", "background")
     assert rc == 0, capsys.readouterr().err
     from pipeline.take import Take
+
     with Take(out) as take:
         assert take.n_framesets == 4 and take.complete
         assert take.background("cam2").shape == (96, 128)
@@ -157,11 +165,13 @@ def test_a_disk_that_cannot_keep_up_drops_loudly_with_bounded_queues(sims, tmp_p
     """A writer slower than the cameras: the bounded queues fill, the recorder says so, counts the frames it
     had to drop, keeps every frame it did queue, and exits 1 (frames were lost)."""
     from capture import recording
+
     slow = recording.RecordingWriter.append
 
     def append(self, *a, **k):
         time.sleep(0.05)  # a 20 frames/s disk against 3 cameras at 50 frames/s
         return slow(self, *a, **k)
+
     monkeypatch.setattr(recording.RecordingWriter, "append", append)
     rc, out = record(tmp_path, sims, "--seconds", "2", "--queue-mb", "0.01", mode="free-run", rate=50.0)
     err = capsys.readouterr().err
@@ -191,6 +201,7 @@ class _SlowTriggeredCamera:
 
     def grab(self, timeout_s=1.0):
         from capture.base import CaptureTimeout, Frame
+
         if not self.pending:
             time.sleep(0.01)
             raise CaptureTimeout("no trigger")
@@ -213,11 +224,13 @@ def test_slow_cameras_answer_every_queued_trigger(tmp_path):
     grabbing until every trigger has its frame, so a 3-frameset take holds 3 framesets and no drop."""
     from capture.recorder import Recorder, SyncConfig
     from capture.recording import RecordingWriter
+
     cams = [_SlowTriggeredCamera("a"), _SlowTriggeredCamera("b")]
     sync = SyncConfig.from_rig({"mode": "software", "frame_rate_hz": 100.0, "lost_after_s": 5.0}, False)
 
     def open_writer(shapes):
         return RecordingWriter(tmp_path / "t.h5", "", shapes)
+
     summary = Recorder(cams, open_writer, sync, frames=3).run()
     assert summary.framesets == 3 and summary.dropped == 0 and not summary.lost_cameras
     with h5py.File(tmp_path / "t.h5") as f:

@@ -1,6 +1,7 @@
 """Issue 13: output safety, rig validation, bounded-time HDF5 opens, the error contract, timestamp-matched
 framesets and option checks. Small inputs (tests.reliability_fixtures); subprocesses only where a hang
 must be bounded by a timeout."""
+
 from __future__ import annotations
 
 import os
@@ -38,13 +39,15 @@ def test_an_input_is_never_an_output_whatever_the_flags(tiny, tmp_path, capsys):
     link = tmp_path / "link.h5"
     link.symlink_to(take)
     os.link(take, tmp_path / "hard.h5")
-    for argv in (["process", take, "--cameras", cams, "-o", take, "--force"],
-                 ["process", take, "--cameras", cams, "-o", str(link), "--force"],
-                 ["process", take, "--cameras", cams, "-o", str(tmp_path / "hard.h5"), "--force"],
-                 ["process", take, "--cameras", cams, "-o", str(tmp_path / "d.h5"), "--log", take],
-                 ["render", dens, "--turntable", "--frames", "1", "-o", dens, "--force"],
-                 ["evaluate", dens, "--take", take, "--cameras", cams, "--png", take, "--force"],
-                 ["inspect", dens, "--plot", dens]):
+    for argv in (
+        ["process", take, "--cameras", cams, "-o", take, "--force"],
+        ["process", take, "--cameras", cams, "-o", str(link), "--force"],
+        ["process", take, "--cameras", cams, "-o", str(tmp_path / "hard.h5"), "--force"],
+        ["process", take, "--cameras", cams, "-o", str(tmp_path / "d.h5"), "--log", take],
+        ["render", dens, "--turntable", "--frames", "1", "-o", dens, "--force"],
+        ["evaluate", dens, "--take", take, "--cameras", cams, "--png", take, "--force"],
+        ["inspect", dens, "--plot", dens],
+    ):
         assert main(argv) == 2, argv
         one_error(capsys, "is the input")
     assert {k: fx.sha(v) for k, v in tiny.items()} == before
@@ -64,6 +67,7 @@ def test_a_file_of_another_kind_needs_force(tiny, tmp_path, capsys):
 
 def test_replacing_leaves_the_old_file_when_the_writer_fails(tmp_path):
     from capture.safeio import replacing
+
     target = tmp_path / "out.png"
     target.write_bytes(b"old")
     with pytest.raises(RuntimeError):
@@ -74,18 +78,21 @@ def test_replacing_leaves_the_old_file_when_the_writer_fails(tmp_path):
 
 
 # -- 2. rig files -----------------------------------------------------------------------------------------
-@pytest.mark.parametrize("old,new,needles", [
-    ("size = [48, 36]", "size = [0, 36]", ("'cam0' size", "[width, height]")),
-    ("size = [48, 36]", "size = [200000, 200000]", ("size",)),
-    ("frame_rate_hz = 100.0", "frame_rate_hz = 0", ("[sync] frame_rate_hz", "> 0")),
-    ("frame_rate_hz = 100.0", 'frame_rate_hz = "fast"', ("[sync] frame_rate_hz", "'fast' (str)")),
-    ("lost_after_s = 30.0", "lost_after_s = 30.0\nframe_rte_hz = 3", ("unknown key 'frame_rte_hz'",)),
-    ('[sync]\nmode = "software"\nframe_rate_hz = 100.0\nlost_after_s = 30.0\n', "", ("[sync] table is required",)),
-    ("lost_after_s = 30.0", "lost_after_s = 30.0\naction_group_key = 1", ("only valid with mode = \"action\"",)),
-    ('mode = "software"', 'mode = "action"\naction_group_mask = 4294967296', ("action_group_mask",)),
-    ('mode = "software"', 'mode = "action"\naction_lead_ms = 0.0', ("action_lead_ms",)),
-    ("focal_px = 69.0", "focal_px = 0.0", ("focal_px",)),
-])
+@pytest.mark.parametrize(
+    "old,new,needles",
+    [
+        ("size = [48, 36]", "size = [0, 36]", ("'cam0' size", "[width, height]")),
+        ("size = [48, 36]", "size = [200000, 200000]", ("size",)),
+        ("frame_rate_hz = 100.0", "frame_rate_hz = 0", ("[sync] frame_rate_hz", "> 0")),
+        ("frame_rate_hz = 100.0", 'frame_rate_hz = "fast"', ("[sync] frame_rate_hz", "'fast' (str)")),
+        ("lost_after_s = 30.0", "lost_after_s = 30.0\nframe_rte_hz = 3", ("unknown key 'frame_rte_hz'",)),
+        ('[sync]\nmode = "software"\nframe_rate_hz = 100.0\nlost_after_s = 30.0\n', "", ("[sync] table is required",)),
+        ("lost_after_s = 30.0", "lost_after_s = 30.0\naction_group_key = 1", ('only valid with mode = "action"',)),
+        ('mode = "software"', 'mode = "action"\naction_group_mask = 4294967296', ("action_group_mask",)),
+        ('mode = "software"', 'mode = "action"\naction_lead_ms = 0.0', ("action_lead_ms",)),
+        ("focal_px = 69.0", "focal_px = 0.0", ("focal_px",)),
+    ],
+)
 def test_rig_errors_name_file_key_and_problem(tmp_path, capsys, old, new, needles):
     rig = tmp_path / "bad.toml"
     rig.write_text(fx.TINY_RIG.replace(old, new, 1))
@@ -96,9 +103,13 @@ def test_rig_errors_name_file_key_and_problem(tmp_path, capsys, old, new, needle
 
 def test_action_mode_keys_are_valid_in_action_mode():
     from capture.rig import parse_rig
-    text = fx.TINY_RIG.replace('mode = "software"', 'mode = "action"\naction_device_key = 1\naction_group_key = 2\n'
-                               'action_group_mask = 4294967295\naction_lead_ms = 5.0')
-    assert parse_rig(text).sync["action_group_mask"] == 2 ** 32 - 1
+
+    text = fx.TINY_RIG.replace(
+        'mode = "software"',
+        'mode = "action"\naction_device_key = 1\naction_group_key = 2\n'
+        "action_group_mask = 4294967295\naction_lead_ms = 5.0",
+    )
+    assert parse_rig(text).sync["action_group_mask"] == 2**32 - 1
 
 
 # -- 3. truncated HDF5 never hangs ------------------------------------------------------------------------
@@ -106,8 +117,13 @@ def test_action_mode_keys_are_valid_in_action_mode():
 def test_truncated_files_give_one_line_in_bounded_time(tiny, tmp_path, which, cut):
     src = tiny[which]
     bad = fx.truncated(src, tmp_path / "cut.h5", **({"fraction": cut} if cut < 1 else {"size": cut}))
-    p = subprocess.run([sys.executable, "-m", "pipeline.cli", "inspect", str(bad)], cwd=ROOT, capture_output=True,
-                       timeout=60, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    p = subprocess.run(
+        [sys.executable, "-m", "pipeline.cli", "inspect", str(bad)],
+        cwd=ROOT,
+        capture_output=True,
+        timeout=60,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+    )
     assert p.returncode == 2 and p.stderr.decode().strip().startswith("firerig: error:"), p.stderr
     assert "truncated HDF5 file" in p.stderr.decode() and len(p.stderr.decode().strip().splitlines()) == 1
 
@@ -115,10 +131,13 @@ def test_truncated_files_give_one_line_in_bounded_time(tiny, tmp_path, which, cu
 def test_the_superblock_check_and_a_killed_writer(tmp_path):
     from capture.h5io import open_h5
     from recon.errors import InputError
-    script = ("import h5py, numpy as np, os, signal, sys\n"
-              "f = h5py.File(sys.argv[1], 'w', libver='latest')\n"
-              "d = f.create_dataset('x', shape=(0, 8), maxshape=(None, 8), chunks=(1, 8))\n"
-              "f.swmr_mode = True\nd.resize(3, axis=0); d[:] = 1; f.flush()\nos.kill(os.getpid(), signal.SIGKILL)\n")
+
+    script = (
+        "import h5py, numpy as np, os, signal, sys\n"
+        "f = h5py.File(sys.argv[1], 'w', libver='latest')\n"
+        "d = f.create_dataset('x', shape=(0, 8), maxshape=(None, 8), chunks=(1, 8))\n"
+        "f.swmr_mode = True\nd.resize(3, axis=0); d[:] = 1; f.flush()\nos.kill(os.getpid(), signal.SIGKILL)\n"
+    )
     path = tmp_path / "killed.h5"
     subprocess.run([sys.executable, "-c", script, str(path)], timeout=60)
     with open_h5(path) as f:  # a killed SWMR writer's file: readable (read-only SWMR), as it stands
@@ -132,12 +151,16 @@ def test_the_superblock_check_and_a_killed_writer(tmp_path):
 
 
 def test_structure_of_takes_density_files_and_models(tiny, tmp_path, capsys):
-    take = fx.edited_take(tiny["take"], tmp_path / "t.h5", lambda f: fx.replace_dataset(
-        f, "framesets/index", np.full((2, 3), 9, np.int64)))
+    take = fx.edited_take(
+        tiny["take"],
+        tmp_path / "t.h5",
+        lambda f: fx.replace_dataset(f, "framesets/index", np.full((2, 3), 9, np.int64)),
+    )
     assert main(["inspect", str(take)]) == 2
     one_error(capsys, "column 'cam0' holds 9..9, outside -1..1")
-    dens = fx.edited_take(tiny["density"], tmp_path / "d.h5", lambda f: fx.replace_dataset(
-        f, "density", np.zeros((2, 6, 6), np.float32)))
+    dens = fx.edited_take(
+        tiny["density"], tmp_path / "d.h5", lambda f: fx.replace_dataset(f, "density", np.zeros((2, 6, 6), np.float32))
+    )
     assert main(["inspect", str(dens)]) == 2
     one_error(capsys, "/density must be float32 [T, Z, Y, X]")
     cams = fx.model_folder(tiny["cameras"], tmp_path / "c", drop=["cam1"])
@@ -149,6 +172,7 @@ def test_structure_of_takes_density_files_and_models(tiny, tmp_path, capsys):
 def test_only_firerig_errors_are_one_line(monkeypatch, tiny, capsys):
     import pipeline.inspect_cmd as ic
     from recon.errors import FirerigError
+
     assert issubclass(__import__("capture.rig", fromlist=["RigError"]).RigError, FirerigError)
     monkeypatch.setattr(ic, "inspect_file", lambda path: {}["bug"])
     with pytest.raises(KeyError):  # a bug: not turned into exit 2 (the interpreter prints the traceback, exit 1)
@@ -167,6 +191,7 @@ def test_a_camera_one_trigger_late_or_early_is_matched_by_time(late):
     from capture.base import Frame
     from capture.recorder import SyncConfig
     from capture.sync import FramesetAssembler
+
     sync = SyncConfig.from_rig({"mode": "hardware", "frame_rate_hz": 100.0}, True)
     assert sync.match == "timestamp" and sync.clock == "device"
     P = sync.period_ns
@@ -194,6 +219,7 @@ def test_free_run_simulated_rig_forms_framesets(tmp_path):
     rig.write_text(fx.TINY_RIG.replace('mode = "software"', 'mode = "free-run"'))
     assert main(["record", str(rig), "--frames", "2", "-o", str(tmp_path / "t.h5")]) == 0
     import h5py
+
     with h5py.File(tmp_path / "t.h5") as f:
         assert f["framesets/index"].shape == (2, 3) and f.attrs["complete"]
         assert np.all(f["framesets/skew_ns"][()] == 0)  # simulated device clocks agree
@@ -204,12 +230,20 @@ def test_free_run_simulated_rig_forms_framesets(tmp_path):
 def test_options_are_typed_and_ranged(tiny, capsys, tmp_path):
     from pipeline.recon_options import check_memory, parse_set
     from recon.errors import OptionError, ResourceError
-    for bad, needle in ((["k=abc"], "k=\"abc\""), (["blobs_per_ray=1e9"], "blobs_per_ray must be <= 4"), (["bogus=1"], "KEY one of"),
-                        (["refine_iterations=2.5"], "integer")):
+
+    for bad, needle in (
+        (["k=abc"], 'k="abc"'),
+        (["blobs_per_ray=1e9"], "blobs_per_ray must be <= 4"),
+        (["bogus=1"], "KEY one of"),
+        (["refine_iterations=2.5"], "integer"),
+    ):
         with pytest.raises(OptionError, match=needle.replace("(", r"\(").replace(".", r"\.")):
             parse_set(bad)
-    assert parse_set(["k=3", "solver=fista", "blobs_per_ray=auto"]) == {"k": 3.0, "solver": "fista",
-                                                                        "blobs_per_ray": "auto"}
+    assert parse_set(["k=3", "solver=fista", "blobs_per_ray=auto"]) == {
+        "k": 3.0,
+        "solver": "fista",
+        "blobs_per_ray": "auto",
+    }
     with pytest.raises(ResourceError, match="GiB"):
         check_memory({"blobs_per_ray": 4.0}, [(60000, 40000)] * 8, 0.1)
     argv = ["process", str(tiny["take"]), "--cameras", str(tiny["cameras"]), "-o", str(tmp_path / "o.h5")]

@@ -1,6 +1,7 @@
 """Property test of the error contract (docs/errors.md) with Hypothesis: malformed rig files, takes and
 arguments give exit 2 with one `firerig: error:` line, or success; never a traceback (an exception out of
 main), never a changed input. In-process (each example is quick); the hang cases are in test_reliability."""
+
 from __future__ import annotations
 
 import pathlib
@@ -9,19 +10,31 @@ import tomllib
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, Phase, given, settings, strategies as st
+from hypothesis import HealthCheck, Phase, given, settings
+from hypothesis import strategies as st
 
 from pipeline.cli import main  # first: pins BLAS before numpy loads
 from tests import reliability_fixtures as fx
 
 # derandomized (the same examples every run), no shrinking (a failure is reported as generated: on this
 # 2-core machine a shrink can take minutes), modest counts (the whole file in well under a minute)
-SETTINGS = settings(max_examples=20, deadline=None, derandomize=True, phases=[Phase.explicit, Phase.generate],
-                    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow])
+SETTINGS = settings(
+    max_examples=20,
+    deadline=None,
+    derandomize=True,
+    phases=[Phase.explicit, Phase.generate],
+    suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
+)
 
-VALUES = st.one_of(st.none(), st.booleans(), st.integers(-2 ** 40, 2 ** 40),
-                   st.floats(allow_nan=True, allow_infinity=True), st.text(max_size=8),
-                   st.lists(st.integers(-10, 100000), max_size=4), st.dictionaries(st.text(max_size=4), st.integers(), max_size=2))
+VALUES = st.one_of(
+    st.none(),
+    st.booleans(),
+    st.integers(-(2**40), 2**40),
+    st.floats(allow_nan=True, allow_infinity=True),
+    st.text(max_size=8),
+    st.lists(st.integers(-10, 100000), max_size=4),
+    st.dictionaries(st.text(max_size=4), st.integers(), max_size=2),
+)
 
 
 def toml_value(v) -> str:
@@ -77,8 +90,12 @@ def test_malformed_rig_files(tmp_path_factory, capsys, line, value, drop):
 
 
 @SETTINGS
-@given(column=st.integers(0, 2), value=st.integers(-5, 5), shape=st.sampled_from([(2, 3), (2,), (1, 3), (2, 4)]),
-       what=st.sampled_from(["framesets/index", "framesets/timestamp_ns", "cameras/cam0/frames"]))
+@given(
+    column=st.integers(0, 2),
+    value=st.integers(-5, 5),
+    shape=st.sampled_from([(2, 3), (2,), (1, 3), (2, 4)]),
+    what=st.sampled_from(["framesets/index", "framesets/timestamp_ns", "cameras/cam0/frames"]),
+)
 def test_malformed_takes(tiny, tmp_path_factory, capsys, column, value, shape, what):
     capsys.readouterr()
     d = tmp_path_factory.mktemp("take")
@@ -92,6 +109,7 @@ def test_malformed_takes(tiny, tmp_path_factory, capsys, column, value, shape, w
             fx.replace_dataset(f, what, np.full(shape, value, np.int64))
         else:
             fx.replace_dataset(f, what, np.full(shape + (4,), value, np.int16))
+
     take = fx.edited_take(tiny["take"], d / "t.h5", edit)
     before = fx.sha(take)
     contract(capsys, main(["inspect", str(take)]))
@@ -102,21 +120,54 @@ ARG = st.one_of(st.text(max_size=6), st.integers(-3, 5).map(str), st.floats(allo
 
 
 @SETTINGS
-@given(size=st.one_of(ARG, st.tuples(st.integers(-2, 40), st.integers(-2, 40)).map(lambda t: f"{t[0]}x{t[1]}")),
-       frames=st.integers(-2, 3), fps=ARG, timesteps=st.one_of(ARG, st.just("0:1"), st.just("1:")),
-       setting=st.tuples(st.sampled_from(["k", "blobs_per_ray", "solver", "seed", "bogus"]), ARG))
+@given(
+    size=st.one_of(ARG, st.tuples(st.integers(-2, 40), st.integers(-2, 40)).map(lambda t: f"{t[0]}x{t[1]}")),
+    frames=st.integers(-2, 3),
+    fps=ARG,
+    timesteps=st.one_of(ARG, st.just("0:1"), st.just("1:")),
+    setting=st.tuples(st.sampled_from(["k", "blobs_per_ray", "solver", "seed", "bogus"]), ARG),
+)
 def test_malformed_arguments(tiny, tmp_path_factory, capsys, size, frames, fps, timesteps, setting):
     capsys.readouterr()
     d = tmp_path_factory.mktemp("args")
     dens = d / "density.h5"
     shutil.copy(tiny["density"], dens)
     before = fx.sha(dens)
-    contract(capsys, main(["render", str(dens), "--turntable", "--frames", str(frames), "--size", size, "--fps", fps,
-                           "--timesteps", timesteps, "-o", str(d / "r.gif")]))
+    contract(
+        capsys,
+        main(
+            [
+                "render",
+                str(dens),
+                "--turntable",
+                "--frames",
+                str(frames),
+                "--size",
+                size,
+                "--fps",
+                fps,
+                "--timesteps",
+                timesteps,
+                "-o",
+                str(d / "r.gif"),
+            ]
+        ),
+    )
     assert fx.sha(dens) == before
     take = pathlib.Path(tiny["take"])
     before = fx.sha(take)
-    rc = main(["process", str(take), "--cameras", str(tiny["cameras"]), "-o", str(take), "--set",
-               f"{setting[0]}={setting[1]}", "--force"])
+    rc = main(
+        [
+            "process",
+            str(take),
+            "--cameras",
+            str(tiny["cameras"]),
+            "-o",
+            str(take),
+            "--set",
+            f"{setting[0]}={setting[1]}",
+            "--force",
+        ]
+    )
     contract(capsys, rc)
     assert rc == 2 and fx.sha(take) == before  # the output is the input: refused whatever the option

@@ -1,4 +1,5 @@
 """recon.render.ray_matrix: the renderer's line integrals as one cached sparse matrix per camera."""
+
 import mrcal
 import numpy as np
 
@@ -14,8 +15,10 @@ CAMS = sim_camera_models(load_rig(SIM_RIG))
 
 def test_ray_matrix_is_ray_line_integrals():
     rng = np.random.default_rng(3)
-    for vol in (Volume((-0.16, -0.16, 0.0), (0.16, 0.16, 0.48), (20, 12, 16)),
-                Volume((-0.16, -0.16, 0.2), (0.16, 0.16, 0.22), (2, 8, 8))):  # two planes of voxels
+    for vol in (
+        Volume((-0.16, -0.16, 0.0), (0.16, 0.16, 0.48), (20, 12, 16)),
+        Volume((-0.16, -0.16, 0.2), (0.16, 0.16, 0.22), (2, 8, 8)),
+    ):  # two planes of voxels
         rho = rng.random(vol.shape).astype(np.float32)
         for name in ("cam0", "cam3", "val0"):
             P = ray_matrix(vol, CAMS[name])

@@ -1,6 +1,7 @@
 """One number per figure (process and evaluate agree on a take with a background part; the provenance names
 the background used) and `firerig report`: a self-contained page that headless Chromium (Debian's chromium)
 loads without console messages, every image decoded, the screenshot not blank."""
+
 import base64
 import json
 import pathlib
@@ -16,10 +17,13 @@ from PIL import Image
 from pipeline.cli import main
 
 CHROMIUM = shutil.which("chromium")
-needs_chromium = pytest.mark.skipif(CHROMIUM is None, reason="Debian's chromium is not installed "
-                                    "(apt-get install -y --no-install-recommends chromium)")
-PROBE = ("<script>window.addEventListener('load', () => { for (const im of document.images) "
-         "console.log('IMG ' + im.alt.replace(/ /g, '_') + ' ' + im.naturalWidth + 'x' + im.naturalHeight); });</script>")
+needs_chromium = pytest.mark.skipif(
+    CHROMIUM is None, reason="Debian's chromium is not installed (apt-get install -y --no-install-recommends chromium)"
+)
+PROBE = (
+    "<script>window.addEventListener('load', () => { for (const im of document.images) "
+    "console.log('IMG ' + im.alt.replace(/ /g, '_') + ' ' + im.naturalWidth + 'x' + im.naturalHeight); });</script>"
+)
 
 
 @pytest.fixture(scope="module")
@@ -34,16 +38,36 @@ def with_background(sim_take, tmp_path_factory):
         for n in f["framesets"].attrs["cameras"]:
             f[f"background/{n}"] = np.full((2, *f[f"cameras/{n}/frames"].shape[1:]), 12, np.uint8)
     out = d / "density.h5"
-    assert main(["process", str(bg_take), "--cameras", str(cams), "-o", str(out), "--preset", "fast",
-                 "--timesteps", "0", "--workers", "1", "--no-compress"]) == 0
+    assert (
+        main(
+            [
+                "process",
+                str(bg_take),
+                "--cameras",
+                str(cams),
+                "-o",
+                str(out),
+                "--preset",
+                "fast",
+                "--timesteps",
+                "0",
+                "--workers",
+                "1",
+                "--no-compress",
+            ]
+        )
+        == 0
+    )
     return bg_take, cams, out
 
 
 def test_process_and_evaluate_report_the_same_heldout_error(with_background, tmp_path, capsys):
     take, cams, density = with_background
     capsys.readouterr()
-    assert main(["evaluate", str(density), "--take", str(take), "--cameras", str(cams), "--png",
-                 str(tmp_path / "h.png")]) == 0
+    assert (
+        main(["evaluate", str(density), "--take", str(take), "--cameras", str(cams), "--png", str(tmp_path / "h.png")])
+        == 0
+    )
     printed = float(re.search(r"relative RMSE ([0-9.]+)", capsys.readouterr().out).group(1))
     with h5py.File(density) as f:
         stored = float(f["quality/heldout_rel_rmse"][0])
@@ -60,9 +84,24 @@ def chromium_load(html_path: pathlib.Path, shot: pathlib.Path, size=(1200, 5000)
     """Load a page (with PROBE appended) in headless Chromium; returns (other console messages, alt -> size)."""
     probe = html_path.with_name(html_path.stem + ".probe.html")
     probe.write_text(html_path.read_text().replace("</body>", PROBE + "</body>"))
-    done = subprocess.run([CHROMIUM, "--headless", "--disable-gpu", "--no-sandbox", "--enable-logging=stderr",
-                           "--v=0", f"--screenshot={shot}", f"--window-size={size[0]},{size[1]}",
-                           "--virtual-time-budget=5000", probe.as_uri()], capture_output=True, text=True, timeout=120, check=False)
+    done = subprocess.run(
+        [
+            CHROMIUM,
+            "--headless",
+            "--disable-gpu",
+            "--no-sandbox",
+            "--enable-logging=stderr",
+            "--v=0",
+            f"--screenshot={shot}",
+            f"--window-size={size[0]},{size[1]}",
+            "--virtual-time-budget=5000",
+            probe.as_uri(),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        check=False,
+    )
     console = re.findall(r":CONSOLE[^\]]*\] \"(.*)\", source:", done.stderr)
     images = dict(m.split()[1:3] for m in console if m.startswith("IMG "))
     return [m for m in console if not m.startswith("IMG ")], images
@@ -71,8 +110,10 @@ def chromium_load(html_path: pathlib.Path, shot: pathlib.Path, size=(1200, 5000)
 @needs_chromium
 def test_the_probe_sees_errors_and_broken_images(tmp_path):
     bad = tmp_path / "bad.html"
-    bad.write_text("<html><body><script>undefined_function();</script>"
-                   "<img alt='broken' src='data:image/png;base64,AAAA'></body></html>")
+    bad.write_text(
+        "<html><body><script>undefined_function();</script>"
+        "<img alt='broken' src='data:image/png;base64,AAAA'></body></html>"
+    )
     errors, images = chromium_load(bad, tmp_path / "bad.png", (300, 200))
     assert any("undefined_function" in e for e in errors) and images == {"broken": "0x0"}
 
@@ -86,8 +127,14 @@ def test_report_page_loads_cleanly_in_chromium(with_background, tmp_path):
     srcs = re.findall(r'src="([^"]*)"', text)
     assert srcs and all(s.startswith(("data:image/png;base64,", "data:image/gif;base64,")) for s in srcs)
     assert "href=" not in text and "<link" not in text  # nothing outside the page
-    for title in ("Rig and cameras", "Held-out comparison", "Slices and maximum projections beside the truth",
-                  "Turntable", "Quality per timestep", "Provenance"):
+    for title in (
+        "Rig and cameras",
+        "Held-out comparison",
+        "Slices and maximum projections beside the truth",
+        "Turntable",
+        "Quality per timestep",
+        "Provenance",
+    ):
         assert f"<h2>{title}" in text, title
     gif = next(s for s in srcs if s.startswith("data:image/gif"))
     assert base64.b64decode(gif.split(",", 1)[1])[:6] == b"GIF89a"
@@ -104,10 +151,12 @@ def test_report_page_loads_cleanly_in_chromium(with_background, tmp_path):
 
 def test_report_bad_inputs_fail_in_one_line(with_background, tmp_path, capsys):
     take, _, density = with_background
-    for argv, needle in (([str(tmp_path / "none.h5")], "no such file"),
-                         ([str(take), str(take)], "not a firerig density file"),
-                         ([str(take), str(density), "-o", str(density)], "the output is an input"),
-                         ([str(take), "-o", str(tmp_path / "no" / "r.html")], "does not exist")):
+    for argv, needle in (
+        ([str(tmp_path / "none.h5")], "no such file"),
+        ([str(take), str(take)], "not a firerig density file"),
+        ([str(take), str(density), "-o", str(density)], "the output is an input"),
+        ([str(take), "-o", str(tmp_path / "no" / "r.html")], "does not exist"),
+    ):
         argv = argv if "-o" in argv else argv + ["-o", str(tmp_path / "r.html")]
         assert main(["report", *argv]) == 2
         err = capsys.readouterr().err.strip().splitlines()

@@ -1,6 +1,7 @@
 """recon.resolution (binning images and models, the automatic factor and slice count), the exact-ray
 RayOperator (matrix and matrix-free, float32 against float64, independent of the thread count) and the
 refinement's matrix-free blob-to-voxel operator."""
+
 import numba
 import numpy as np
 import pytest
@@ -22,8 +23,14 @@ def scaled_camera(name: str, f: int):
     """The rig's camera `name` with an f-times larger sensor and focal length (same field of view)."""
     spec = RIG.camera(name)
     o = spec.options
-    return sim_camera_model(CameraSpec(name, spec.backend, spec.role,
-                                       {**o, "size": [int(v) * f for v in o["size"]], "focal_px": float(o["focal_px"]) * f}))
+    return sim_camera_model(
+        CameraSpec(
+            name,
+            spec.backend,
+            spec.role,
+            {**o, "size": [int(v) * f for v in o["size"]], "focal_px": float(o["focal_px"]) * f},
+        )
+    )
 
 
 def test_bin_image_block_means_and_odd_edges():
@@ -75,13 +82,15 @@ def test_reconstruct_bins_large_images_and_renders_any_size():
     big = {n: scaled_camera(n, 2) for n in names}
     images = {n: np.rint(render.render_image(rho, VOL, m, 10.0, 240.0)).astype(np.uint8) for n, m in big.items()}
     vol96 = Volume(VOL.lo, VOL.hi, (48, 32, 32))  # 10 mm voxels: auto bins the 640x480 images 4x
-    res = recon.reconstruct(images, big, vol96, I_inf=240.0, sigma_t=10.0, refine_iterations=3, resample_steps=0,
-                            binning="auto")
+    res = recon.reconstruct(
+        images, big, vol96, I_inf=240.0, sigma_t=10.0, refine_iterations=3, resample_steps=0, binning="auto"
+    )
     assert res.options["binning"] == {n: 4 for n in names}
     assert res.options["image_sizes"]["cam0"] == [160, 120]
     assert res.render(big["cam0"]).shape == (480, 640)
-    given = recon.reconstruct(images, big, vol96, I_inf=240.0, sigma_t=10.0, refine_iterations=0, resample_steps=0,
-                              binning=1)
+    given = recon.reconstruct(
+        images, big, vol96, I_inf=240.0, sigma_t=10.0, refine_iterations=0, resample_steps=0, binning=1
+    )
     assert given.options["binning"] == {n: 1 for n in names} and given.options["image_sizes"]["cam0"] == [640, 480]
     with pytest.raises(ValueError, match="binning"):
         recon.reconstruct(images, big, vol96, I_inf=240.0, binning=0)
@@ -91,8 +100,14 @@ def test_reconstruct_bins_large_images_and_renders_any_size():
 def operators():
     rng = np.random.default_rng(3)
     rho = rng.random(VOL.shape)
-    return rho, {name: (render.ray_matrix(VOL, CAMS[name]), render.ray_operator(VOL, CAMS[name]),
-                        render.ray_operator(VOL, CAMS[name], max_matrix_bytes=0)) for name in ("cam0", "val0")}
+    return rho, {
+        name: (
+            render.ray_matrix(VOL, CAMS[name]),
+            render.ray_operator(VOL, CAMS[name]),
+            render.ray_operator(VOL, CAMS[name], max_matrix_bytes=0),
+        )
+        for name in ("cam0", "val0")
+    }
 
 
 def test_ray_operator_is_ray_matrix_with_and_without_the_matrix(operators):
@@ -141,8 +156,9 @@ def slice_solution():
     rho[6:18, 4:12, 4:12] = 1.5
     names = ("cam0", "cam2", "cam4")
     images = {n: render.render_image(rho, VOL, CAMS[n], 10.0, 240.0) for n in names}
-    res = recon.reconstruct(images, {n: CAMS[n] for n in names}, VOL, I_inf=240.0, sigma_t=10.0,
-                            refine_iterations=0, resample_steps=1)
+    res = recon.reconstruct(
+        images, {n: CAMS[n] for n in names}, VOL, I_inf=240.0, sigma_t=10.0, refine_iterations=0, resample_steps=1
+    )
     return res, images
 
 
@@ -150,8 +166,16 @@ def slice_solution():
 def test_blob_voxel_operator_is_blob_voxel_matrix(slice_solution, n_slices):
     res, images = slice_solution
     if n_slices is not None:
-        res = recon.reconstruct(images, {n: CAMS[n] for n in images}, VOL, I_inf=240.0, sigma_t=10.0,
-                                refine_iterations=0, resample_steps=1, n_slices=n_slices)
+        res = recon.reconstruct(
+            images,
+            {n: CAMS[n] for n in images},
+            VOL,
+            I_inf=240.0,
+            sigma_t=10.0,
+            refine_iterations=0,
+            resample_steps=1,
+            n_slices=n_slices,
+        )
     E = refine.blob_voxel_matrix(res.slices, VOL)
     op = refine.BlobVoxelOperator(res.slices, VOL, np.float64)
     rng = np.random.default_rng(6)

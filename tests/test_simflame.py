@@ -1,4 +1,5 @@
 """The simulated flame: contract, determinism, time variation, confinement to the box, preset character."""
+
 import time
 
 import numpy as np
@@ -69,9 +70,9 @@ def test_inside_box_and_damped_at_boundaries(run):
     d = frames[-1]
     Z, Y, X = d.shape
     m = d.sum()
-    central = d[:, round(0.15 * Y):round(0.85 * Y), round(0.15 * X):round(0.85 * X)]
+    central = d[:, round(0.15 * Y) : round(0.85 * Y), round(0.15 * X) : round(0.85 * X)]
     assert central.sum() > 0.99 * m
-    assert d[round(0.9 * Z):].sum() < 0.01 * m  # the top sponge: nothing wraps to the bottom
+    assert d[round(0.9 * Z) :].sum() < 0.01 * m  # the top sponge: nothing wraps to the bottom
     edge = max(d[:, :4].max(), d[:, -4:].max(), d[:, :, :4].max(), d[:, :, -4:].max())
     assert edge < 1e-3 * d.max()
     # a developed flame: visible density over at least half of the box height

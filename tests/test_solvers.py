@@ -17,6 +17,7 @@ one another, so it factors one Gram matrix, and per slice only checks A = s A_re
 forming A_ref^T b (~64 us at r = 120, memory-bound) and runs Lawson-Hanson from the extrapolated
 neighbours (~60 us). FISTA is far slower (thousands of iterations at this conditioning).
 """
+
 import numpy as np
 import pytest
 import scipy.sparse
@@ -55,6 +56,7 @@ def rig_systems():
                 rhs.append(truth * (1 + 0.02 * rng.standard_normal(len(truth))))
             out.append((scipy.sparse.vstack(rows).tocsr(), np.concatenate(rhs)))
         return out
+
     return build
 
 
@@ -77,7 +79,7 @@ def test_nnls_ws_matches_exact_nnls_on_rig_slices(rig_systems):
 
 
 def test_fista_within_a_tenth_of_a_percent_with_a_certified_gap(rig_systems):
-    (A, b), = rig_systems([0.24], blobs_per_ray=0.05)  # coarse tiling: FISTA converges in affordable time
+    ((A, b),) = rig_systems([0.24], blobs_per_ray=0.05)  # coarse tiling: FISTA converges in affordable time
     xe = solve.nnls(A, b)
     x = solve.fista(A, b, gap=2e-4)
     Ad = A.toarray()
@@ -92,20 +94,26 @@ def test_fista_within_a_tenth_of_a_percent_with_a_certified_gap(rig_systems):
 
 @pytest.mark.parametrize("name", sorted(solve.SOLVERS))
 def test_all_zero_b_gives_zeros(name, rig_systems):
-    (A, _), = rig_systems([0.24], blobs_per_ray=0.15)
+    ((A, _),) = rig_systems([0.24], blobs_per_ray=0.15)
     x = solve.SOLVERS[name](A, np.zeros(A.shape[0]), x0=np.ones(A.shape[1]))
     assert np.array_equal(x, np.zeros(A.shape[1]))
 
 
 @pytest.mark.parametrize("name", sorted(solve.SOLVERS))
 def test_degenerate_systems_give_finite_nonnegative_weights(name, rig_systems):
-    (A1, b1), = rig_systems([0.24], names=["cam2"], blobs_per_ray=0.05)  # one camera
-    (A, b), = rig_systems([0.24], blobs_per_ray=0.05)  # coarse, so that FISTA converges quickly
+    ((A1, b1),) = rig_systems([0.24], names=["cam2"], blobs_per_ray=0.05)  # one camera
+    ((A, b),) = rig_systems([0.24], blobs_per_ray=0.05)  # coarse, so that FISTA converges quickly
     A = A.toarray()
     A_empty = np.hstack([A, np.zeros((A.shape[0], 3))])  # blobs no ray sees
     A_dup, b_dup = np.vstack([A, A[:50]]), np.concatenate([b, b[:50]])  # duplicated rows
-    for M, v in [(A1, b1), (A_empty, b), (A_dup, b_dup), (A[:, :1], b), (np.zeros((5, 4)), np.ones(5)),
-                 (A, -np.abs(b))]:
+    for M, v in [
+        (A1, b1),
+        (A_empty, b),
+        (A_dup, b_dup),
+        (A[:, :1], b),
+        (np.zeros((5, 4)), np.ones(5)),
+        (A, -np.abs(b)),
+    ]:
         x = solve.SOLVERS[name](M, v)
         ref = solve.objective(M, v, solve.nnls(M, v))
         _check(M, v, x, ref, rel=1e-3)
@@ -114,7 +122,7 @@ def test_degenerate_systems_give_finite_nonnegative_weights(name, rig_systems):
 
 
 def test_solve_many_rejects_mismatched_stacks_and_unknown_solvers(rig_systems):
-    (A, b), = rig_systems([0.24], blobs_per_ray=0.15)
+    ((A, b),) = rig_systems([0.24], blobs_per_ray=0.15)
     with pytest.raises(ValueError):
         solve.solve_many([A, A], [b])
     with pytest.raises(KeyError):
@@ -137,8 +145,8 @@ def test_working_set_solver_handles_more_blobs_than_rays():
 def test_nnls_ws_exact_from_far_warm_starts(rig_systems):
     """A warm start far from the solution (every blob on, an unrelated slice's weights, the right support
     scaled up 1000x) only costs time: the optimum is the same, as are dense and sparse A."""
-    (A, b), = rig_systems([0.22])
-    (A_far, b_far), = rig_systems([0.30], blobs_per_ray=0.5, seed=3)  # same tiling, other phantom and slice
+    ((A, b),) = rig_systems([0.22])
+    ((A_far, b_far),) = rig_systems([0.30], blobs_per_ray=0.5, seed=3)  # same tiling, other phantom and slice
     xe = solve.nnls(A, b)
     ref = solve.objective(A, b, xe)
     for x0 in (np.ones(A.shape[1]), solve.nnls(A_far, b_far), 1e3 * xe, np.where(xe > 0, 0.0, 1.0)):
@@ -151,7 +159,7 @@ def test_nnls_ws_exact_from_far_warm_starts(rig_systems):
 def test_nnls_ws_duplicated_columns_do_not_break_the_factor(rig_systems):
     """Exactly duplicated blobs make G singular: the copy is numerically dependent and stays at 0 (or shares
     the weight), and the objective is still the optimum."""
-    (A, b), = rig_systems([0.24], blobs_per_ray=0.15)
+    ((A, b),) = rig_systems([0.24], blobs_per_ray=0.15)
     A2 = scipy.sparse.hstack([A, A[:, :20]], format="csr")
     ref = solve.objective(A, b, solve.nnls(A, b))
     for x0 in (None, np.ones(A2.shape[1])):
@@ -180,5 +188,7 @@ def test_solve_many_shares_the_gram_matrix_of_proportional_slices(rig_systems):
             _check(A, b, x, solve.objective(A, b, solve.nnls(A, b)), rel=1e-9)
             assert solve.kkt_violation(A, b, x) < 1e-8
     warm, cold = solve.solve_many(As, bs, "nnls_ws"), solve.solve_many(As, bs, "nnls_ws", warm=False)
-    assert all(solve.objective(A, b, x) == pytest.approx(solve.objective(A, b, y), rel=1e-9)
-               for A, b, x, y in zip(As, bs, cold, warm))
+    assert all(
+        solve.objective(A, b, x) == pytest.approx(solve.objective(A, b, y), rel=1e-9)
+        for A, b, x, y in zip(As, bs, cold, warm)
+    )

@@ -5,6 +5,7 @@ REQBUFS, QUERYBUF, QBUF/DQBUF, STREAMON/OFF, S_PARM) and serves mmap'd buffers, 
 kernel (linuxpy's MMAP capture path and our backend) runs for real. The frames carry injected sequence
 gaps, an error flag and a short buffer.
 """
+
 from __future__ import annotations
 
 import contextlib
@@ -151,8 +152,15 @@ def devpath(tmp_path):
 
 ERR = int(raw.BufferFlag.ERROR)
 # sequence numbers with gaps (3, 4 and 7, 8 dropped), one error-flagged buffer, one short buffer
-SCRIPT = [(0, 1_000_000, 0, 1.0), (1, 1_033_333, 0, 1.0), (2, 1_066_666, 0, 1.0), (5, 1_166_666, 0, 1.0),
-          (6, 1_200_000, ERR, 1.0), (9, 1_300_000, 0, 0.5), (10, 1_333_333, 0, 1.0)]
+SCRIPT = [
+    (0, 1_000_000, 0, 1.0),
+    (1, 1_033_333, 0, 1.0),
+    (2, 1_066_666, 0, 1.0),
+    (5, 1_166_666, 0, 1.0),
+    (6, 1_200_000, ERR, 1.0),
+    (9, 1_300_000, 0, 0.5),
+    (10, 1_333_333, 0, 1.0),
+]
 
 
 def test_sequence_gaps_and_timestamps_pass_through(devpath):
