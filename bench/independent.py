@@ -386,8 +386,8 @@ def run(args) -> int:
         models = {n: bench_scenes.binned_model(m, cfg.image_bin) for n, m in models.items()}
     W, H = (int(v) for v in next(iter(models.values())).imagersize())
     log(
-        f"bench independent: {W}x{H} images; {cfg.flame} seeds {list(cfg.seeds)} timesteps {list(cfg.timesteps)}; reconstruction grid "
-        f"{cfg.shape}, truth {cfg.fine}x finer, rendered by a {cfg.samples_per_voxel}-samples-per-fine-voxel "
+        f"bench independent: {W}x{H} images; {cfg.flame} seeds {list(cfg.seeds)} timesteps {list(cfg.timesteps)}; "
+        f"reconstruction grid {cfg.shape}, truth {cfg.fine}x finer, rendered by a {cfg.samples_per_voxel}-samples-per-fine-voxel "
         f"trilinear march with {cfg.subpixels}x{cfg.subpixels} rays per pixel; 5 input cameras, held out at "
         f"{', '.join(f'{a:g}' for a in bench_scenes.HELDOUT_AZ)} deg"
     )

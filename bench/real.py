@@ -134,7 +134,8 @@ def run(args) -> int:
     harness.limit_blas_threads(args.blas_threads)
     take_path, cams_dir, first = import_capture(data, out, frames, downscale, log)
     models = load_camera_models(cams_dir)
-    rows, pictures = [], {}
+    rows: list[dict] = []
+    pictures: dict[int, dict[str, np.ndarray]] = {}
     with Take(take_path) as take, warnings.catch_warnings():
         warnings.simplefilter("ignore")
         volume = take.volume()
@@ -150,7 +151,8 @@ def run(args) -> int:
             imgs = take.images(frame - first)
             I_inf = recon.api.default_I_inf(imgs[held])
 
-            def score(label, method, rho, seconds, opts=None, n_blobs=None):
+            # called only within this iteration: frame, imgs and I_inf bound as defaults for B023
+            def score(label, method, rho, seconds, opts=None, n_blobs=None, *, frame=frame, imgs=imgs, I_inf=I_inf):
                 ren = render_image(rho, volume, models[held], 1.0, I_inf, 0.0)
                 row = {
                     "frame": frame,
@@ -170,11 +172,14 @@ def run(args) -> int:
                 pictures.setdefault(frame, {})[label] = ren
                 log(
                     f"  frame {frame:3d} {label:20s} {seconds:7.1f} s  held-out {row['heldout_rel_rmse']:.4f}  "
-                    f"MSE in {row['mse_input']:7.2f}  banding image {row['banding_image']:.2f} 3D {row['banding_3d']:.2f}"
+                    f"MSE in {row['mse_input']:7.2f}  "
+                    f"banding image {row['banding_image']:.2f} 3D {row['banding_3d']:.2f}"
                 )
 
             for label, opts in [(p, {} if p == "default" else preset_options(p)) for p in presets] + variants:
                 res = recon.reconstruct({n: imgs[n] for n in inputs}, {n: models[n] for n in inputs}, volume, **opts)
+                # the blob method: a two-view `method` needs exactly two inputs and fails above on ScalarFlow's four
+                assert isinstance(res, recon.Reconstruction)
                 score(label, "blobs", res.density(), res.seconds, opts, res.n_blobs)
             for m in peer_names:
                 if m == "astra_sart" and not recon_peers.astra_available():

@@ -89,7 +89,8 @@ def scalarflow_frames(root: pathlib.Path, name: str, frames) -> list[np.ndarray]
     import cv2
 
     cap = cv2.VideoCapture(str(root / f"{name}.mp4"))
-    out, want, i = {}, set(frames), 0
+    out: dict[int, np.ndarray] = {}
+    want, i = set(frames), 0
     try:
         while len(out) < len(want):
             ok, img = cap.read()
@@ -420,7 +421,8 @@ def run(args) -> int:
             for r in sel[1:]:
                 log(
                     f"ratio [{label}] {scene} {r['width']}x{r['height']} / {sel[0]['width']}x{sel[0]['height']}: time "
-                    f"{r['seconds'] / sel[0]['seconds']:.2f}x, peak RSS {r['peak_rss_mb'] / sel[0]['peak_rss_mb']:.2f}x, "
+                    f"{r['seconds'] / sel[0]['seconds']:.2f}x, "
+                    f"peak RSS {r['peak_rss_mb'] / sel[0]['peak_rss_mb']:.2f}x, "
                     f"held-out (smallest-size yardstick) {r['heldout_common'] / sel[0]['heldout_common']:.3f}x"
                 )
     big = next((r for r in rows if r["tree"] == "this" and r["scene"] == "real" and r["width"] == 1080), None)

@@ -20,6 +20,7 @@ from __future__ import annotations
 import json
 import math
 import pathlib
+from typing import Any
 
 import mrcal
 import numpy as np
@@ -129,7 +130,10 @@ def _frame_name(frame: dict, i: int) -> str:
 def nerf_model(frame: dict, defaults: dict, size, path="<nerf>"):
     """One NeRF frame (transform_matrix, camera_angle_x...) -> an mrcal model in the file's own world."""
     c2w = _matrix(frame.get("transform_matrix"), (4, 4), "transform_matrix", path)
-    get = lambda k: frame.get(k, defaults.get(k))
+
+    def get(k: str) -> Any:
+        return frame.get(k, defaults.get(k))
+
     W, H = (int(v) for v in size)
     if get("fl_x") is not None:
         fx = float(get("fl_x"))
@@ -175,7 +179,9 @@ def read_nerf(path, sizes: dict | None = None) -> tuple[dict, dict]:
     if not isinstance(doc, dict):
         raise FormatError(f"{path}: expected a JSON object with frames")
     groups = [("frames", "input"), ("train_videos", "input"), ("test_videos", "holdout")]
-    models, holdout, rates = {}, [], []
+    models: dict[str, Any] = {}
+    holdout: list[str] = []
+    rates: list[float] = []
     for key, role in groups:
         frames = doc.get(key, [])
         if not isinstance(frames, list):
@@ -187,10 +193,11 @@ def read_nerf(path, sizes: dict | None = None) -> tuple[dict, dict]:
             if name in models:
                 raise FormatError(f"{path}: camera {name!r} appears twice")
             hw = fr.get("camera_hw", doc.get("camera_hw"))
+            w, h = fr.get("w", doc.get("w")), fr.get("h", doc.get("h"))
             if hw is not None:
                 size = (int(hw[1]), int(hw[0]))
-            elif fr.get("w", doc.get("w")) is not None:
-                size = (int(fr.get("w", doc.get("w"))), int(fr.get("h", doc.get("h"))))
+            elif w is not None and h is not None:
+                size = (int(w), int(h))
             elif sizes and name in sizes:
                 size = sizes[name]
             else:
@@ -202,7 +209,7 @@ def read_nerf(path, sizes: dict | None = None) -> tuple[dict, dict]:
                 rates.append(float(fr["frame_rate"]))
     if not models:
         raise FormatError(f"{path}: no camera frames (frames, train_videos or test_videos)")
-    extras = {"holdout": holdout, "frame_rate": rates[0] if rates else None, "box": None}
+    extras: dict[str, Any] = {"holdout": holdout, "frame_rate": rates[0] if rates else None, "box": None}
     if "voxel_matrix" in doc:
         M = _matrix(doc["voxel_matrix"], (4, 4), "voxel_matrix", path)
         scale = _matrix(doc.get("voxel_scale", [1.0, 1.0, 1.0]), (3,), "voxel_scale", path)
@@ -430,6 +437,7 @@ def read_calibration(path, fmt: str | None = None, up: str | None = None, sizes:
     R = up_rotation(up or ("y" if fmt == "nerf" else "z"))
     models = {n: rotate_world(m, R) for n, m in models.items()}
     if extras["box"] is not None:
-        extras["box"] = rotate_box(*extras["box"], R)
+        lo, hi = extras["box"]
+        extras["box"] = rotate_box(lo, hi, R)
     extras["format"], extras["up"] = fmt, up or ("y" if fmt == "nerf" else "z")
     return models, extras

@@ -169,7 +169,8 @@ class ActionSender:
         dest = self._addr(address)
         if dest not in self.destinations:
             self.destinations.append(dest)
-        return "%s:%d" % dest
+        host, port = dest
+        return f"{host}:{port:d}"
 
     def remove(self, address: str) -> None:
         dest = self._addr(address)
@@ -197,7 +198,7 @@ class ActionSender:
                     try:
                         self.sock.sendto(packet, dest)
                     except OSError as e:
-                        who = "%s:%d" % dest
+                        who = f"{dest[0]}:{dest[1]:d}"
                         raise ActionError(
                             f"cannot send the action command to {who}: {e.strerror or e}",
                             {f"{h}:{p}" for h, p in pending},
@@ -277,7 +278,8 @@ class ActionScheduler:
                     del self.results[old]
             out = self.results[k]
         if isinstance(out, ActionError):
-            if "%s:%d" % ActionSender._addr(address) in out.failed:
+            host, port = ActionSender._addr(address)
+            if f"{host}:{port:d}" in out.failed:
                 raise out
             return out.result
         if isinstance(out, CaptureError):
@@ -312,7 +314,8 @@ class ActionResponder:
         self.drop, self.answer, self.clock_ns, self.on_fire = drop, answer, clock_ns, on_fire
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind((address, port))
-        self.address = "%s:%d" % self.sock.getsockname()
+        host, port = self.sock.getsockname()
+        self.address = f"{host}:{port:d}"
         self.packets: list[dict] = []
         self.violations: list[str] = []
         self.fired: list[int | None] = []  # action times of the commands it acted on (None: at once)

@@ -262,7 +262,7 @@ class Recorder:
                 t = self.last_trigger
                 with self.cv:  # wait for every live camera's answer, or 3 periods
                     self.cv.wait_for(
-                        lambda: self.stop.is_set() or all(cs.lost or cs.last_frame >= t for cs in self.cams),
+                        lambda t=t: self.stop.is_set() or all(cs.lost or cs.last_frame >= t for cs in self.cams),
                         timeout=max(3 * period, 0.25),
                     )
                 time.sleep(max(0.0, t + period - time.monotonic()))

@@ -164,7 +164,10 @@ class FlameSimulation:
     def _decay(self, dt: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Per-step damping factors (Z, Y, X) of velocity, fuel and temperature for a step of ``dt`` s."""
         if dt not in self._decay_cache:
-            f = lambda rate: np.exp(-dt * rate).astype(np.float32)
+
+            def f(rate):
+                return np.exp(-dt * rate).astype(np.float32)
+
             self._decay_cache[dt] = (
                 f(self._sponge_rate),
                 f(self._sponge_rate + self._burn_rate),
@@ -176,7 +179,10 @@ class FlameSimulation:
         """Semi-Lagrangian advection (Stam 1999): every field takes its value at the departure point
         x - dt u(x), trilinearly interpolated (order 1 keeps values in range, so density stays >= 0)."""
         coords = self._grid - (dt / self.h) * self._vel  # departure points in voxel coordinates
-        trace = lambda f: map_coordinates(f, coords, order=1, mode="nearest", output=np.float32)
+
+        def trace(f):
+            return map_coordinates(f, coords, order=1, mode="nearest", output=np.float32)
+
         self._vel = np.stack([trace(c) for c in self._vel])
         self._rho, self._temp = trace(self._rho), trace(self._temp)
 
@@ -202,7 +208,10 @@ class FlameSimulation:
         """Vorticity confinement force (Fedkiw et al. 2001): eps h (N x omega), N = grad|omega| / |.|,
         omega = curl u; returns (3, Z, Y, X) m/s^2. Index-space cross products are used consistently,
         so the handedness of the (z, y, x) order cancels."""
-        d = lambda f, ax: np.gradient(f, self.h, axis=ax)
+
+        def d(f, ax):
+            return np.gradient(f, self.h, axis=ax)
+
         u = self._vel
         omega = np.stack([d(u[2], 1) - d(u[1], 2), d(u[0], 2) - d(u[2], 0), d(u[1], 0) - d(u[0], 1)])
         mag = np.sqrt((omega**2).sum(0))

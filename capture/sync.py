@@ -2,8 +2,8 @@
 
 - :class:`DropDetector` (one per camera, fed in delivery order) turns frame ids into a sequence number and
   counts what went missing: frame-id gaps (each camera says how its ids count: ``Camera.frame_gap``; 16-bit
-  GigE ids wrap 65535 -> 1, simulated ids at 65536, V4L2/libcamera sequence numbers are plain counters), timestamp gaps over 1.5 frame
-  periods that the ids do not explain, and incomplete buffers (status != "ok"). frame_id -1 is unknown.
+  GigE ids wrap 65535 -> 1, simulated ids at 65536, V4L2/libcamera sequence numbers are plain counters),
+  timestamp gaps over 1.5 frame periods that the ids do not explain, and incomplete buffers (status != "ok"). frame_id -1 is unknown.
 - :class:`FramesetAssembler` groups frames of several cameras into framesets by a key: the sequence number
   (trigger index: software trigger, where firerig fires every trigger itself) or a timestamp within a window
   (hardware trigger and free-run: half a trigger period, so a camera that saw its first edge one trigger
@@ -52,7 +52,8 @@ class DropCounts:
 class DropDetector:
     """Sequence numbers and drop counts of one camera's frames.
 
-    camera: the Camera (or its class, or gap function: frame_gap_function). period_ns: the nominal frame period for timestamp-gap checks (None: no check, e.g. software trigger).
+    camera: the Camera (or its class, or gap function: frame_gap_function). period_ns: the nominal frame period
+    for timestamp-gap checks (None: no check, e.g. software trigger).
     """
 
     def __init__(self, camera, period_ns: float | None = None):

@@ -52,7 +52,7 @@ def pin_loaded(n: int = 1) -> list[str]:
     import scipy.linalg  # noqa: F401  (load scipy's own OpenBLAS before looking for it)
     import scipy.optimize  # noqa: F401
 
-    done = []
+    done: list[str] = []
     try:
         libs = {line.split()[-1] for line in open("/proc/self/maps") if "openblas" in line.lower() and ".so" in line}
     except OSError:

@@ -134,7 +134,9 @@ class DensityWriter:
         self.provenance = json.loads(json.dumps(provenance, sort_keys=True))
         T = len(times_s)
         old = None if force or not os.path.exists(self.path) else self._resumable()
-        self.f, self.todo, self._pending = None, [], {}
+        self.f: h5py.File | None = None
+        self.todo: list[int] = []
+        self._pending: dict[int, tuple] = {}
         if old is not None and old.attrs.get("complete", False):
             old.close()
             self.resumed = T  # nothing left to do
@@ -232,6 +234,7 @@ class DensityWriter:
 
     def _store(self, t: int, density, blobs, quality: dict) -> None:
         f = self.f
+        assert f is not None  # only called between _create and close
         f["density"][t] = density
         for key in QUALITY:
             f["quality"][key][t] = quality.get(key, np.nan)

@@ -16,16 +16,18 @@ import numpy as np
 import pytest
 
 from capture.base import CameraSettings, CaptureError, CaptureTimeout
+from tests import aravis_sim
 from tests.aravis_sim import (
     AravisCamera,
     _aravis,
     fake_rig_text,
     gige_frame_gap,
     port_free,
-    sims,  # noqa: F401
     simulators,
     streaming,
 )
+
+sims = aravis_sim.sims  # the module-scoped pytest fixture, bound here so the tests below can request it
 
 
 def _gaps(frames):

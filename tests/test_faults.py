@@ -19,7 +19,10 @@ import pytest
 
 from bench.capture import fake_rig_text
 from pipeline.cli import main
-from tests.aravis_sim import port_free, sims, simulators  # noqa: F401
+from tests import aravis_sim
+from tests.aravis_sim import port_free, simulators
+
+sims = aravis_sim.sims  # the module-scoped pytest fixture, bound here so the tests below can request it
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 

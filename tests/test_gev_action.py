@@ -132,7 +132,7 @@ def test_broadcast_first_then_unicast_to_the_silent():
     wire.bind(("127.0.0.1", 0))
     wire.settimeout(1)
     with ActionResponder(**KEYS) as cam:
-        sender = ActionSender([cam.address], **KEYS, broadcast="127.0.0.1:%d" % wire.getsockname()[1], timeout_s=0.05)
+        sender = ActionSender([cam.address], **KEYS, broadcast=f"127.0.0.1:{wire.getsockname()[1]:d}", timeout_s=0.05)
         r = sender.send(42)
         sender.close()
     first = wire.recv(64)
@@ -148,7 +148,7 @@ def test_scheduler_one_command_per_frameset_lead_ahead_of_the_clock():
         for r in (a, b, c):
             sender.add(r.address)
         sched = ActionScheduler(sender, lambda: next(clock), lead_ms=4.0)
-        for r, name in zip((a, b, c), "abc"):
+        for name in "abc":
             sched.reset(name)
         for _ in range(3):  # three framesets; every camera asks, as the recorder's trigger loop does
             results = [sched.trigger(name, r.address) for r, name in zip((a, b, c), "abc")]

@@ -463,8 +463,9 @@ class FakeLibcamera:
                 out, fake.ready = fake.ready, []
                 return out
 
+        manager = Manager()
         self.module = types.SimpleNamespace(
-            CameraManager=types.SimpleNamespace(singleton=lambda m=Manager(): m),
+            CameraManager=types.SimpleNamespace(singleton=lambda: manager),
             StreamRole=types.SimpleNamespace(Viewfinder=1),
             PixelFormat=str,
             Size=lambda w, h: types.SimpleNamespace(width=w, height=h),

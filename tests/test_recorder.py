@@ -83,7 +83,10 @@ def test_assembler_by_timestamp_window_and_edges():
 
 
 # -- against the real library ----------------------------------------------------------------------------
-from tests.aravis_sim import fake_rig_text, gige_frame_gap, sims  # noqa: E402,F401
+from tests import aravis_sim  # noqa: E402
+from tests.aravis_sim import fake_rig_text, gige_frame_gap  # noqa: E402
+
+sims = aravis_sim.sims  # the module-scoped pytest fixture, bound here so the tests below can request it
 
 
 def record(tmp_path, sims, *args, mode="software", rate=20.0, name="take.h5", **rig):
