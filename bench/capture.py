@@ -21,6 +21,8 @@ import tempfile
 import threading
 import time
 
+from recon.errors import ResourceError
+
 FAKE_GV_CAMERA = "arv-fake-gv-camera-0.8"
 
 
@@ -52,7 +54,7 @@ def fake_gige_cameras(n: int, *args: str):
     listen; kill them afterwards. Yields [FakeCamera]."""
     exe = shutil.which(FAKE_GV_CAMERA)
     if exe is None:
-        raise RuntimeError(f"{FAKE_GV_CAMERA} is not installed (Debian: aravis-tools)")
+        raise ResourceError(f"{FAKE_GV_CAMERA} is not installed (Debian: aravis-tools)")
     sims: list[FakeCamera] = []
     added: list[str] = []
     candidates = [f"127.0.0.{i}" for i in range(100, 200)]
@@ -75,9 +77,9 @@ def fake_gige_cameras(n: int, *args: str):
         for sim in sims:
             while port_free(sim.address):
                 if sim.proc.poll() is not None:
-                    raise RuntimeError(f"simulator on {sim.address} exited ({sim.proc.returncode})")
+                    raise ResourceError(f"simulator on {sim.address} exited ({sim.proc.returncode})")
                 if time.monotonic() > deadline:
-                    raise RuntimeError(f"simulator on {sim.address} does not listen")
+                    raise ResourceError(f"simulator on {sim.address} does not listen")
                 time.sleep(0.02)
         yield sims
     finally:

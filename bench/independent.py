@@ -31,6 +31,7 @@ import mrcal
 import numpy as np
 from scipy.ndimage import map_coordinates
 
+from recon.errors import OptionError
 from recon.options import ReconOptions
 
 from . import harness, recon
@@ -285,12 +286,12 @@ def parse_variant(text: str) -> tuple[str, dict]:
     """'LABEL:KEY=VALUE,KEY=VALUE' (values as JSON, else text) -> (label, options)."""
     label, colon, rest = text.partition(":")
     if not colon or not label:
-        raise ValueError(f"--variant {text!r}: expected LABEL:KEY=VALUE[,KEY=VALUE...]")
+        raise OptionError(f"--variant {text!r}: expected LABEL:KEY=VALUE[,KEY=VALUE...]")
     opts = {}
     for pair in filter(None, rest.split(",")):
         k, eq, v = pair.partition("=")
         if not eq:
-            raise ValueError(f"--variant {text!r}: {pair!r} is not KEY=VALUE")
+            raise OptionError(f"--variant {text!r}: {pair!r} is not KEY=VALUE")
         try:
             opts[k] = json.loads(v)
         except json.JSONDecodeError:
@@ -298,7 +299,7 @@ def parse_variant(text: str) -> tuple[str, dict]:
     known = set(ReconOptions.keys())
     unknown = [k for k in opts if k not in known]
     if unknown:
-        raise ValueError(f"--variant {text!r}: unknown recon.reconstruct option {', '.join(unknown)}")
+        raise OptionError(f"--variant {text!r}: unknown recon.reconstruct option {', '.join(unknown)}")
     return label, opts
 
 
@@ -306,9 +307,9 @@ def _ints(text: str, what: str) -> tuple[int, ...]:
     try:
         v = tuple(int(x) for x in text.split(","))
     except ValueError:
-        raise ValueError(f"{what} must be comma-separated integers, not {text!r}") from None
+        raise OptionError(f"{what} must be comma-separated integers, not {text!r}") from None
     if any(x < 0 for x in v):
-        raise ValueError(f"{what} must be >= 0")
+        raise OptionError(f"{what} must be >= 0")
     return v
 
 
@@ -343,14 +344,14 @@ def config_from_args(args) -> Config:
         cfg = dataclasses.replace(cfg, grid_z=24, seeds=(1,), timesteps=(0,), presets=("default",), image_bin=4)
     if args.grid is not None:
         if args.grid < 12 or args.grid % 3:
-            raise ValueError(f"--grid must be a multiple of 3 and >= 12, got {args.grid}")
+            raise OptionError(f"--grid must be a multiple of 3 and >= 12, got {args.grid}")
         cfg = dataclasses.replace(cfg, grid_z=args.grid)
     if args.image_bin is not None:
         if args.image_bin < 1:
-            raise ValueError(f"--image-bin must be >= 1, got {args.image_bin}")
+            raise OptionError(f"--image-bin must be >= 1, got {args.image_bin}")
         cfg = dataclasses.replace(cfg, image_bin=args.image_bin)
     if args.fine < 2:
-        raise ValueError(f"--fine must be >= 2 (a truth at least twice as fine), got {args.fine}")
+        raise OptionError(f"--fine must be >= 2 (a truth at least twice as fine), got {args.fine}")
     cfg = dataclasses.replace(cfg, fine=args.fine)
     if args.seeds:
         cfg = dataclasses.replace(cfg, seeds=_ints(args.seeds, "--seeds"))
@@ -360,7 +361,7 @@ def config_from_args(args) -> Config:
         names = tuple(args.presets.split(","))
         bad = [n for n in names if n not in PRESET_ROWS]
         if bad:
-            raise ValueError(f"--presets: unknown {', '.join(bad)} (known: {', '.join(PRESET_ROWS)})")
+            raise OptionError(f"--presets: unknown {', '.join(bad)} (known: {', '.join(PRESET_ROWS)})")
         cfg = dataclasses.replace(cfg, presets=names)
     return dataclasses.replace(cfg, variants=tuple(parse_variant(v) for v in args.variant))
 
@@ -387,8 +388,9 @@ def run(args) -> int:
     W, H = (int(v) for v in next(iter(models.values())).imagersize())
     log(
         f"bench independent: {W}x{H} images; {cfg.flame} seeds {list(cfg.seeds)} timesteps {list(cfg.timesteps)}; "
-        f"reconstruction grid {cfg.shape}, truth {cfg.fine}x finer, rendered by a {cfg.samples_per_voxel}-samples-per-fine-voxel "
-        f"trilinear march with {cfg.subpixels}x{cfg.subpixels} rays per pixel; 5 input cameras, held out at "
+        f"reconstruction grid {cfg.shape}, truth {cfg.fine}x finer, rendered by a "
+        f"{cfg.samples_per_voxel}-samples-per-fine-voxel trilinear march with {cfg.subpixels}x{cfg.subpixels} rays "
+        f"per pixel; 5 input cameras, held out at "
         f"{', '.join(f'{a:g}' for a in bench_scenes.HELDOUT_AZ)} deg"
     )
     projector = None

@@ -16,6 +16,7 @@ import h5py
 import numpy as np
 
 from pipeline.process import run as process
+from recon.errors import OptionError, ResourceError
 
 from .harness import SIM_RIG
 from .plots import pipeline_plot
@@ -96,12 +97,12 @@ def run(args) -> int:
         ["sim-models", str(SIM_RIG), "-o", str(cams)]
     ]:
         if main(argv):
-            raise RuntimeError(f"firerig {' '.join(argv)} failed")
+            raise ResourceError(f"firerig {' '.join(argv)} failed")
     lengths = sorted({args.timesteps, *(int(v) for v in args.lengths.split(","))})
     takes = {}
     for n in lengths:
         if n % 2:
-            raise ValueError(f"take lengths must be multiples of the recorded 2 framesets, got {n}")
+            raise OptionError(f"take lengths must be multiples of the recorded 2 framesets, got {n}")
         takes[n] = out / f"take{n}.h5"
         grow_take(base, takes[n], n // 2)
     configs = [("scaling", label, args.timesteps, workers, scheduler) for label, workers, scheduler in MODES]

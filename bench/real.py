@@ -28,6 +28,8 @@ import warnings
 
 import numpy as np
 
+from recon.errors import OptionError
+
 from . import harness
 from .independent import parse_variant
 
@@ -111,11 +113,11 @@ def run(args) -> int:
 
     data = pathlib.Path(args.data)
     if not (data / "info.json").is_file():
-        raise ValueError(f"{data}: no ScalarFlow captures (info.json) here; give --data")
+        raise OptionError(f"{data}: no ScalarFlow captures (info.json) here; give --data")
     try:
         frames = [int(f) for f in args.frames.split(",")]
     except ValueError:
-        raise ValueError(f"--frames must be comma-separated frame numbers, not {args.frames!r}") from None
+        raise OptionError(f"--frames must be comma-separated frame numbers, not {args.frames!r}") from None
     presets = [p for p in args.presets.split(",") if p]
     peer_names = [p for p in args.peers.split(",") if p]
     downscale, grid = args.downscale, args.grid
@@ -178,7 +180,7 @@ def run(args) -> int:
 
             for label, opts in [(p, {} if p == "default" else preset_options(p)) for p in presets] + variants:
                 res = recon.reconstruct({n: imgs[n] for n in inputs}, {n: models[n] for n in inputs}, volume, **opts)
-                # the blob method: a two-view `method` needs exactly two inputs and fails above on ScalarFlow's four
+                # a blob reconstruction: two-view ones (explicit or 'auto') need exactly two inputs, the take has four
                 assert isinstance(res, recon.Reconstruction)
                 score(label, "blobs", res.density(), res.seconds, opts, res.n_blobs)
             for m in peer_names:

@@ -37,6 +37,8 @@ import warnings
 import numpy as np
 import scipy.sparse
 
+from recon.errors import OptionError
+
 from .harness import SIM_RIG, Log, limit_blas_threads, pareto_front, read_csv, write_csv
 from .plots import recon_plots as plot
 from .scenes import (
@@ -646,7 +648,7 @@ def run(args) -> int:
     if args.replot:
         missing = [p.name for p in (out / "results.csv", out / "solvers.csv") if not p.is_file()]
         if missing:
-            raise ValueError(
+            raise OptionError(
                 f"{out}: no {' or '.join(missing)} to replot (run `firerig bench recon --out {out}` first)"
             )
         rows, solver_rows = read_csv(out / "results.csv"), read_csv(out / "solvers.csv")

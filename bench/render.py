@@ -33,8 +33,15 @@ import json
 import pathlib
 import time
 import warnings
+from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+from recon.errors import OptionError
+
+if TYPE_CHECKING:
+    from recon.geometry import Volume
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 SCALARFLOW_DIR = ROOT.parent / "shared" / "data" / "scalarflow"
@@ -72,7 +79,7 @@ class RenderScene:
     renders of the truth (empty for real data)."""
 
     name: str
-    volume: object
+    volume: Volume
     sigma_t: float
     I_inf: float
     inputs: dict
@@ -94,13 +101,15 @@ def sim_scene(kind: str, quick: bool, log=print) -> RenderScene:
 
     rig = load_rig(harness.SIM_RIG)
     azimuths = sorted(set(B.CAMERA_SETS[5]) | set(B.HELDOUT_AZ))
+    assert rig.scene is not None  # the simulated rig has a [scene] (make_scene reads it too)
     shape = (48, 32, 32) if quick else tuple(rig.scene.get("shape", (96, 64, 64)))
     t = time.perf_counter()
     fine = kind == "plume-2x"
     scene = B.make_scene("plume", rig, azimuths, shape=tuple(2 * n for n in shape) if fine else shape)
     volume = scene.volume.with_shape(shape)
     log(
-        f"[{kind}] simulated {scene.truth.shape} and rendered {len(azimuths)} cameras in {time.perf_counter() - t:.0f} s"
+        f"[{kind}] simulated {scene.truth.shape} and rendered {len(azimuths)} cameras "
+        f"in {time.perf_counter() - t:.0f} s"
     )
     f = 2 if quick else 1
     models = {n: (B.binned_model(m, f) if f > 1 else m) for n, m in scene.models.items()}
@@ -169,7 +178,7 @@ def read_frame(path, frame: int, size: tuple[int, int]) -> np.ndarray:
     finally:
         cap.release()
     if not ok:
-        raise ValueError(f"{path}: cannot decode frame {frame}")
+        raise OptionError(f"{path}: cannot decode frame {frame}")
     return cv2.resize(img[..., 0], size, interpolation=cv2.INTER_AREA)
 
 
@@ -185,7 +194,8 @@ def scalarflow_scene(folder, frame: int, quick: bool, log=print) -> RenderScene:
     models = {n: scalarflow_model(cams[n], size) for n in SCALARFLOW_INPUTS + SCALARFLOW_HELDOUT}
     images = {n: read_frame(folder / cams[n]["file_name"], frame, size) for n in models}
     log(
-        f"[scalarflow] frame {frame} of {', '.join(models)} at {size[0]} x {size[1]}; box {np.round(lo, 3)}..{np.round(hi, 3)} m"
+        f"[scalarflow] frame {frame} of {', '.join(models)} at {size[0]} x {size[1]}; "
+        f"box {np.round(lo, 3)}..{np.round(hi, 3)} m"
     )
     return RenderScene(
         "scalarflow",
@@ -220,6 +230,7 @@ def evaluate(scene: RenderScene, preset: str, methods, log=print):
             sigma_t=scene.sigma_t,
             **presets.options(preset),
         )
+    assert isinstance(rec, recon.Reconstruction)  # no preset picks a two-view method
     log(f"[{scene.name}] {preset} reconstruction in {rec.seconds:.1f} s ({rec.n_blobs} blobs)")
     rows, pictures = [], {}
     first_held = next(iter(scene.held))
@@ -317,14 +328,14 @@ def summarize(rows: list[dict], log=print) -> list[str]:
         sel = [r for r in rows if r["scene"] == sc]
         log(f"[{sc}] ({sel[0]['preset']} reconstruction, {sel[0]['width']} x {sel[0]['height']} images)")
         log(
-            f"    {'method':12s} {'MSE (input)':>11s} {'MSE (all)':>10s} {'held-out':>9s} {'clean':>7s} {'s/frame':>8s} "
-            f"{'first s':>8s}"
+            f"    {'method':12s} {'MSE (input)':>11s} {'MSE (all)':>10s} {'held-out':>9s} {'clean':>7s} "
+            f"{'s/frame':>8s} {'first s':>8s}"
         )
         for r in sel:
             clean = f"{r['heldout_clean_rel_rmse']:7.4f}" if r["heldout_clean_rel_rmse"] is not None else "      -"
             log(
-                f"    {r['label']:12s} {r['mse_input']:11.3f} {r['mse_all']:10.3f} {r['heldout_rel_rmse']:9.4f} {clean} "
-                f"{r['seconds_per_frame']:8.3f} {r['first_seconds']:8.2f}"
+                f"    {r['label']:12s} {r['mse_input']:11.3f} {r['mse_all']:10.3f} {r['heldout_rel_rmse']:9.4f} "
+                f"{clean} {r['seconds_per_frame']:8.3f} {r['first_seconds']:8.2f}"
             )
         by = {r["label"]: r for r in sel}
         ray, ldi, mlvr = by.get("ray tracing"), by.get("LDI(10)"), by.get("MLVR")
@@ -399,12 +410,12 @@ def run(args) -> int:
     scenes = args.scenes.split(",") if args.scenes else (["plume"] if args.quick else list(SCENES))
     bad = [s for s in scenes if s not in SCENES]
     if bad:
-        raise ValueError(f"--scenes: unknown scene {bad[0]!r}; choose from {', '.join(SCENES)}")
+        raise OptionError(f"--scenes: unknown scene {bad[0]!r}; choose from {', '.join(SCENES)}")
     preset = args.preset or ("fast" if args.quick else "balanced")
     if preset not in PRESETS:
-        raise ValueError(f"--preset: unknown preset {preset!r}; choose from {', '.join(PRESETS)}")
+        raise OptionError(f"--preset: unknown preset {preset!r}; choose from {', '.join(PRESETS)}")
     if "scalarflow" in scenes and not (pathlib.Path(args.scalarflow) / "info.json").is_file():
-        raise ValueError(f"{args.scalarflow}: no ScalarFlow data (info.json); leave scalarflow out of --scenes")
+        raise OptionError(f"{args.scalarflow}: no ScalarFlow data (info.json); leave scalarflow out of --scenes")
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     limit_blas_threads(1)
@@ -415,12 +426,12 @@ def run(args) -> int:
         lines.append(msg)
 
     t0 = time.perf_counter()
-    methods = QUICK_METHODS if args.quick else METHODS
+    methods: Sequence[tuple[str, int | None]] = QUICK_METHODS if args.quick else METHODS
     if args.methods:
         known = {f"{m}{'' if k is None else k}": (m, k) for m, k in METHODS}
         bad = [m for m in args.methods.split(",") if m not in known]
         if bad:
-            raise ValueError(f"--methods: unknown method {bad[0]!r}; choose from {', '.join(known)}")
+            raise OptionError(f"--methods: unknown method {bad[0]!r}; choose from {', '.join(known)}")
         methods = [known[m] for m in args.methods.split(",")]
     log(
         f"bench render: scenes {', '.join(scenes)}; {preset} reconstructions; methods "
@@ -446,7 +457,8 @@ def run(args) -> int:
     log()
     summarize(rows, log)
     log(
-        f"wrote {out / 'results.csv'}, {', '.join(p.name for p in written)}, summary.txt in {time.perf_counter() - t0:.0f} s"
+        f"wrote {out / 'results.csv'}, {', '.join(p.name for p in written)}, summary.txt "
+        f"in {time.perf_counter() - t0:.0f} s"
     )
     (out / "summary.txt").write_text("\n".join(lines) + "\n")
     return 0
