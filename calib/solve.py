@@ -312,12 +312,12 @@ def load_manifest(directory) -> dict:
         raise CalibError(f"{p}: not a calibration manifest ({e})") from None
     try:  # structure: cameras name their model files, the volume is two finite 3-vectors with max > min
         cams, vol = manifest["cameras"], {k: np.array(manifest["volume"][k], float) for k in ("min", "max")}
-        ok = (
+        ok = bool(
             isinstance(cams, dict)
             and cams
             and all(isinstance(c, dict) and isinstance(c.get("file"), str) for c in cams.values())
         )
-        ok = (
+        ok = bool(
             ok
             and all(v.shape == (3,) and np.all(np.isfinite(v)) for v in vol.values())
             and np.all(vol["max"] > vol["min"])

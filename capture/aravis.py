@@ -30,10 +30,14 @@ from __future__ import annotations
 import logging
 import threading
 import time
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .base import Camera, CameraSettings, CaptureError, CaptureTimeout, Frame, host_now_ns
+
+if TYPE_CHECKING:
+    from .gev_action import ActionScheduler
 
 log = logging.getLogger(__name__)
 
@@ -139,15 +143,19 @@ class AravisCamera(Camera):
         self.packet_size, self.packet_delay_ns = packet_size, packet_delay_ns
         self.socket_buffer, self.packet_resend = socket_buffer, bool(packet_resend)
         self.ptp, self.features = bool(ptp), dict(features or {})
-        self._cam = self._dev = self._stream = None
-        self._lost_handler = None
+        # Aravis.Camera / Aravis.Device / Aravis.Stream: PyGObject objects, opaque to mypy (hence Any)
+        self._cam: Any = None
+        self._dev: Any = None
+        self._stream: Any = None
+        self._lost_handler: int | None = None
         self.control_lost = False
         self._trigger = "free-run"
         self._counters: dict[str, int] = {}
         self._exposure_us = self._gain_db = float("nan")
-        self._last_id = None
+        self._last_id: int | None = None
         self.action = dict(action) if action else None  # ACTION_KEYS of the rig's [sync] table
-        self._scheduler = self._gvcp_address = None
+        self._scheduler: ActionScheduler | None = None
+        self._gvcp_address: str | None = None
 
     frame_gap = staticmethod(gige_frame_gap)  # 16-bit GVSP block ids (capture.sync.DropDetector)
     _OPTIONS = ("n_buffers", "packet_size", "packet_delay_ns", "socket_buffer", "packet_resend", "ptp", "features")
@@ -538,6 +546,7 @@ class AravisCamera(Camera):
 
     def trigger(self) -> None:
         if self._trigger == "action":
+            assert self._scheduler is not None and self._gvcp_address is not None  # set by configure()
             self._scheduler.trigger(self.name, self._gvcp_address)
             return
         if self._trigger != "software":
@@ -594,7 +603,7 @@ class LatchedClock:
 
     def __init__(self, cam: AravisCamera, relatch_s: float = 1.0):
         self.cam, self.relatch_s = cam, relatch_s
-        self._at = None  # (host monotonic ns, device ticks)
+        self._at: tuple[int, int] | None = None  # (host monotonic ns, device ticks)
         self._lock = threading.Lock()
         tick_hz = cam.get_feature("GevTimestampTickFrequency") if cam.has_feature("GevTimestampTickFrequency") else 0
         self.ticks_per_ns = (float(tick_hz) or 1e9) / 1e9

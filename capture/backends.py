@@ -16,14 +16,23 @@ BACKENDS = ("aravis", "v4l2", "libcamera", "sim")
 
 def camera_class(backend: str, name: str = "?") -> type[Camera]:
     """The Camera subclass of a backend name (its module imported now)."""
+    cls: type[Camera]
     if backend == "aravis":
-        from .aravis import AravisCamera as cls
+        from .aravis import AravisCamera
+
+        cls = AravisCamera
     elif backend == "v4l2":
-        from .v4l2 import V4L2Camera as cls
+        from .v4l2 import V4L2Camera
+
+        cls = V4L2Camera
     elif backend == "libcamera":
-        from .libcamera import LibcameraCamera as cls
+        from .libcamera import LibcameraCamera
+
+        cls = LibcameraCamera
     elif backend == "sim":
-        from .sim import SimCamera as cls
+        from .sim import SimCamera
+
+        cls = SimCamera
     else:
         raise CaptureError(f"camera {name}: unknown backend {backend!r} (known: {', '.join(BACKENDS)})")
     return cls

@@ -10,10 +10,14 @@ from __future__ import annotations
 import abc
 import dataclasses
 import time
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from recon.errors import FirerigError
+
+if TYPE_CHECKING:
+    from .rig import CameraSpec, Rig
 
 
 class CaptureError(FirerigError, RuntimeError):
@@ -90,6 +94,11 @@ class Camera(abc.ABC):
 
     def __init__(self, name: str):
         self.name = name
+
+    @classmethod
+    def from_spec(cls, spec: CameraSpec, rig: Rig | None = None) -> Camera:
+        """The camera of a rig file's camera table (``capture.backends.open_camera``); every backend has one."""
+        raise NotImplementedError(f"{cls.__name__} cannot be made from a rig file's camera table")
 
     @abc.abstractmethod
     def open(self) -> None:

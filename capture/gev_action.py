@@ -228,12 +228,12 @@ class ActionSender:
                     result,
                 )
             if pending:
-                who = [f"{h}:{p}" for h, p in sorted(pending)]
+                silent = [f"{h}:{p}" for h, p in sorted(pending)]
                 raise ActionError(
-                    f"no ACTION_ACK from {', '.join(who)} after {tries} tries of "
+                    f"no ACTION_ACK from {', '.join(silent)} after {tries} tries of "
                     f"{self.timeout_s * 1e3:.0f} ms (req_id {req_id}): wrong action keys, or the "
                     "camera does not implement GigE Vision action commands",
-                    set(who),
+                    set(silent),
                     result,
                 )
             return result

@@ -22,6 +22,7 @@ import math
 import mmap
 import os
 import select
+from typing import Any
 
 import numpy as np
 
@@ -143,7 +144,7 @@ class MappedBuffer:
     """A frame buffer's planes mapped read-only, as memoryviews (what libcamera's uninstalled Python helper
     utils.MappedFrameBuffer does): each plane's fd mapped once, whole, planes sliced at their offsets."""
 
-    def __init__(self, fb):
+    def __init__(self, fb: Any) -> None:
         self._maps: dict[int, mmap.mmap] = {}
         self.planes: list[memoryview] = []
         for plane in fb.planes:
@@ -182,14 +183,20 @@ class LibcameraCamera(Camera):
         if buffers not in BUFFER_KINDS:
             raise CaptureError(f"camera {name}: buffers must be {' or '.join(BUFFER_KINDS)}, not {buffers!r}")
         self.which, self.n_buffers, self.stream_role, self.buffers = camera, int(n_buffers), stream_role, buffers
-        self._cm = self._cam = self._config = self._stream = self._allocator = None
+        # libcamera's CameraManager, Camera, CameraConfiguration, Stream, FrameBufferAllocator: objects of the
+        # optional pybind11 bindings, which have no type information (hence Any)
+        self._cm: Any = None
+        self._cam: Any = None
+        self._config: Any = None
+        self._stream: Any = None
+        self._allocator: Any = None
         self._controls: dict = {}
-        self._maps: dict[int, object] = {}
+        self._maps: dict[int, MappedBuffer] = {}
         self._requests: dict[int, object] = {}
         self._fds: list[int] = []
         self._fbs: list = []
         self._ready: collections.deque = collections.deque()
-        self._geom = None
+        self._geom: tuple[str, int, int, int, int] | None = None  # (fourcc, width, height, stride, frame size)
         self._started = False
 
     @classmethod
@@ -299,6 +306,7 @@ class LibcameraCamera(Camera):
     def _frame_buffers(self, lc) -> list:
         """The stream's frame buffers: libcamera's allocator (dma-bufs), or memfds."""
         if self.buffers == "memfd":
+            assert self._geom is not None  # set by configure()
             fmt, _w, h, stride, _size = self._geom
             sizes = plane_sizes(fmt, h, stride)
             out = []
@@ -371,6 +379,7 @@ class LibcameraCamera(Camera):
             fb = req.buffers[self._stream]
             md = fb.metadata
             ok = req.status == lc.Request.Status.Complete and md.status == lc.FrameMetadata.Status.Success
+            assert self._geom is not None  # set by configure()
             fmt, w, h, stride, _size = self._geom
             planes = self._maps[req.cookie].planes if ok else [bytes(n) for n in plane_sizes(fmt, h, stride)]
             image = to_image(planes, fmt, w, h, stride)

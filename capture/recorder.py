@@ -24,6 +24,7 @@ import queue
 import statistics
 import threading
 import time
+from typing import Any
 
 import numpy as np
 
@@ -307,6 +308,7 @@ class Recorder:
                 self.cv.notify_all()
 
     def _deliver(self, cs: _Cam, frame: Frame):
+        assert cs.q is not None  # made by run() before the grab threads start
         seq = cs.detector.add(frame)
         with self.cv:
             cs.last_frame, cs.unanswered_since = time.monotonic(), None
@@ -325,6 +327,7 @@ class Recorder:
                 )
 
     def _put(self, cs: _Cam, item):
+        assert cs.q is not None  # made by run() before the grab threads start
         while True:  # the end marker must get through; the writer drains the queue
             try:
                 cs.q.put(item, timeout=0.1)
@@ -345,7 +348,7 @@ class Recorder:
             (`failed()` says whether the exit status should be 1).
         """
         self.writer_done = False
-        threads = []
+        threads: list[threading.Thread] = []
         summary = None
         try:
             for cs in self.cams:
@@ -353,6 +356,7 @@ class Recorder:
             first = self._first_frames()
             self.writer = self.open_writer({n: (f.image.shape, f.image.dtype) for n, f in first.items()})
             self.t0 = time.monotonic()
+            grab_threads = []
             for cs in self.cams:
                 cs.last_frame, cs.unanswered_since = self.t0, None
                 size = max(first[cs.name].image.nbytes, 1)
@@ -360,7 +364,8 @@ class Recorder:
                 cs.q.put((cs.detector.add(first[cs.name]), first[cs.name]))
                 self.ready.release()
                 cs.thread = threading.Thread(target=self._grab_loop, args=(cs,), name=f"grab-{cs.name}", daemon=True)
-            threads = [cs.thread for cs in self.cams]
+                grab_threads.append(cs.thread)
+            threads = grab_threads
             if self.software:
                 threads.append(threading.Thread(target=self._trigger_loop, name="trigger", daemon=True))
             for t in threads:
@@ -408,6 +413,7 @@ class Recorder:
 
     def _write_loop(self) -> RecordSummary:
         w = self.writer
+        assert w is not None  # opened by run()
         names = [cs.name for cs in self.cams]
         stale = self.sync.frame_rate_hz if self.sync.match == "index" else 1e9  # about a second
         window = 0 if self.sync.match == "index" else (self.sync.window_ns or self.sync.period_ns / 2)
@@ -415,7 +421,7 @@ class Recorder:
         by_name = {cs.name: cs for cs in self.cams}
         open_ = set(names)
         stopped = "done"
-        fs_stats = {"framesets": 0, "incomplete": 0, "missing": 0, "host": [], "device": []}
+        fs_stats: dict[str, Any] = {"framesets": 0, "incomplete": 0, "missing": 0, "host": [], "device": []}
         last_tick = time.monotonic()
         ticks = [(last_tick, dict.fromkeys(names, 0), 0)]
         rr = 0
@@ -494,12 +500,14 @@ class Recorder:
         return None
 
     def _close_writer(self, stopped: str):
+        w = self.writer
+        assert w is not None  # opened by run()
         try:
-            self.writer.close(complete=stopped != "error", stopped=stopped)
+            w.close(complete=stopped != "error", stopped=stopped)
         except OSError as e:  # a full disk may refuse the last flush: what was flushed stays
             self._say(f"record: could not finish the file cleanly ({' '.join(str(e).split())[:120]})")
             try:
-                self.writer.f.close()
+                w.f.close()
             except Exception:
                 pass
 

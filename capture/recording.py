@@ -167,7 +167,7 @@ class RecordingWriter:
             raise
         self.n = dict.fromkeys(self.names, 0)
         self.n_framesets = 0
-        self._meta_rows = {name: [] for name in self.names}
+        self._meta_rows: dict[str, list[tuple]] = {name: [] for name in self.names}
         self._fs_rows: list[tuple] = []
         self._direct = not compression or compression == "none"
         self.flush_interval_s = flush_interval_s

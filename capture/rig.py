@@ -59,7 +59,7 @@ def parse_rig(text: str, path: str = "<rig>") -> Rig:
     if vmin.shape != (3,) or vmax.shape != (3,) or np.any(vmax <= vmin):
         raise RigError(f"{path}: [volume] min and max must be 3-vectors with max > min in every axis")
     defaults = dict(doc.get("camera_defaults", {}))
-    cams = []
+    cams: list[CameraSpec] = []
     for i, table in enumerate(doc.get("cameras", [])):
         merged = {**defaults, **table}
         name = merged.pop("name", None)

@@ -207,11 +207,11 @@ def _check(tbl: dict, schema: dict, where: str, path: str) -> None:
 def validate(doc: dict, path: str) -> None:
     """Check a rig file's parsed TOML; RigError (file, key, problem) on the first thing wrong."""
     _check(doc, TOP, "top level", path)
-    for name in ("sync", "volume", "cameras"):
-        if name not in doc:
+    for table in ("sync", "volume", "cameras"):
+        if table not in doc:
             raise RigError(
-                f"{path}: the {'[[cameras]] tables are' if name == 'cameras' else f'[{name}] table is'} "
-                "required" + (' (mode = "hardware", "software", "free-run" or "action")' if name == "sync" else "")
+                f"{path}: the {'[[cameras]] tables are' if table == 'cameras' else f'[{table}] table is'} "
+                "required" + (' (mode = "hardware", "software", "free-run" or "action")' if table == "sync" else "")
             )
     sync = doc["sync"]
     _check(sync, SYNC, "[sync]", path)

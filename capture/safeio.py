@@ -88,7 +88,7 @@ def _hdf5_kind(p: pathlib.Path) -> str:
 
 def input_identities(inputs) -> dict[tuple[int, int], str]:
     """(st_dev, st_ino) -> path of every existing input (files and folders; None entries skipped)."""
-    out = {}
+    out: dict[tuple[int, int], str] = {}
     for p in inputs:
         if p is None:
             continue
@@ -131,17 +131,16 @@ def check_output_dir(path, inputs=(), writes=(), option: str = "-o") -> pathlib.
     nor a file, and none of its files that the command writes may be an input."""
     d = pathlib.Path(path)
     ids = input_identities(inputs)
-    if _identity(d) in ids:
-        raise OutputError(f"{option} {path}: is the input {ids[_identity(d)]}; choose another folder")
+    if (ident := _identity(d)) is not None and ident in ids:
+        raise OutputError(f"{option} {path}: is the input {ids[ident]}; choose another folder")
     if d.exists() and not d.is_dir():
         raise OutputError(f"{option} {path}: exists and is not a folder")
     if d.is_dir():
         for pattern in writes:
             for f in d.glob(pattern):
-                if _identity(f) in ids:
+                if (ident := _identity(f)) is not None and ident in ids:
                     raise OutputError(
-                        f"{option} {path}: would overwrite {f}, which is the input "
-                        f"{ids[_identity(f)]}; choose another folder"
+                        f"{option} {path}: would overwrite {f}, which is the input {ids[ident]}; choose another folder"
                     )
     elif not d.absolute().parent.is_dir():
         raise OutputError(f"{option} {path}: its parent folder does not exist")

@@ -50,7 +50,7 @@ class SimScene:
         if self.preset not in PRESETS:
             raise RigError(f"{rig.path}: [scene] preset must be one of {', '.join(PRESETS)}, not {self.preset!r}")
         self._path = rig.path
-        self._sim = None  # started (with its warm-up) on the first density() call
+        self._sim: FlameSimulation | None = None  # started (with its warm-up) on the first density() call
         self._cache: dict[int, np.ndarray] = {}
 
     @classmethod
@@ -58,7 +58,8 @@ class SimScene:
         scene = getattr(rig, "_sim_scene", None)
         if scene is None:
             scene = cls(rig)
-            rig._sim_scene = scene
+            # one scene per Rig object, cached on it (not a dataclass field: it is no part of the rig's value)
+            rig._sim_scene = scene  # type: ignore[attr-defined]
         return scene
 
     def density(self, t: int) -> np.ndarray:
@@ -96,7 +97,7 @@ class SimCamera(Camera):
         self.read_noise = float(o.get("read_noise_dn", 1.0))
         self.pixel_format = o.get("pixel_format", "Mono8")
         self._rng = np.random.default_rng([int((rig.scene or {}).get("seed", 0)), zlib.crc32(spec.name.encode())])
-        self._scene = None
+        self._scene: SimScene | None = None
         self.empty_scene = False  # True: the flame is out (background captures)
         self._pending: list[int] = []
         self._next = 0
@@ -104,7 +105,9 @@ class SimCamera(Camera):
         self.trigger_mode = "free-run"
 
     @classmethod
-    def from_spec(cls, spec: CameraSpec, rig: Rig) -> SimCamera:
+    def from_spec(cls, spec: CameraSpec, rig: Rig | None = None) -> SimCamera:
+        if rig is None:
+            raise CaptureError(f"camera {spec.name}: a simulated camera needs its rig (the [scene] table)")
         return cls(spec, rig)
 
     def open(self) -> None:
@@ -157,6 +160,7 @@ class SimCamera(Camera):
     def render(self, t: int) -> np.ndarray:
         """The noisy, quantized image of frame t: (H, W) uint8 or uint16."""
         sc = self._scene
+        assert sc is not None, "render() before open()"
         dtype, scale = PIXEL_FORMATS[self.pixel_format]
         rho = np.zeros(sc.volume.shape, np.float32) if self.empty_scene else sc.density(t)
         clean = scale * render_image(rho, sc.volume, self.model, sc.sigma_t, sc.I_inf, sc.background)

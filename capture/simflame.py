@@ -16,6 +16,8 @@ flame never wraps around, and the caller may map the box to any world extent it 
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from scipy import fft
 from scipy.ndimage import gaussian_filter, map_coordinates
@@ -27,7 +29,7 @@ BOX_HEIGHT = 0.48  # m, nominal; sets the voxel size h = BOX_HEIGHT / Z
 # inflow speed (m/s), buoyancy (m/s^2 per unit temperature), vorticity confinement eps, inflow noise (m/s)
 # on the velocity axes noise_axes (1 = y, 2 = x), drag across the sheet x_drag (1/s), relative source
 # flicker, and e-folding times (s) of fuel burn-out (at the bottom; faster with height) and of cooling.
-_PARAMS = {
+_PARAMS: dict[str, dict[str, Any]] = {
     # thick turbulent plume: a wide round source, strong confinement and inflow perturbations
     "plume": dict(
         radius=1 / 8,
@@ -128,7 +130,7 @@ class FlameSimulation:
         )
         z = (np.arange(Z) + 0.5) / Z
         self._burn_rate = (1 + 2 * z)[:, None, None] / self.p["burn_time"]
-        self._decay_cache = {}
+        self._decay_cache: dict[float, tuple[np.ndarray, np.ndarray, np.ndarray]] = {}
         # wavenumbers (rad/m) for the spectral projection, on the rfft grid
         ks = [2 * np.pi * fft.fftfreq(n, self.h) for n in (Z, Y)] + [2 * np.pi * fft.rfftfreq(X, self.h)]
         self._k = np.stack(np.meshgrid(*ks, indexing="ij")).astype(np.float32)

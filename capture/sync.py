@@ -3,7 +3,8 @@
 - :class:`DropDetector` (one per camera, fed in delivery order) turns frame ids into a sequence number and
   counts what went missing: frame-id gaps (each camera says how its ids count: ``Camera.frame_gap``; 16-bit
   GigE ids wrap 65535 -> 1, simulated ids at 65536, V4L2/libcamera sequence numbers are plain counters),
-  timestamp gaps over 1.5 frame periods that the ids do not explain, and incomplete buffers (status != "ok"). frame_id -1 is unknown.
+  timestamp gaps over 1.5 frame periods that the ids do not explain, and incomplete buffers (status != "ok").
+  frame_id -1 is unknown.
 - :class:`FramesetAssembler` groups frames of several cameras into framesets by a key: the sequence number
   (trigger index: software trigger, where firerig fires every trigger itself) or a timestamp within a window
   (hardware trigger and free-run: half a trigger period, so a camera that saw its first edge one trigger
@@ -61,7 +62,9 @@ class DropDetector:
         self.period_ns = period_ns
         self.counts = DropCounts()
         self.seq = -1  # of the last frame
-        self._prev_id = self._prev_seq = self._prev_ts = None
+        self._prev_id: int | None = None
+        self._prev_seq = -1  # read only once _prev_id is set
+        self._prev_ts: int | None = None
 
     def add(self, frame: Frame) -> int:
         """Count one frame; returns its sequence number (0 for the first frame)."""
@@ -122,18 +125,19 @@ class FramesetAssembler:
         self.window, self.stale = window, stale
         self.first: dict = {}
         self.placed: dict = {}
-        self.latest = dict.fromkeys(self.names)
+        self.latest: dict[str, float | None] = dict.fromkeys(self.names)
         self.lost: set[str] = set()
         self.stopped: set[str] = set()
         self.pending: list[Frameset] = []  # sorted by key
-        self.last_key = None
+        self.last_key: float | None = None
         self.late = 0  # frames too late for their frameset, or a second one in a slot (written, in no frameset)
         self.edge = 0
 
     def add(self, name: str, key: float, index: int, frame: Frame) -> list[Frameset]:
         """Place one frame; returns the framesets that are now final, oldest first."""
         self.first.setdefault(name, key)
-        self.latest[name] = key if self.latest[name] is None else max(self.latest[name], key)
+        latest = self.latest[name]
+        self.latest[name] = key if latest is None else max(latest, key)
         if self.last_key is not None and key <= self.last_key + self.window:
             self.late += 1
             return self._ready()
@@ -174,8 +178,8 @@ class FramesetAssembler:
                 and (
                     self.first.get(n, -float("inf")) > fs.key + self.window
                     or n in self.stopped
-                    and self.latest[n] is not None
-                    and self.latest[n] < fs.key - self.window
+                    and (latest := self.latest[n]) is not None
+                    and latest < fs.key - self.window
                 )
             ):
                 self.edge += 1
@@ -187,12 +191,13 @@ class FramesetAssembler:
         out = []
         while self.pending:
             fs = self.pending[0]
+            assert newest is not None  # a frameset is pending, so some frame has been added
             waiting = [
                 n
                 for n in self.names
                 if n not in fs.indices
                 and n not in self.lost | self.stopped
-                and (self.latest[n] is None or self.latest[n] <= fs.key + self.window)
+                and ((latest := self.latest[n]) is None or latest <= fs.key + self.window)
             ]
             if waiting and newest - fs.key <= self.stale:
                 break

@@ -12,6 +12,7 @@ from __future__ import annotations
 import errno
 import os
 import time
+from typing import Any
 
 import numpy as np
 
@@ -76,7 +77,9 @@ class V4L2Camera(Camera):
         super().__init__(name)
         self.path = f"/dev/video{device}" if isinstance(device, int) or str(device).isdigit() else str(device)
         self.n_buffers = int(n_buffers)
-        self._dev = self._capture = None
+        # linuxpy's Device and VideoCapture (linuxpy ships no type information: Any)
+        self._dev: Any = None
+        self._capture: Any = None
         self._exposure_us = self._gain_db = float("nan")
 
     @classmethod

@@ -97,9 +97,8 @@ def cmd_sim_chessboard(args) -> int:
     check_output(args.output, [args.rig], "chessboard take", args.force)
     with replacing(args.output) as tmp:
         write_take(tmp, rig, models, args.views, args.seed)
-    print(
-        f"sim-chessboard: wrote a chessboard take ({args.views or 'the rig file' + chr(39) + 's'} views) to {args.output}"
-    )
+    views = args.views or "the rig file's"
+    print(f"sim-chessboard: wrote a chessboard take ({views} views) to {args.output}")
     return 0
 
 

@@ -33,7 +33,7 @@ def _img(data: bytes, mime: str, alt: str) -> str:
     return f'<img alt="{html.escape(alt)}" src="data:{mime};base64,{base64.b64encode(data).decode()}">'
 
 
-def _png(fig) -> str:
+def _png(fig) -> bytes:
     from .pictures import png_bytes
 
     return png_bytes(fig)

@@ -25,13 +25,11 @@ import numpy as np
 from calib import formats
 from capture.base import Frame
 from capture.recording import RecordingWriter
+from recon.errors import InputError
 
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v")
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".pgm", ".ppm")
 GREY_TOLERANCE_DN = 2
-
-
-from recon.errors import InputError
 
 
 class ImportInputError(InputError):

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from typing import Any
 
 import numpy as np
 
@@ -67,7 +68,8 @@ class Density:
 
     @property
     def spacing(self) -> tuple[float, float, float]:
-        return tuple(float((a[-1] - a[0]) / (len(a) - 1)) for a in (self.x, self.y, self.z))
+        dx, dy, dz = (float((a[-1] - a[0]) / (len(a) - 1)) for a in (self.x, self.y, self.z))
+        return dx, dy, dz
 
     @property
     def origin(self) -> tuple[float, float, float]:
@@ -83,7 +85,7 @@ def load_density(path, timesteps: slice | None = None) -> Density:
         if len(stored) == 0:
             raise InputError(f"{path}: no stored timesteps in the requested range")
         d = f["density"]
-        attrs = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in d.attrs.items()}
+        attrs: dict[str, Any] = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in d.attrs.items()}
         attrs.setdefault("description", DENSITY_UNITS)
         attrs["provenance"] = json.loads(f.attrs["provenance"])
         attrs.setdefault("sigma_t", float(attrs["provenance"]["parameters"].get("sigma_t", 1.0)))

@@ -95,9 +95,11 @@ def grey_frame(image, full_scale: float) -> np.ndarray:
 def _centre_of_mass(rho) -> tuple[int, int, int]:
     w = np.clip(np.nan_to_num(rho), 0, None)
     if w.sum() <= 0:
-        return tuple(n // 2 for n in rho.shape)
+        i, j, k = (n // 2 for n in rho.shape)
+        return i, j, k
     idx = np.indices(rho.shape).reshape(3, -1)
-    return tuple(round(float((i * w.ravel()).sum() / w.sum())) for i in idx)
+    i, j, k = (round(float((ix * w.ravel()).sum() / w.sum())) for ix in idx)
+    return i, j, k
 
 
 def slices_figure(rho, volume: Volume, truth=None, title: str = ""):

@@ -71,6 +71,9 @@ def plan(take_path, cameras_dir, timesteps=None, preset="balanced", options=None
     """Check the inputs; returns (tasks, volume, times_s, provenance)."""
     take_path, cameras_dir = os.path.abspath(take_path), os.path.abspath(cameras_dir)
     options = check_options(options or {})
+    if options.get("method", "blobs") != "blobs":  # density files store blobs; two-view results have none
+        raise OptionError(f"--set method={options['method']}: firerig process stores blob reconstructions only "
+                          "(the two-view methods are recon.reconstruct's, for two cameras)")
     with Take(take_path) as take:
         models = load_camera_models(cameras_dir)
         inputs = check_models(take, models, cameras_dir)
@@ -91,7 +94,7 @@ def plan(take_path, cameras_dir, timesteps=None, preset="balanced", options=None
             for n in used
         }
         if not take.complete:
-            warnings.warn(f"{take_path}: the recording was not closed cleanly")
+            warnings.warn(f"{take_path}: the recording was not closed cleanly", stacklevel=1)
     provenance = {
         "take": take_path,
         "take_sha256": sha256(take_path),
@@ -135,7 +138,7 @@ def check_execution(workers: int | None, scheduler: str | None) -> None:
 
 
 @contextlib.contextmanager
-def executor(workers: int | None, scheduler: str | None):
+def executor(workers: int, scheduler: str | None):
     """Yields (results(fn, items) -> iterator in completion order, description); workers are started and warm."""
     alone = scheduler is None and workers == 1  # one worker alone may run numba's kernels on every core (issue 12)
     with one_thread_env(numba=not alone):  # inherited by every worker process started in here
@@ -192,6 +195,7 @@ def _logger(path) -> logging.Logger:
     log.propagate = False
     handler = logging.FileHandler(path)
     handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
+    assert handler.stream is not None  # FileHandler opens its file unless delay=True
     try:
         fcntl.flock(handler.stream.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
     except BlockingIOError:

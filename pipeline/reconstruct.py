@@ -128,6 +128,9 @@ def reconstruct_timestep(task: Task) -> dict:
         rec = recon.reconstruct(images, {n: models[n] for n in images}, task.volume, **options)
     except ValueError as e:  # recon checks its inputs with ValueError: the images, models or options are unusable
         raise InputError(f"{task.take}: frameset {task.frameset}: {' '.join(str(e).split())}") from None
+    # n_blobs, residual_rms and the stored blobs exist only for the blob method; a two-view method set by
+    # --option method=... would fail here (it used to fail below with AttributeError).
+    assert isinstance(rec, recon.Reconstruction), "firerig process stores blobs: the two-view methods make none"
     rho = rec.density()
     q = evaluate(rec, rho, take, task.frameset, models, bg)
     q.update(

@@ -39,7 +39,7 @@ def open_rig_cameras(rig, stack: contextlib.ExitStack, progress=None) -> tuple[l
         cams.append(cam)
         if settings.trigger == "hardware":
             hardware.add(cam.name)
-    ptp = {c.name: c.ptp_status() for c in cams if hasattr(c, "ptp_status") and c.ptp}
+    ptp = {c.name: c.ptp_status() for c in cams if hasattr(c, "ptp_status") and getattr(c, "ptp", False)}
     if ptp and progress is not None:
         print("record: PTP " + ", ".join(f"{n} {s or 'not offered'}" for n, s in ptp.items()), file=progress)
     device_ok = all(c.backend == "sim" or str(ptp.get(c.name)).lower() in LOCKED_PTP for c in cams)

@@ -15,6 +15,7 @@ import os
 import pathlib
 import shutil
 import subprocess
+from typing import TYPE_CHECKING
 
 import mrcal
 import numpy as np
@@ -29,6 +30,9 @@ from .pictures import annotated_frame, box_edges_px, check_cmap, grey_frame
 from .reconstruct import backgrounds_used
 from .take import InputError, Take
 from .timesteps import parse_timesteps as _timesteps
+
+if TYPE_CHECKING:
+    from recon.ibr import ImageBasedRenderer
 
 FORMATS = (".png", ".gif", ".mp4")
 
@@ -151,7 +155,7 @@ def _background(prov: dict, name: str, scalar: float, model):
     return scalar
 
 
-def take_renderer(f, t: int, take_path=None, cameras_dir=None):
+def take_renderer(f, t: int, take_path=None, cameras_dir=None) -> ImageBasedRenderer:
     """recon.ibr renderer of stored timestep t of the open density file f: it warps the reconstruction's own
     inputs, frameset timesteps[0] + t of the take (the provenance's, or take_path) seen by the provenance's
     input cameras, with their models from cameras_dir (default the provenance's) and the take's backgrounds."""
@@ -239,7 +243,7 @@ def render(
             ][: 1 if str(out).lower().endswith(".png") else None]
         full_scale = I_inf - 1.0  # the recording's I_max = I_inf - eps (eps = 1 DN, thesis section 5.1)
         frames = []
-        warp = {}  # timestep -> its recon.ibr renderer, built once
+        warp: dict[int, ImageBasedRenderer] = {}  # timestep -> its recon.ibr renderer, built once
 
         def draw(m, t):
             if method == "ray":

@@ -135,23 +135,26 @@ class _View:
         self.model, self.R, self.t = model, Rt[:3], Rt[3]
         self.centre = camera_center(model)
         self.omega = pixel_solid_angles(model)
-        self._rays = None
+        self._rays: np.ndarray | None = None
+        self._v_z: np.ndarray | None = None
 
     @classmethod
     def of(cls, model: mrcal.cameramodel) -> _View:
         return cls(model)
 
-    @property
-    def rays(self) -> np.ndarray:
-        if self._rays is None:
+    def _rays_and_v_z(self) -> tuple[np.ndarray, np.ndarray]:
+        if self._rays is None or self._v_z is None:
             v_cam = _camera_rays(self.model)
             self._rays, self._v_z = v_cam @ self.R, v_cam[:, 2].copy()
-        return self._rays
+        return self._rays, self._v_z
+
+    @property
+    def rays(self) -> np.ndarray:
+        return self._rays_and_v_z()[0]
 
     @property
     def v_z(self) -> np.ndarray:
-        self.rays
-        return self._v_z
+        return self._rays_and_v_z()[1]
 
     @property
     def shape(self) -> tuple[int, int]:

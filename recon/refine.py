@@ -13,11 +13,11 @@ jointly against every pixel's exact ray:
 
 with P the cameras' stacked exact-ray operators (recon.render.ray_operator: ray_matrix's midpoint-rule
 trilinear rows, as a sparse matrix for cameras of matched size, recomputed ray by ray for large ones, so
-memory stays bounded; the operator that renders a reconstruction), E the blob-to-voxel operator of Reconstruction.density (each slice's 2D
-Gaussians on its voxel plane, linear between slice planes), b every pixel's optical depth (Eqs. 5.4 /
-5.6, the same saturation rule as the slices) and w all blobs' weights (sigma_t * rho units). Solved by
-L-BFGS-B (scipy.optimize) warm-started from the slice weights, for a fixed number of iterations: each
-costs about one projection and one back-projection of every camera.
+memory stays bounded; the operator that renders a reconstruction), E the blob-to-voxel operator of
+Reconstruction.density (each slice's 2D Gaussians on its voxel plane, linear between slice planes), b every
+pixel's optical depth (Eqs. 5.4 / 5.6, the same saturation rule as the slices) and w all blobs' weights
+(sigma_t * rho units). Solved by L-BFGS-B (scipy.optimize) warm-started from the slice weights, for a fixed
+number of iterations: each costs about one projection and one back-projection of every camera.
 """
 
 from __future__ import annotations

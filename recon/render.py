@@ -305,7 +305,9 @@ class RayOperator:
     n: np.ndarray
     matrix: scipy.sparse.csr_matrix | None = None
 
-    def _args(self):
+    def _args(
+        self,
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, int, int, int]:
         Z, Y, X = self.volume.shape
         return (
             self.origin,

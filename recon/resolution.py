@@ -74,9 +74,9 @@ def factors(binning, cameras: dict, volume: Volume) -> dict[str, int]:
     """Per-camera factors from reconstruct's `binning`: 'auto' (PIXELS_PER_VOXEL), 'auto:P' (P binned pixels
     a voxel, P > 0), one int for every camera, or name -> int."""
     if isinstance(binning, str):
-        head, _, ppv = binning.partition(":")
+        head, _, ppv_text = binning.partition(":")
         try:
-            ppv = float(ppv) if ppv else PIXELS_PER_VOXEL
+            ppv = float(ppv_text) if ppv_text else PIXELS_PER_VOXEL
         except ValueError:
             ppv = -1.0
         if head != "auto" or not ppv > 0:

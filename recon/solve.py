@@ -255,8 +255,8 @@ def _extend(cp, ri, cv, c, cols, n_old, nW, AW, G, cw):
             for i in range(m):
                 Gj[i] += (v0 * A0[i] + v1 * A1[i]) + (v2 * A2[i] + v3 * A3[i])
             p += 4
-        for p in range(p, e):
-            v0, A0 = cv[p], AW[ri[p]]
+        for k in range(p, e):
+            v0, A0 = cv[k], AW[ri[k]]
             for i in range(m):
                 Gj[i] += v0 * A0[i]
         for i in range(pj):
@@ -535,6 +535,7 @@ def solve_many(As, bs, solver: str = "nnls_ws", x0=None, warm: bool = True) -> l
         if ref is not None and scipy.sparse.isspmatrix_csr(A) and A.shape == ref.shape:
             b = np.ascontiguousarray(b, dtype=float).ravel()
             s, c = _scale_and_rhs(A.indptr, A.indices, A.data, ref.indptr, ref.indices, ref.data, b, A.shape[1])
+        x: np.ndarray | None
         if s <= 0:
             x = fn(A, b, x0=start)
             ref, gram = (A if solver == "nnls_ws" and scipy.sparse.isspmatrix_csr(A) else None), None

@@ -4,10 +4,10 @@
 
 Builds small inputs (tests.reliability_fixtures) in a temporary folder, then runs each case through
 `firerig` (pipeline.cli.main of DIR, default this tree; point it at another checkout to compare) in a
-process of its own forked by tests.cli_server, under a timeout. A case passes when its outcome is the expected one (exit 2 with
-exactly one `firerig: error:` line on stderr, or exit 0 where the input is valid), with no traceback, no
-hang and every input file unchanged (sha256 before and after). Prints one line per case and the counts
-per class.
+process of its own forked by tests.cli_server, under a timeout. A case passes when its outcome is the
+expected one (exit 2 with exactly one `firerig: error:` line on stderr, or exit 0 where the input is valid),
+with no traceback, no hang and every input file unchanged (sha256 before and after). Prints one line per
+case and the counts per class.
 """
 
 from __future__ import annotations
@@ -270,11 +270,13 @@ class Runner:
         )
 
     def __call__(self, argv, timeout: float) -> tuple[int | None, str]:
+        assert self.p.stdin is not None and self.p.stdout is not None  # both are PIPEs
         self.p.stdin.write(json.dumps([argv, timeout]) + "\n")
         self.p.stdin.flush()
         return tuple(json.loads(self.p.stdout.readline()))
 
     def close(self):
+        assert self.p.stdin is not None
         self.p.stdin.close()
         self.p.wait()
 
@@ -311,7 +313,7 @@ def main(argv=None) -> int:
         d = pathlib.Path(a.dir or tmp)
         inp = fx.make_inputs(d / "inputs", cli)
         cases = build_cases(d / "inputs", inp)
-        counts = collections.defaultdict(lambda: [0, 0])
+        counts: collections.defaultdict[str, list[int]] = collections.defaultdict(lambda: [0, 0])
         files = [p for p in (d / "inputs").rglob("*") if p.is_file() and "out" not in p.relative_to(d / "inputs").parts]
         pristine = {p: p.read_bytes() for p in files if not p.is_symlink()}
         run_case = Runner(pathlib.Path(a.tree))

@@ -21,7 +21,8 @@ def patch(n: int) -> None:
             os.kill(os.getpid(), signal.SIGKILL)
         return out
 
-    density.DensityWriter.commit = killing_commit
+    # the point of this wrapper: patch the class from outside the product code
+    density.DensityWriter.commit = killing_commit  # type: ignore[method-assign]
 
 
 if __name__ == "__main__":

@@ -101,7 +101,11 @@ def make_inputs(d: pathlib.Path, main) -> dict[str, pathlib.Path]:
 
 def truncated(src, dst, size: int | None = None, fraction: float | None = None) -> pathlib.Path:
     data = pathlib.Path(src).read_bytes()
-    n = size if size is not None else int(len(data) * fraction)
+    if size is not None:
+        n = size
+    else:
+        assert fraction is not None, "truncated() needs size or fraction"
+        n = int(len(data) * fraction)
     pathlib.Path(dst).write_bytes(data[:n])
     return pathlib.Path(dst)
 

@@ -72,11 +72,8 @@ def test_opencv_known_point_with_distortion(tmp_path):
 
     def node(a):
         a = np.atleast_2d(a)
-        return "!!opencv-matrix\n   rows: %d\n   cols: %d\n   dt: d\n   data: [%s]" % (
-            a.shape[0],
-            a.shape[1],
-            ", ".join(repr(float(v)) for v in a.ravel()),
-        )
+        data = ", ".join(repr(float(v)) for v in a.ravel())
+        return f"!!opencv-matrix\n   rows: {a.shape[0]}\n   cols: {a.shape[1]}\n   dt: d\n   data: [{data}]"
 
     text = (
         "%YAML:1.0\n---\ncameras:\n  c0:\n    camera_matrix: "

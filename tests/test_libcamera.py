@@ -45,7 +45,7 @@ HAVE_BINDINGS = importlib.util.find_spec("libcamera") is not None
 def _child_path() -> str:
     """PYTHONPATH for a child: this tree, and the bindings' folder (they may come from PYTHONPATH, not a .pth)."""
     spec = importlib.util.find_spec("libcamera")
-    return os.pathsep.join([str(ROOT)] + ([str(pathlib.Path(spec.origin).parents[1])] if spec else []))
+    return os.pathsep.join([str(ROOT)] + ([str(pathlib.Path(spec.origin).parents[1])] if spec and spec.origin else []))
 
 
 CAN_UNSHARE = shutil.which("unshare") is not None and os.geteuid() == 0
@@ -362,11 +362,11 @@ class FakeLibcamera:
     Requests complete when queued (one per script entry), written with a ramp offset by the sequence.
     """
 
-    RequestStatus = enum.Enum("Status", "Pending Complete Cancelled")
-    MetaStatus = enum.Enum("Status", "Success Error Cancelled")
-    ConfigStatus = enum.Enum("Status", "Valid Adjusted Invalid")
+    RequestStatus = enum.Enum("RequestStatus", "Pending Complete Cancelled")  # libcamera's Request.Status
+    MetaStatus = enum.Enum("MetaStatus", "Success Error Cancelled")  # FrameMetadata.Status
+    ConfigStatus = enum.Enum("ConfigStatus", "Valid Adjusted Invalid")  # CameraConfiguration.Status
 
-    def __init__(self, frames, width=32, height=8):
+    def __init__(self, frames, width=32, height=8) -> None:
         self.frames, self.w, self.h = list(frames), width, height
         self.ready: list = []
         self.rfd, self.wfd = os.pipe()
@@ -378,7 +378,9 @@ class FakeLibcamera:
             pass
 
         class Cam:
-            id, properties, controls = "fake0", {}, {}
+            id = "fake0"
+            properties: dict = {}
+            controls: dict = {}
 
             def acquire(self_):
                 fake.log.append("acquire")

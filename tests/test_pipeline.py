@@ -32,7 +32,7 @@ def process_argv(take, cams, out, *extra):
 
 def datasets(path) -> dict:
     """Every dataset of a file except the timings, by name."""
-    out = {}
+    out: dict[str, np.ndarray] = {}
     with h5py.File(path) as f:
         f.visititems(lambda n, o: out.__setitem__(n, o[()]) if isinstance(o, h5py.Dataset) else None)
     return {k: v for k, v in out.items() if k not in TIMING}

@@ -82,6 +82,7 @@ def test_process_and_evaluate_report_the_same_heldout_error(with_background, tmp
 
 def chromium_load(html_path: pathlib.Path, shot: pathlib.Path, size=(1200, 5000)) -> tuple[list[str], dict]:
     """Load a page (with PROBE appended) in headless Chromium; returns (other console messages, alt -> size)."""
+    assert CHROMIUM is not None  # the module is skipped without it
     probe = html_path.with_name(html_path.stem + ".probe.html")
     probe.write_text(html_path.read_text().replace("</body>", PROBE + "</body>"))
     done = subprocess.run(

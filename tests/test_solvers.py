@@ -37,7 +37,8 @@ def rig_systems():
     cams = {n: m for n, m in sim_camera_models(load_rig(SIM_RIG)).items() if n.startswith("cam")}
     angles = {n: slices.fan_angles(cams[n], VOL) for n in sorted(cams)}
 
-    def build(zs, names=sorted(cams), blobs_per_ray=0.5, seed=0):
+    def build(zs, names=None, blobs_per_ray=0.5, seed=0):
+        names = sorted(cams) if names is None else names
         rng = np.random.default_rng(seed)
         q = sum(len(angles[n]) for n in names)
         lo, hi = np.array(VOL.lo[:2]), np.array(VOL.hi[:2])

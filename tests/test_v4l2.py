@@ -42,7 +42,7 @@ class FakeV4L2:
     align: the driver rounds widths down to a multiple of it (as real drivers do).
     """
 
-    def __init__(self, frames, align=1, pad=0):
+    def __init__(self, frames, align=1, pad=0) -> None:
         self.frames, self.align, self.pad = list(frames), align, pad
         self.width, self.height, self.fourcc = 64, 48, raw.PixelFormat.GREY
         self.bufs: list[_Map] = []
