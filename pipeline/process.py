@@ -72,8 +72,10 @@ def plan(take_path, cameras_dir, timesteps=None, preset="balanced", options=None
     take_path, cameras_dir = os.path.abspath(take_path), os.path.abspath(cameras_dir)
     options = check_options(options or {})
     if options.get("method", "blobs") != "blobs":  # density files store blobs; two-view results have none
-        raise OptionError(f"--set method={options['method']}: firerig process stores blob reconstructions only "
-                          "(the two-view methods are recon.reconstruct's, for two cameras)")
+        raise OptionError(
+            f"--set method={options['method']}: firerig process stores blob reconstructions only "
+            "(the two-view methods are recon.reconstruct's, for two cameras)"
+        )
     with Take(take_path) as take:
         models = load_camera_models(cameras_dir)
         inputs = check_models(take, models, cameras_dir)
