@@ -239,13 +239,7 @@ PTP_NODES = """
 def test_ptp_switched_on_where_the_camera_has_it(sims, tmp_path):
     """A simulator whose GenICam file declares GevIEEE1588 (on a spare register): ptp=true sets it."""
     xml = tmp_path / "fake-ptp.xml"
-    with contextlib.closing(AravisCamera("probe", sims[0].address)) as probe:
-        probe.open()
-        raw = probe._dev.get_genicam_xml()[0]
-    raw = raw.encode("latin-1") if isinstance(raw, str) else bytes(raw)
-    # the returned buffer can run past the document (stray bytes seen after it): keep the document only
-    end = raw.index(b"</RegisterDescription>") + len(b"</RegisterDescription>")
-    text = raw[:end].decode("utf-8")
+    text = _genicam_document(sims[0])
     xml.write_text(text.replace("</RegisterDescription>", PTP_NODES + "</RegisterDescription>"))
     with simulators(1, "-g", str(xml)) as (sim,):
         plain = AravisCamera("plain", sim.address)
@@ -295,14 +289,23 @@ ACTION_NODES = """
 
 def _simulator_xml(sim, tmp_path, name: str, transform) -> str:
     """The simulator's own GenICam file, changed by `transform(text)`, for `-g`."""
+    path = tmp_path / name
+    path.write_text(transform(_genicam_document(sim)))
+    return str(path)
+
+
+def _genicam_document(sim) -> str:
+    """The simulator's GenICam XML as text. get_genicam_xml's buffer can run past the document (stray bytes,
+    seen both as bytes and, through GI, as str with arbitrary characters): only the document is kept, cut at
+    its end tag before any decoding."""
     with contextlib.closing(AravisCamera("probe", sim.address)) as probe:
         probe.open()
         raw = probe._dev.get_genicam_xml()[0]
-    raw = raw.encode("latin-1") if isinstance(raw, str) else bytes(raw)
-    end = raw.index(b"</RegisterDescription>") + len(b"</RegisterDescription>")
-    path = tmp_path / name
-    path.write_text(transform(raw[:end].decode("utf-8")))
-    return str(path)
+    tag = "</RegisterDescription>"
+    if isinstance(raw, str):
+        return raw[: raw.index(tag) + len(tag)]
+    data = bytes(raw)
+    return data[: data.index(tag.encode()) + len(tag)].decode("utf-8")
 
 
 def test_action_trigger_on_the_plain_simulator_is_a_one_line_error(sims):
