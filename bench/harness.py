@@ -16,39 +16,15 @@ SIM_RIG = ROOT / "rigs" / "sim-5cam.toml"
 
 
 def limit_blas_threads(n: int = 1) -> list[str]:
-    """Set every loaded OpenBLAS (numpy's and scipy's) to n threads; returns the libraries set.
+    """Every loaded OpenBLAS (numpy's and scipy's) set to n threads, and the variables for child processes
+    (pipeline.blas, the one place that pins BLAS); returns the libraries set.
 
     On shared cores a multi-threaded BLAS under contention makes recon's Cholesky/NNLS calls 10-20x
-    slower and the timings meaningless, so the bench runs single-threaded BLAS, like recon's solver tests
-    (OPENBLAS_NUM_THREADS=1). Equivalent to that variable set before the process starts.
+    slower and the timings meaningless, so the bench runs single-threaded BLAS, like recon's solver tests.
     """
-    import ctypes
+    from pipeline.blas import pin_blas_threads
 
-    import scipy.linalg  # noqa: F401  (load scipy's own OpenBLAS before looking for it)
-    import scipy.optimize  # noqa: F401
-
-    done: list[str] = []
-    try:
-        libs = {line.split()[-1] for line in open("/proc/self/maps") if "openblas" in line.lower() and ".so" in line}
-    except OSError:
-        return done
-    for path in sorted(libs):
-        try:
-            lib = ctypes.CDLL(path)
-        except OSError:
-            continue
-        for sym in (
-            "scipy_openblas_set_num_threads64_",
-            "scipy_openblas_set_num_threads",
-            "openblas_set_num_threads64_",
-            "openblas_set_num_threads",
-        ):
-            fn = getattr(lib, sym, None)
-            if fn is not None:
-                fn(ctypes.c_int(n))
-                done.append(pathlib.Path(path).name)
-                break
-    return done
+    return pin_blas_threads(n)
 
 
 class Log:
