@@ -75,7 +75,7 @@ def banding_3d(rho) -> float:
 
 def import_capture(data: pathlib.Path, out: pathlib.Path, frames, downscale: int, log=print):
     """The take and models of frames min..max of `data` at `downscale` (reused when already imported)."""
-    from .import_cmd import import_take
+    from pipeline.import_cmd import import_take
 
     first, stop = min(frames), max(frames) + 1
     tag = f"f{first}-{stop}-d{downscale}"
@@ -104,12 +104,11 @@ def add_arguments(p) -> None:
 
 def run(args) -> int:
     import recon
+    from pipeline.take import Take, load_camera_models
     from recon import peers as recon_peers
     from recon.metrics import mse, relative_rmse
     from recon.presets import options as preset_options
     from recon.render import render_image
-
-    from .take import Take, load_camera_models
 
     data = pathlib.Path(args.data)
     if not (data / "info.json").is_file():

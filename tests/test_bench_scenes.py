@@ -63,3 +63,17 @@ def test_bench_scenes_quick_runs(tmp_path, capsys):
     assert "default/sirt3d: held-out ratio" in text and "target held-out <= 0.85 x sirt3d" in text
     assert main(["bench", "independent", "--quick", "--fine", "1", "--out", str(out)]) == 2
     assert "--fine must be >= 2" in capsys.readouterr().err
+
+
+def test_bench_real_quick_runs(tmp_path):
+    """`firerig bench real --quick` end to end on ScalarFlow (imported by `firerig import`); skips without it."""
+    import pytest
+
+    if not (bench_real.DATA / "info.json").exists():
+        pytest.skip("../shared/data/scalarflow is not here")
+    out = tmp_path / "real"
+    assert main(["bench", "real", "--quick", "--out", str(out)]) == 0
+    rows = list(csv.DictReader(open(out / "results.csv")))
+    assert {r["label"] for r in rows} >= {"default", "astra_sart", "sirt3d"}
+    assert all(0 < float(r["heldout_rel_rmse"]) < 1 for r in rows)
+    assert (out / "heldout.png").stat().st_size > 0
