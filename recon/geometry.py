@@ -14,7 +14,26 @@ import numpy as np
 
 @dataclasses.dataclass(frozen=True)
 class Volume:
-    """Axis-aligned box lo..hi (metres) sampled at voxel centres on a (Z, Y, X) grid."""
+    """Axis-aligned reconstruction box lo..hi in the world frame, sampled at voxel centres on a (Z, Y, X) grid.
+
+    Parameters
+    ----------
+    lo, hi : tuple of float
+        (x, y, z) corners of the box, metres, world frame (z up); hi > lo in every axis.
+    shape : tuple of int
+        (Z, Y, X) voxels; slices of the thesis's method are planes z = const (section 5.3).
+
+    Raises
+    ------
+    ValueError
+        lo not below hi in every axis, or a shape that is not three positive sizes.
+
+    Examples
+    --------
+    >>> v = Volume((-0.16, -0.16, 0.0), (0.16, 0.16, 0.48), (96, 64, 64))
+    >>> v.voxel  # (dx, dy, dz) in metres
+    array([0.005, 0.005, 0.005])
+    """
 
     lo: tuple[float, float, float]
     hi: tuple[float, float, float]
