@@ -338,15 +338,18 @@ def test_action_trigger_on_the_plain_simulator_is_a_one_line_error(sims):
 
 
 def test_record_with_an_action_rig_on_the_simulators_stops_with_one_line(sims, tmp_path):
+    """Simulators of its own: in one full run a shared simulator timed out a register write before the action
+    features were looked for (likely still held by an earlier test's control channel)."""
     from capture.rig import parse_rig
     from pipeline.record import record
 
     keys = "action_device_key = 0x11\naction_group_key = 0x22\naction_group_mask = 0x1\naction_lead_ms = 5.0\n"
     rig = tmp_path / "action.toml"
-    rig.write_text(fake_rig_text(sims[:2], mode="action", extra=keys))
     out = tmp_path / "take.h5"
-    with pytest.raises(CaptureError) as e:
-        record(str(rig), str(out), frames=3, quiet=True)
+    with simulators(2) as own:
+        rig.write_text(fake_rig_text(own, mode="action", extra=keys))
+        with pytest.raises(CaptureError) as e:
+            record(str(rig), str(out), frames=3, quiet=True)
     assert str(e.value).startswith("camera cam0: cannot arm action triggers: no ActionDeviceKey")
     assert not out.exists()
     text = fake_rig_text(sims[:1], mode="action", extra=keys.replace("action_group_mask = 0x1\n", ""))
