@@ -7,12 +7,16 @@ rows alone (so `--replot` redraws from a run's CSV without measuring again).
 from __future__ import annotations
 
 import csv
+import os
 import pathlib
 
 import numpy as np
 
 ROOT = pathlib.Path(__file__).resolve().parents[1]
 SIM_RIG = ROOT / "rigs" / "sim-5cam.toml"
+# Real captures for the benches (not part of the repository): the ScalarFlow folder beside the checkout, or
+# FIRERIG_SCALARFLOW; the benches skip or refuse with a clear line when it is absent.
+SCALARFLOW_DATA = pathlib.Path(os.environ.get("FIRERIG_SCALARFLOW", ROOT.parent / "shared" / "data" / "scalarflow"))
 
 
 def limit_blas_threads(n: int = 1) -> list[str]:

@@ -33,7 +33,7 @@ from recon.errors import OptionError
 from . import harness
 from .independent import parse_variant
 
-DATA = harness.ROOT.parent / "shared" / "data" / "scalarflow"
+DATA = harness.SCALARFLOW_DATA
 PEERS = ("astra_sart", "sirt3d")
 COLUMNS = (
     "frame",

@@ -40,11 +40,13 @@ import numpy as np
 
 from recon.errors import OptionError
 
+from . import harness
+
 if TYPE_CHECKING:
     from recon.geometry import Volume
 
-ROOT = pathlib.Path(__file__).resolve().parents[1]
-SCALARFLOW_DIR = ROOT.parent / "shared" / "data" / "scalarflow"
+ROOT = harness.ROOT
+SCALARFLOW_DIR = harness.SCALARFLOW_DATA
 SCENES = ("plume", "plume-2x", "scalarflow")
 METHODS = (("ray", None), ("ldi", 3), ("ldi", 5), ("ldi", 10), ("ldi", 25), ("ldi", 100), ("mlvr", None))
 QUICK_METHODS = (("ray", None), ("ldi", 3), ("ldi", 10), ("ldi", 100), ("mlvr", None))

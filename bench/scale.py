@@ -37,8 +37,10 @@ import time
 
 import numpy as np
 
-ROOT = pathlib.Path(__file__).resolve().parents[1]
-SCALARFLOW = ROOT.parent / "shared" / "data" / "scalarflow"
+from bench import harness  # absolute: also run as a script (--one)
+
+ROOT = harness.ROOT
+SCALARFLOW = harness.SCALARFLOW_DATA
 REAL_INPUTS = ("train00", "train01", "train03", "train04")
 REAL_HELDOUT = "train02"
 REAL_FRAMES = (40, 41)
