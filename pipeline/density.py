@@ -133,6 +133,7 @@ class DensityWriter:
         self.path, self.compress = str(path), compress
         self.provenance = json.loads(json.dumps(provenance, sort_keys=True))
         T = len(times_s)
+        self.times = list(times_s)
         old = None if force or not os.path.exists(self.path) else self._resumable()
         self.f: h5py.File | None = None
         self.todo: list[int] = []
@@ -202,6 +203,20 @@ class DensityWriter:
             ("time", np.asarray(times_s, float), "s"),
         ):
             f.create_dataset(name, data=values).attrs["units"] = unit
+        if self.provenance.get("velocity"):
+            v = f.create_dataset(
+                "velocity",
+                shape=(T, nz, ny, nx, 3),
+                dtype=np.float32,
+                chunks=(1, nz, ny, nx, 3),
+                fillvalue=np.nan,
+                **(hdf5plugin.Blosc(cname="lz4", clevel=5, shuffle=hdf5plugin.Blosc.SHUFFLE) if self.compress else {}),
+            )
+            v.attrs.update(units="m/s", components=["x", "y", "z"], long_name="velocity of the density (transport)")
+        cameras = list(self.provenance.get("cameras", []))
+        if self.provenance.get("velocity") and cameras:
+            g = f.create_dataset("gains", shape=(T, len(cameras)), dtype=np.float64, fillvalue=np.nan)
+            g.attrs.update(cameras=cameras, units="1", long_name="photometric gain per input view (geometric mean 1)")
         f.create_dataset("done", shape=(T,), dtype=bool, chunks=(min(T, 4096),))
         for key in QUALITY:
             f.create_dataset(f"quality/{key}", shape=(T,), dtype=np.float64, fillvalue=np.nan, chunks=(min(T, 4096),))
@@ -222,20 +237,31 @@ class DensityWriter:
         done = old["done"][()]
         n = len(done) if done.all() else int(np.argmin(done))
         offsets = old["blobs/offsets"][()]
+        cameras = list(self.provenance.get("cameras", []))
         for t in range(n):
             rows = slice(offsets[t], offsets[t + 1])
+            extra = {}
+            if "velocity" in old:
+                extra["velocity"] = old["velocity"][t]
+            if "gains" in old:
+                extra["gains"] = dict(zip(cameras, old["gains"][t]))
             self._store(
                 t,
                 old["density"][t],
                 [old["blobs"][b][rows] for b in BLOBS],
                 {k: old["quality"][k][t] for k in QUALITY if k in old["quality"]},
+                **extra,
             )
         return n
 
-    def _store(self, t: int, density, blobs, quality: dict) -> None:
+    def _store(self, t: int, density, blobs, quality: dict, velocity=None, gains: dict | None = None) -> None:
         f = self.f
         assert f is not None  # only called between _create and close
         f["density"][t] = density
+        if velocity is not None and "velocity" in f:
+            f["velocity"][t] = velocity
+        if gains and "gains" in f:
+            f["gains"][t] = [gains.get(n, np.nan) for n in f["gains"].attrs["cameras"]]
         for key in QUALITY:
             f["quality"][key][t] = quality.get(key, np.nan)
         a = int(f["blobs/offsets"][t])
@@ -249,14 +275,16 @@ class DensityWriter:
         f["done"][t] = True
         f.flush()
 
-    def commit(self, t: int, density, blobs, quality: dict) -> list[tuple[int, dict]]:
-        """Accept timestep t's result; store every result now in order; returns (t, quality) stored."""
-        self._pending[t] = (density, blobs, quality)
+    def commit(self, t: int, density, blobs, quality: dict, **extra) -> list[tuple[int, dict]]:
+        """Accept timestep t's result (extra: velocity (Z, Y, X, 3) m/s, gains name -> float); store every
+        result now in order; returns (t, quality) stored."""
+        self._pending[t] = (density, blobs, quality, extra)
         stored = []
         while self.todo and self.todo[0] in self._pending:
             t0 = self.todo.pop(0)
-            self._store(t0, *self._pending[t0])
-            stored.append((t0, self._pending.pop(t0)[2]))
+            d, b, q, x = self._pending.pop(t0)
+            self._store(t0, d, b, q, **x)
+            stored.append((t0, q))
         return stored
 
     def close(self) -> bool:

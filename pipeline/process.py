@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import concurrent.futures
 import contextlib
+import dataclasses
 import fcntl
 import json
 import logging
@@ -30,11 +31,12 @@ from tqdm import tqdm
 from capture.safeio import check_log, check_output, replacing
 from recon import presets
 from recon.errors import OptionError, OutputError
+from recon.options import ReconOptions
 
 from .blas import one_thread_env
 from .density import DensityWriter, open_h5, read_figures, sha256
 from .recon_options import check_memory, check_options, parse_set
-from .reconstruct import Task, check_models, reconstruct_timestep, scene_parameters
+from .reconstruct import Task, check_models, refine_take_poses, run_task, scene_parameters
 from .take import InputError, Take, load_camera_models
 from .timesteps import parse_timesteps as _timesteps
 
@@ -71,9 +73,9 @@ def plan(take_path, cameras_dir, timesteps=None, preset="balanced", options=None
     """Check the inputs; returns (tasks, volume, times_s, provenance)."""
     take_path, cameras_dir = os.path.abspath(take_path), os.path.abspath(cameras_dir)
     options = check_options(options or {})
-    if options.get("method", "blobs") != "blobs":  # density files store blobs; two-view results have none
+    if options.get("method", "blobs") not in ("blobs", "voxels"):  # two-view results are for two cameras
         raise OptionError(
-            f"--set method={options['method']}: firerig process stores blob reconstructions only "
+            f"--set method={options['method']}: firerig process stores blob or voxel reconstructions only "
             "(the two-view methods are recon.reconstruct's, for two cameras)"
         )
     with Take(take_path) as take:
@@ -114,7 +116,29 @@ def plan(take_path, cameras_dir, timesteps=None, preset="balanced", options=None
         Task(take_path, provenance["take_sha256"], cameras_dir, t, j, tuple(inputs), volume, params)
         for j, t in enumerate(ts)
     ]
+    if params.get("method") == "voxels":
+        tasks = voxel_windows(tasks, ts, params, provenance, take_path, models, inputs)
     return tasks, volume, times, provenance
+
+
+def voxel_windows(tasks: list, ts: range, params: dict, provenance: dict, take_path, models, inputs) -> list:
+    """Method voxels: the cameras' refined poses (recorded in the provenance) and one Task per window of
+    `window` timesteps, each solved in sequence after `window_overlap` earlier framesets (warm-up, not
+    stored). Window k stores timesteps k*window .. (k+1)*window - 1."""
+    opts = ReconOptions.from_dict({k: v for k, v in params.items() if k in ReconOptions.keys()})
+    poses: dict = {}
+    if opts.pose_rounds > 0 and len(inputs) > 1:
+        with Take(take_path) as take:
+            poses = refine_take_poses(take, models, inputs, list(ts), params)
+    provenance["poses"] = poses
+    provenance["velocity"] = True
+    pose_items = tuple((n, tuple(p["rt_cam_ref"])) for n, p in poses.items())
+    out = []
+    for a in range(0, len(tasks), opts.window):
+        stored = [t.frameset for t in tasks[a : a + opts.window]]
+        warm = list(range(max(ts.start, stored[0] - opts.window_overlap), stored[0]))
+        out.append(dataclasses.replace(tasks[a], window=tuple(warm + stored), warmup=len(warm), poses=pose_items))
+    return out
 
 
 def _ready() -> int:
@@ -214,7 +238,7 @@ def _compute(writer, tasks, workers, scheduler, logger, stats: dict, t_start: fl
         stats["workers"], stats["startup_s"] = where, time.perf_counter() - t_start
         logger.info("started %s in %.1f s", where, stats["startup_s"])
         with tqdm(
-            total=len(tasks),
+            total=len(writer.times),
             initial=writer.resumed,
             unit="timestep",
             desc="process",
@@ -222,14 +246,23 @@ def _compute(writer, tasks, workers, scheduler, logger, stats: dict, t_start: fl
             disable=not progress,
             dynamic_ncols=True,
         ) as bar:
-            for r in results(reconstruct_timestep, [tasks[j] for j in writer.todo]):
-                for j, q in writer.commit(r["index"], r["density"], r["blobs"], r["quality"]):
+            frameset = {}
+            for t in tasks:
+                for k, f in enumerate(t.window[t.warmup :] or (t.frameset,)):
+                    frameset[t.index + k] = f
+            todo = set(writer.todo)
+            pending = [t for t in tasks if todo & set(range(t.index, t.index + len(t.window) - t.warmup or 1))]
+            for r in (x for batch in results(run_task, pending) for x in batch):
+                if r["index"] not in todo:
+                    continue  # a window's timestep stored before an interruption
+                extra = {k: r[k] for k in ("velocity", "gains") if r.get(k) is not None}
+                for j, q in writer.commit(r["index"], r["density"], r["blobs"], r["quality"], **extra):
                     stats["computed"] += 1
                     bar.update()
                     logger.info(
                         "timestep %d (frameset %d): %s",
                         j,
-                        tasks[j].frameset,
+                        frameset[j],
                         json.dumps({k: round(v, 6) for k, v in q.items()}),
                     )
 
@@ -317,7 +350,7 @@ def run(
             "process %s -> %s: %d timesteps, %d stored before, preset %s, parameters %s",
             take,
             out,
-            len(tasks),
+            len(times),
             writer.resumed,
             preset,
             json.dumps(provenance["parameters"]),

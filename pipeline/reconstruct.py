@@ -12,6 +12,7 @@ import time
 import numpy as np
 
 import recon
+import recon.spacetime
 from recon.geometry import Volume
 from recon.metrics import nrmse, relative_rmse
 
@@ -57,6 +58,9 @@ class Task:
     inputs: tuple
     volume: Volume
     options: dict
+    window: tuple = ()  # method voxels: the framesets solved in sequence (the first `warmup` not stored)
+    warmup: int = 0
+    poses: tuple = ()  # method voxels: (name, rt_cam_ref (6,)) of the refined input cameras
 
 
 _open: dict = {}  # per worker process: (take path, sha256, cameras) -> (Take, models, backgrounds)
@@ -112,6 +116,95 @@ def evaluate(rec, rho, take: Take, t: int, models: dict, backgrounds: dict) -> d
     if truth is not None:
         q["density_nrmse"] = nrmse(rho if truth.shape == rho.shape else rec.density(truth.shape), truth)
     return q
+
+
+def scene_of(options: dict, images: dict, backgrounds: dict) -> dict:
+    """I_inf, sigma_t and background (scalar, or name -> the take's empty-scene frames) of a reconstruction."""
+    first = next(iter(images.values()))
+    I_inf = options.get("I_inf")
+    scalar = options.get("background", 0.0)
+    bg = {n: scalar if backgrounds.get(n) is None else backgrounds[n] for n in images}
+    return {
+        "I_inf": float(recon.api.default_I_inf(first) if I_inf is None else I_inf),
+        "sigma_t": float(options.get("sigma_t", 1.0)),
+        "background": bg if any(backgrounds.get(n) is not None for n in images) else scalar,
+    }
+
+
+def refine_take_poses(take: Take, models: dict, inputs, framesets, params: dict) -> dict:
+    """name -> {'rt_cam_ref': [6], 'shift_px': [dx, dy]}: the input cameras turned so that their views of
+    up to three framesets spread over `framesets` agree (recon.spacetime.refine_poses; never a held-out
+    camera)."""
+    opts = recon.ReconOptions.from_dict({k: v for k, v in params.items() if k in recon.ReconOptions.keys()})
+    picks = sorted({framesets[int(round(k))] for k in np.linspace(0, len(framesets) - 1, min(3, len(framesets)))})
+    frames = [take.images(f, inputs) for f in picks]
+    frames = [f for f in frames if len(f) == len(inputs)] or frames
+    scene = scene_of(params, frames[0], {n: take.background(n) for n in inputs})
+    cams, shifts = recon.spacetime.refine_poses(frames, {n: models[n] for n in inputs}, take.volume(), opts, **scene)
+    return {n: {"rt_cam_ref": [float(v) for v in cams[n].rt_cam_ref()], "shift_px": shifts[n]} for n in inputs}
+
+
+def reconstruct_window(task: Task) -> list[dict]:
+    """Reconstruct a window of timesteps in sequence (method voxels, in a worker): index, density, velocity,
+    gains, empty blobs and quality figures for each stored timestep."""
+    import mrcal
+
+    take, models, backgrounds = _inputs(task)
+    cams = {n: models[n] for n in task.inputs}
+    for n, rt in task.poses:
+        cams[n] = mrcal.cameramodel(cams[n])
+        cams[n].rt_cam_ref(np.asarray(rt, float))
+    frames = [take.images(f, task.inputs) for f in task.window]
+    if not all(frames):
+        empty = [f for f, im in zip(task.window, frames) if not im]
+        raise InputError(f"{task.take}: framesets {empty} hold no image of an input camera")
+    options = dict(task.options)
+    scene = scene_of(options, frames[0], backgrounds)
+    opts = recon.ReconOptions.from_dict({k: v for k, v in options.items() if k in recon.ReconOptions.keys()})
+    times = (take.frameset_ts[list(task.window)] - take.frameset_ts[task.window[0]]) * 1e-9
+    try:
+        results = recon.spacetime.solve_window(frames, cams, task.volume, opts, times, scene)
+    except ValueError as e:
+        raise InputError(
+            f"{task.take}: framesets {task.window[0]}..{task.window[-1]}: {' '.join(str(e).split())}"
+        ) from None
+    out = []
+    bg = {n: scene["background"] if np.ndim(scene["background"]) == 0 else 0.0 for n in take.names}
+    bg.update({n: b for n, b in backgrounds.items() if b is not None})
+    no_blobs = [np.zeros((0, 3)), np.zeros(0), np.zeros(0)]
+    for k, res in enumerate(results[task.warmup :]):
+        frameset = task.window[task.warmup + k]
+        q = voxel_quality(res, take, frameset, models, bg)
+        q.update(seconds=res.seconds, n_blobs=0, input_rmse=res.figures["input_rmse"], task_seconds=res.seconds)
+        out.append(
+            {
+                "index": task.index + k,
+                "density": res.rho,
+                "velocity": res.velocity,
+                "gains": res.gains,
+                "blobs": no_blobs,
+                "quality": q,
+            }
+        )
+    return out
+
+
+def voxel_quality(res, take: Take, t: int, models: dict, backgrounds: dict) -> dict:
+    """Held-out relative RMSE (the held-out cameras' own, unrefined models) and density NRMSE vs truth."""
+    q = {}
+    held = [h for h in take.holdout_cameras() if h in models]
+    renders = heldout_renders(res.rho, res.volume, models, take.images(t, held), backgrounds, res.sigma_t, res.I_inf)
+    if renders:
+        q["heldout_rel_rmse"] = float(np.mean([err for _, err in renders.values()]))
+    truth = take.truth_density(t)
+    if truth is not None:
+        q["density_nrmse"] = nrmse(res.density(truth.shape), truth)
+    return q
+
+
+def run_task(task: Task) -> list[dict]:
+    """A worker's entry: a window (method voxels) or one timestep, as a list of results."""
+    return reconstruct_window(task) if task.window else [reconstruct_timestep(task)]
 
 
 def reconstruct_timestep(task: Task) -> dict:

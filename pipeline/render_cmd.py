@@ -193,14 +193,18 @@ def render(
     layers=None,
     take=None,
     cameras=None,
+    raw: bool = False,
 ) -> int:
     """Render and write `out`; returns the number of frames. Intensities are DN of the recording (Eq. 5.5
     with the reconstruction's I_inf, sigma_t and background), so a frame compares with a recorded image.
-    method: ray tracing, or recon.ibr's 'mlvr' / 'ldi' (`layers`) warping the take's input images."""
+    method: ray tracing, or recon.ibr's 'mlvr' / 'ldi' (`layers`) warping the take's input images.
+    raw: `out` is a folder that gets one 32-bit float TIFF per timestep (pixel = DN, the camera's size)."""
     from recon.ibr import check_method
 
     check_method(method, layers)
-    if pathlib.Path(out).suffix.lower() not in FORMATS:
+    if raw and camera is None:
+        raise OptionError("a folder output (raw 32-bit TIFFs) needs --camera")
+    if not raw and pathlib.Path(out).suffix.lower() not in FORMATS:
         raise OptionError(f"{out}: the output must end in {', '.join(FORMATS)}")
     if zoom <= 0:
         raise OptionError(f"--zoom must be > 0, got {zoom}")
@@ -227,7 +231,7 @@ def render(
                 ) from None
             name = pathlib.Path(camera).stem
             background = _background(prov, name, background, models[0])
-            n = 1 if str(out).lower().endswith(".png") else len(stored)
+            n = 1 if str(out).lower().endswith(".png") and not raw else len(stored)
             shots = [(models[0], stored[i], f"camera {name}") for i in range(n)]
         else:
             if not 1 <= turntable_frames <= 3600:
@@ -255,13 +259,61 @@ def render(
 
         for m, t, where in shots:
             image = draw(m, t)
+            if raw:
+                frames.append(np.asarray(image, np.float32))
+                continue
             caption = (
                 f"{pathlib.Path(density_path).name}  timestep {t}  t = {times[t]:.3f} s"
                 f"{'' if method == 'ray' else f'  ({method})'}\n{where}"
             )
             frames.append(_frame(image, m, volume, look, full_scale, caption))
-    write_frames(frames, out, fps)
+    if raw:
+        write_tiffs(frames, [t for _, t, _ in shots], out)
+    else:
+        write_frames(frames, out, fps)
     return len(frames)
+
+
+def write_tiffs(images: list[np.ndarray], timesteps, folder) -> None:
+    """images (H, W) float32 DN as folder/timestep_NNNNN.tif (the folder is created; no compression)."""
+    import tifffile
+
+    os.makedirs(folder, exist_ok=True)
+    for image, t in zip(images, timesteps):
+        tifffile.imwrite(os.path.join(folder, f"timestep_{int(t):05d}.tif"), image, metadata={"unit": "DN"})
+
+
+def _render_raw(args) -> int:
+    """render --camera MODEL -o DIR/: 32-bit float TIFFs, written into DIR.partial and renamed when complete."""
+    out = args.output.rstrip(os.sep) or os.sep
+    if os.path.exists(out) and os.listdir(out) and not args.force:
+        raise OptionError(f"{out}: the folder is not empty; rerun with --force to replace it")
+    for p in (args.density, args.camera, args.take):
+        if p and os.path.exists(p) and os.path.realpath(p).startswith(os.path.realpath(out) + os.sep):
+            raise OptionError(f"{out}: holds the input {p}; choose another folder")
+    tmp = out + ".partial"
+    shutil.rmtree(tmp, ignore_errors=True)
+    try:
+        n = render(
+            args.density,
+            tmp,
+            args.camera,
+            None,
+            args.timesteps,
+            method=args.method,
+            layers=args.layers,
+            take=args.take,
+            cameras=args.cameras,
+            raw=True,
+        )
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    if os.path.exists(out):
+        shutil.rmtree(out)
+    os.replace(tmp, out)
+    print(f"render: wrote {n} 32-bit TIFF{'s' * (n > 1)} (DN) to {out}/")
+    return 0
 
 
 def _size(text: str) -> tuple[int, int]:
@@ -283,6 +335,8 @@ def look_of(args) -> Look:
 def cmd_render(args) -> int:
     if not 0 < args.fps <= 1000:
         raise OptionError(f"--fps must be in (0, 1000], got {args.fps}")
+    if args.output.endswith(os.sep) or os.path.isdir(args.output):
+        return _render_raw(args)
     kind = {".png": "PNG image", ".gif": "GIF image", ".mp4": "MP4 video"}.get(pathlib.Path(args.output).suffix.lower())
     check_output(args.output, [args.density, args.camera, args.take], kind, args.force)  # capture.safeio: inputs first
     if kind is None:
@@ -316,7 +370,12 @@ def register(sub) -> None:
     g = p.add_mutually_exclusive_group(required=True)
     g.add_argument("--camera", metavar="MODEL", help="an mrcal .cameramodel to look through")
     g.add_argument("--turntable", action="store_true", help="circle the volume")
-    p.add_argument("-o", "--output", required=True, help="out.png (first frame), out.gif or out.mp4")
+    p.add_argument(
+        "-o",
+        "--output",
+        required=True,
+        help="out.png (first frame), out.gif, out.mp4, or DIR/ (with --camera: a 32-bit float TIFF per timestep, DN)",
+    )
     p.add_argument(
         "--timesteps",
         type=_timesteps,

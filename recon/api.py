@@ -40,6 +40,7 @@ from . import (
     select,
     slices,
     solve,
+    spacetime,
     twoview,
 )
 from . import (
@@ -234,7 +235,7 @@ def reconstruct(
     eps: float | None = None,
     validation: dict | None = None,
     **overrides: Any,
-) -> Reconstruction | twoview.TwoViewReconstruction:
+) -> Reconstruction | twoview.TwoViewReconstruction | spacetime.VoxelResult:
     """Reconstruct a density from synchronized images (one timestep) by thesis Algorithm 2.
 
     Parameters
@@ -286,6 +287,8 @@ def reconstruct(
         return _reconstruct_auto(images, cameras, volume, opts, scene, validation, t_start)
     if opts.method in twoview.METHODS:
         return twoview.reconstruct_two_view(images, cameras, volume, opts.method, **scene)
+    if opts.method == "voxels":
+        return _reconstruct_voxels(images, cameras, volume, opts, I_inf, background, sigma_t)
     names = sorted(images)
     if not names:
         raise ValueError("no images to reconstruct from")
@@ -309,9 +312,22 @@ def reconstruct(
     return result
 
 
+def _reconstruct_voxels(images, cameras, volume, opts, I_inf, background, sigma_t) -> spacetime.VoxelResult:
+    """One timestep by recon.spacetime (poses refined on it alone when opts.pose_rounds > 0)."""
+    names = sorted(images)
+    if not names or any(np.ndim(images[n]) != 2 for n in names):
+        raise ValueError("method voxels needs grey (H, W) images of at least one camera")
+    first = np.asarray(images[names[0]])
+    I = float(default_I_inf(first) if I_inf is None else I_inf)
+    frames = [{n: images[n] for n in names}]
+    return spacetime.reconstruct_sequence(
+        frames, {n: cameras[n] for n in names}, volume, opts, I_inf=I, sigma_t=float(sigma_t), background=background
+    )[0]
+
+
 def _reconstruct_auto(
     images, cameras, volume, opts, scene, validation, t_start
-) -> Reconstruction | twoview.TwoViewReconstruction:
+) -> Reconstruction | twoview.TwoViewReconstruction | spacetime.VoxelResult:
     """'auto' options: score recon.select's candidates on held-out cameras (coarse: at most 16 slices),
     reconstruct with the best one written back, and record the table in options['auto']."""
     candidates = select.candidate_grid(opts.to_dict(), n_cameras=len(images))

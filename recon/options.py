@@ -27,7 +27,7 @@ from .twoview import METHODS as TWO_VIEW_METHODS
 AUTO = "auto"
 COLOUR_MODES = ("shared", "per-channel")
 SATURATED_RULES = ("clamp", "drop")
-METHODS = ("blobs", *TWO_VIEW_METHODS)
+METHODS = ("blobs", "voxels", *TWO_VIEW_METHODS)
 SCENE_KEYS = ("I_inf", "sigma_t", "eps", "background")  # recon.reconstruct keywords that are not options
 
 
@@ -65,8 +65,10 @@ class ReconOptions:
     seed : int
         Seed of the resampling's random draws.
     method : str
-        'blobs' (Algorithm 2), a §5.2.2 two-view solution ('multiplication', 'sheet-a', 'sheet-b'; exactly
-        two cameras) or 'auto' (chosen among those that apply by held-out-camera validation).
+        'blobs' (Algorithm 2), 'voxels' (recon.spacetime: a voxel density fitted to the images inside the
+        visual hull, with per-view gains, refined poses and, over a sequence, transport between timesteps),
+        a §5.2.2 two-view solution ('multiplication', 'sheet-a', 'sheet-b'; exactly two cameras) or 'auto'
+        (chosen among those that apply by held-out-camera validation).
     refine_iterations : int
         L-BFGS-B iterations of the exact-ray refinement (recon.refine, beyond the thesis); 0 keeps the
         slice solution. >= 0.
@@ -80,6 +82,21 @@ class ReconOptions:
         f x f image binning before anything else (recon.resolution): 'auto:P' bins each camera so P binned
         pixels span a voxel at the box centre ('auto' = 'auto:2'), an integer >= 1 for every camera, or
         camera name -> integer. Balanced: 'auto:1'.
+    smoothness : float
+        'voxels': weight of the squared differences of neighbouring voxels (of sigma_t rho, 1/m). >= 0.
+    transport : float
+        'voxels' over a sequence: weight of |rho_t - advect(rho_t-1, u)|^2 (same units); 0 solves every
+        timestep alone. >= 0.
+    voxel_iterations : int
+        'voxels': L-BFGS-B iterations per timestep (over three rounds of fit and gain). >= 1.
+    gains : bool
+        'voxels': estimate a photometric gain per input view (geometric mean 1) from the take.
+    pose_rounds : int
+        'voxels': rounds of camera-orientation refinement from the take's own images (0: off). >= 0.
+    window : int
+        'voxels' in `firerig process`: timesteps per independently solved window. >= 1.
+    window_overlap : int
+        'voxels' in `firerig process`: timesteps solved before each window (not stored) to warm it. >= 0.
 
     Raises
     ------
@@ -104,6 +121,13 @@ class ReconOptions:
     refine_iterations: int = 15
     hull: float = 0.0
     binning: int | str | dict = "auto:1"
+    smoothness: float = 1e-4
+    transport: float = 1e-3
+    voxel_iterations: int = 60
+    gains: bool = True
+    pose_rounds: int = 3
+    window: int = 8
+    window_overlap: int = 2
 
     def __post_init__(self) -> None:
         _number(self, "k", positive=True, maximum=10.0)
@@ -115,6 +139,17 @@ class ReconOptions:
         _integer(self, "refine_iterations", minimum=0, maximum=10000)
         _number(self, "hull", maximum=1e3)
         _binning(self)
+        _number(self, "smoothness", maximum=1e6)
+        _number(self, "transport", maximum=1e6)
+        for name in ("smoothness", "transport"):
+            if getattr(self, name) < 0:
+                raise OptionError(f"option {name} must be >= 0, got {getattr(self, name)!r}")
+        _integer(self, "voxel_iterations", minimum=1, maximum=100000)
+        _integer(self, "pose_rounds", minimum=0, maximum=20)
+        _integer(self, "window", minimum=1, maximum=100000)
+        _integer(self, "window_overlap", minimum=0, maximum=1000)
+        if not isinstance(self.gains, bool):
+            raise OptionError(f"option gains must be true or false, got {self.gains!r}")
         if self.hull < 0:
             raise OptionError(f"option hull must be >= 0 (0 is off), got {self.hull!r}")
         _integer(self, "seed", minimum=0, maximum=2**63 - 1)

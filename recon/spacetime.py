@@ -1,0 +1,417 @@
+"""Space-time voxel reconstruction: density and velocity over a sequence of framesets (beyond the thesis).
+
+The thesis's last sentence asks to "exploit the dynamics ... for disambiguation". This module fits a
+voxel density per timestep directly to the images, coupled to its predecessor by transport:
+
+  E(x) = 1/N sum_v |g_v F(P_v x) - I_v|^2                 images (DN^2 per pixel; F: thesis Eq. 5.5)
+       + smoothness * sum |grad x|^2                      (x = sigma_t rho, 1/m; voxel differences)
+       + transport * sum |x - A(x_prev, u)|^2              the previous density advected by the velocity
+
+over x >= 0 inside the visual hull of the input views (L-BFGS-B, warm-started from the prediction).
+g_v are per-view photometric gains (geometric mean 1) estimated from the input views only. The velocity u
+(m/s, on the grid) between consecutive densities is a coarse-to-fine Horn-Schunck flow. A sequence is
+solved forwards in windows (reconstruct_sequence); each window starts from a per-timestep solution, so
+windows are independent and can run in parallel.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import mrcal
+import numpy as np
+import scipy.ndimage
+import scipy.optimize
+import scipy.sparse
+
+from . import resolution
+from .errors import InputError
+from .geometry import Volume
+from .hull import VisualHull
+from .options import ReconOptions
+from .render import ray_operator, render_image
+
+HULL_DN = 3.0  # a pixel is smoke 3 DN above its background (8-bit data: a few quantization steps)
+HULL_DILATE_PX = 2  # masks grown by 2 binned pixels before the hull is carved
+
+__all__ = ["VoxelResult", "fit_frame", "estimate_velocity", "advect", "reconstruct_sequence", "estimate_gains"]
+
+
+@dataclasses.dataclass
+class VoxelResult:
+    """One timestep: rho (Z, Y, X) float32 (1/(sigma_t m)), velocity (Z, Y, X, 3) m/s (x, y, z components;
+    None for a one-frame sequence), gains name -> float, figures (input_rmse DN, seconds, hull_voxels,
+    pose_shift_px)."""
+
+    rho: np.ndarray
+    velocity: np.ndarray | None
+    gains: dict
+    figures: dict
+    volume: Volume | None = None
+    sigma_t: float = 1.0
+    I_inf: float = 256.0
+    background: float = 0.0
+    seconds: float = 0.0
+    options: dict = dataclasses.field(default_factory=dict)
+
+    @property
+    def n_blobs(self) -> int:
+        """0: a voxel density has no blobs (the density files' blob tables stay empty)."""
+        return 0
+
+    def density(self, shape: tuple[int, int, int] | None = None) -> np.ndarray:
+        """rho (Z, Y, X) float32 on the volume's grid, or trilinearly resampled onto `shape`."""
+        if shape is None or tuple(shape) == self.rho.shape:
+            return self.rho
+        factors = [a / b for a, b in zip(shape, self.rho.shape)]
+        return np.clip(scipy.ndimage.zoom(self.rho, factors, order=1), 0, None).astype(np.float32)
+
+    def render(self, model: mrcal.cameramodel, background=None) -> np.ndarray:
+        """(H, W) float64 image of the density in `model` (recon.render.render_image, Eq. 5.5)."""
+        assert self.volume is not None
+        bg = self.background if background is None else background
+        return render_image(self.rho, self.volume, model, self.sigma_t, self.I_inf, bg)
+
+
+def _binned(images: dict, cameras: dict, f: int) -> tuple[dict, dict]:
+    if f <= 1:
+        return {n: np.asarray(im, float) for n, im in images.items()}, dict(cameras)
+    ims = {n: resolution.bin_image(np.asarray(im, float), f, keep_dtype=False) for n, im in images.items()}
+    return ims, {n: resolution.binned_model(cameras[n], f) for n in images}
+
+
+def hull_mask(
+    images: dict, cameras: dict, volume: Volume, threshold_dn: float, dilate_px: int, background=None
+) -> np.ndarray:
+    """(Z, Y, X) bool: voxel centres that project onto smoke (> threshold_dn above the background) in every
+    view (images name -> (H, W) DN; background name -> scalar or (H, W) DN)."""
+    bg = background or {}
+    masks = {
+        n: scipy.ndimage.binary_dilation(np.asarray(im, float) - bg.get(n, 0.0) > threshold_dn, iterations=dilate_px)
+        for n, im in images.items()
+    }
+    zs, ys, xs = (volume.axis(a) for a in "zyx")
+    Zg, Yg, Xg = np.meshgrid(zs, ys, xs, indexing="ij")
+    pts = np.column_stack([Xg.ravel(), Yg.ravel(), Zg.ravel()])
+    return VisualHull(masks, cameras).contains(pts).reshape(volume.shape)
+
+
+class _Problem:
+    """The image term on the hull's voxels: per view the ray matrix's columns of the hull, the rays that
+    meet it and their recorded intensities."""
+
+    def __init__(self, images: dict, cameras: dict, volume: Volume, inside: np.ndarray, I_inf: float, background):
+        self.names = list(images)
+        self.cols = np.flatnonzero(inside.ravel())
+        self.P, self.b, self.A = {}, {}, {}
+        for n in self.names:
+            op = ray_operator(volume, cameras[n])
+            M = op.matrix if op.matrix is not None else _dense_rows(op)
+            Ph = M[:, self.cols].tocsr()
+            rows = np.flatnonzero(np.diff(Ph.indptr))
+            self.P[n] = Ph[rows]
+            pix = op.rays[rows]
+            bg = np.broadcast_to(np.asarray(background.get(n, 0.0), float), images[n].shape).ravel()[pix]
+            self.b[n] = images[n].ravel()[pix].astype(float) - bg  # Eq. 5.5 less the background
+            self.A[n] = float(I_inf) - bg
+        self.npix = max(sum(len(b) for b in self.b.values()), 1)
+
+    def predict(self, x: np.ndarray, n: str) -> tuple[np.ndarray, np.ndarray]:
+        """(F - I_bg (m,) DN, dF/dL (m,)) of view n for hull densities x (sigma_t rho, 1/m) (Eq. 5.5)."""
+        e = np.exp(-(self.P[n] @ x))
+        return self.A[n] * (1.0 - e), self.A[n] * e
+
+
+def _dense_rows(op) -> scipy.sparse.csr_matrix:
+    """The operator's matrix built regardless of its size cap (only the hull's columns are kept after)."""
+    from .render import _ray_matrix_csr
+
+    Z, Y, X = op.volume.shape
+    lo = np.asarray(op.volume.lo, float)
+    indptr, indices, data = _ray_matrix_csr(op.origin, op.dirs, op.t0, op.t1, op.n, lo, op.volume.voxel, Z, Y, X)
+    return scipy.sparse.csr_matrix((data, indices, indptr), shape=(len(op.n), Z * Y * X))
+
+
+def _neighbour_pairs(inside: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Index pairs (a, b) into the hull's voxel list of face neighbours that are both in the hull."""
+    index = -np.ones(inside.shape, np.int64)
+    index[inside] = np.arange(int(inside.sum()))
+    a_all, b_all = [], []
+    for axis in range(3):
+        lo = [slice(None)] * 3
+        hi = [slice(None)] * 3
+        lo[axis], hi[axis] = slice(None, -1), slice(1, None)
+        a, b = index[tuple(lo)].ravel(), index[tuple(hi)].ravel()
+        keep = (a >= 0) & (b >= 0)
+        a_all.append(a[keep])
+        b_all.append(b[keep])
+    return np.concatenate(a_all), np.concatenate(b_all)
+
+
+def _objective(problem: _Problem, gains: dict, pairs, smoothness: float, prior, transport: float):
+    a, b = pairs
+
+    def f(x):
+        val, grad = 0.0, np.zeros_like(x)
+        for n in problem.names:
+            F, dF = problem.predict(x, n)
+            r = gains[n] * F - problem.b[n]
+            val += float(r @ r) / problem.npix
+            grad += problem.P[n].T @ (2.0 / problem.npix * gains[n] * r * dF)
+        d = x[b] - x[a]
+        val += smoothness * float(d @ d)
+        gd = np.bincount(b, d, len(x)) - np.bincount(a, d, len(x))
+        grad += 2.0 * smoothness * gd
+        if prior is not None and transport > 0:
+            dp = x - prior
+            val += transport * float(dp @ dp)
+            grad += 2.0 * transport * dp
+        return val, grad
+
+    return f
+
+
+def estimate_gains(problem: _Problem, x: np.ndarray) -> dict:
+    """name -> least-squares gain of view n's render against its image, normalised to geometric mean 1."""
+    g = {}
+    for n in problem.names:
+        F, _ = problem.predict(x, n)
+        g[n] = float(F @ problem.b[n] / max(float(F @ F), 1e-12)) if F.any() else 1.0
+    mean = float(np.exp(np.mean(np.log(np.clip(list(g.values()), 1e-3, None)))))
+    return {n: v / mean for n, v in g.items()}
+
+
+def fit_frame(
+    images: dict,
+    cameras: dict,
+    volume: Volume,
+    options: ReconOptions,
+    *,
+    I_inf: float,
+    sigma_t: float,
+    background=0.0,
+    gains: dict | None = None,
+    prior: np.ndarray | None = None,
+    transport: float = 0.0,
+) -> VoxelResult:
+    """One timestep's voxel density from `images` (name -> (H, W) DN) and their mrcal models.
+
+    options: ReconOptions (binning, smoothness, voxel_iterations, gains); background: scalar or name ->
+    scalar or (H, W) DN (Eq. 5.5). gains: fixed per-view gains (else estimated when options.gains). prior:
+    (Z, Y, X) rho predicted for this timestep (the previous one advected) or None; it is the warm start
+    and, weighted by `transport`, a term of the fit. Returns rho (Z, Y, X) float32 in 1/(sigma_t m).
+    """
+    t0 = time.perf_counter()
+    bgs = background if isinstance(background, dict) else {n: background for n in images}
+    ims, mods, bgs, _ = resolution.match(images, cameras, volume, options.binning, dict(bgs))
+    inside = hull_mask(ims, mods, volume, HULL_DN, HULL_DILATE_PX, bgs)
+    rho = np.zeros(volume.shape, np.float32)
+    estimate = gains is None and options.gains
+    g = dict(gains) if gains is not None else {n: 1.0 for n in ims}
+    if not inside.any():
+        return VoxelResult(
+            rho, None, g, {"input_rmse": 0.0, "hull_voxels": 0, "seconds": 0.0}, options=options.to_dict()
+        )
+    problem = _Problem(ims, mods, volume, inside, I_inf, bgs)
+    pairs = _neighbour_pairs(inside)
+    p = None if prior is None else sigma_t * np.asarray(prior, float)[inside]
+    x = np.zeros(len(problem.cols)) if p is None else p.copy()
+    rounds = 3 if estimate else 1
+    for _ in range(rounds):
+        f = _objective(problem, g, pairs, options.smoothness, p, transport)
+        res = scipy.optimize.minimize(
+            f,
+            x,
+            jac=True,
+            method="L-BFGS-B",
+            bounds=scipy.optimize.Bounds(0.0, np.inf),
+            options={"maxiter": max(options.voxel_iterations // rounds, 1), "maxcor": 10},
+        )
+        x = res.x
+        if estimate:
+            g = estimate_gains(problem, x)
+    residual = np.concatenate([g[n] * problem.predict(x, n)[0] - problem.b[n] for n in problem.names])
+    rho.ravel()[problem.cols] = x / sigma_t
+    figures = {
+        "input_rmse": float(np.sqrt(np.mean(residual**2))),
+        "hull_voxels": int(len(x)),
+        "seconds": time.perf_counter() - t0,
+    }
+    return VoxelResult(rho, None, g, figures, seconds=figures["seconds"], options=options.to_dict())
+
+
+# ------------------------------------------------------------------------------------------- velocity
+def _warp(a: np.ndarray, disp: np.ndarray) -> np.ndarray:
+    """a (Z, Y, X) sampled at p - disp (disp (3, Z, Y, X) in voxels, z y x order): a moved by disp."""
+    grid = np.indices(a.shape, dtype=np.float64) - disp
+    return scipy.ndimage.map_coordinates(a, grid, order=1, mode="nearest")
+
+
+def _horn_schunck(a, b, disp, alpha: float, iterations: int) -> np.ndarray:
+    """Refine disp (3, Z, Y, X) voxels so that a moved by disp matches b (linearised, Jacobi updates)."""
+    aw = _warp(a, disp)
+    grads = np.stack(np.gradient(0.5 * (aw + b)))
+    It = b - aw
+    denom = alpha**2 + (grads**2).sum(axis=0)
+    du = np.zeros_like(disp)
+    for _ in range(iterations):
+        avg = np.stack([scipy.ndimage.uniform_filter(c, 3, mode="nearest") for c in du])
+        # brightness constancy of the moved field: aw(p - du) ~ aw - grad . du  => It + grad . du = 0
+        k = ((grads * avg).sum(axis=0) + It) / denom
+        du = avg - grads * k
+    return disp + du
+
+
+def estimate_velocity(
+    rho0: np.ndarray, rho1: np.ndarray, volume: Volume, dt: float, alpha: float = 0.05, levels: int = 3
+) -> np.ndarray:
+    """Velocity (Z, Y, X, 3) m/s, components (x, y, z), that moves rho0 (Z, Y, X) onto rho1 in dt seconds.
+
+    Coarse-to-fine Horn-Schunck on a pyramid of `levels` (factor 2 each), densities scaled to peak 1;
+    alpha: the smoothness weight in those units."""
+    scale = max(float(np.max(rho0)), float(np.max(rho1)), 1e-12)
+    a0, a1 = np.asarray(rho0, float) / scale, np.asarray(rho1, float) / scale
+    pyramid = [(a0, a1)]
+    for _ in range(levels - 1):
+        a0, a1 = (scipy.ndimage.zoom(v, 0.5, order=1) for v in (a0, a1))
+        pyramid.append((a0, a1))
+    disp = np.zeros((3, *pyramid[-1][0].shape))
+    for a, b in reversed(pyramid):
+        if disp.shape[1:] != a.shape:
+            factors = [s / d for s, d in zip(a.shape, disp.shape[1:])]
+            disp = np.stack([scipy.ndimage.zoom(c, factors, order=1) * f for c, f in zip(disp, factors)])
+        disp = _horn_schunck(a, b, disp, alpha, 40)
+    voxel_zyx = np.asarray(volume.voxel, float)[::-1]
+    v_zyx = disp * voxel_zyx[:, None, None, None] / dt
+    return np.ascontiguousarray(np.moveaxis(v_zyx[::-1], 0, -1)).astype(np.float32)
+
+
+def advect(rho: np.ndarray, velocity: np.ndarray, volume: Volume, dt: float) -> np.ndarray:
+    """Semi-Lagrangian transport of rho (Z, Y, X) by velocity (Z, Y, X, 3) m/s (x, y, z) over dt s."""
+    voxel_zyx = np.asarray(volume.voxel, float)[::-1]
+    disp = np.moveaxis(np.asarray(velocity, float)[..., ::-1], -1, 0) * dt / voxel_zyx[:, None, None, None]
+    grid = np.indices(rho.shape, dtype=np.float64) - disp
+    return scipy.ndimage.map_coordinates(np.asarray(rho, float), grid, order=1, mode="constant").astype(np.float32)
+
+
+# ----------------------------------------------------------------------------------- pose refinement
+def rotated(model: mrcal.cameramodel, shift_px) -> mrcal.cameramodel:
+    """A copy of the mrcal model turned about its own centre so that what it saw at pixel p it sees at
+    p + shift_px (dx, dy): small rotations about the camera's y and x axes (theta = shift / f)."""
+    fx, fy = model.intrinsics()[1][:2]
+    dx, dy = (float(v) for v in shift_px)
+    r_delta = np.array([-dy / fy, dx / fx, 0.0])
+    rt = mrcal.compose_rt(np.concatenate([r_delta, np.zeros(3)]), model.rt_cam_ref())
+    out = mrcal.cameramodel(model)
+    out.rt_cam_ref(rt)
+    return out
+
+
+def image_shift(render: np.ndarray, image: np.ndarray, reach: float = 4.0, step: float = 0.25) -> np.ndarray:
+    """(dx, dy) px, |d| <= reach, that best moves `render` (H, W) onto `image` (least squares, grid of
+    `step` px, coarse to fine)."""
+    best, centre = None, np.zeros(2)
+    for s in (1.0, step):
+        span = reach if s == 1.0 else 1.0
+        for dy in np.arange(-span, span + 1e-9, s) + centre[1]:
+            for dx in np.arange(-span, span + 1e-9, s) + centre[0]:
+                e = float(np.mean((scipy.ndimage.shift(render, (dy, dx), order=1) - image) ** 2))
+                if best is None or e < best[0]:
+                    best = (e, dx, dy)
+        assert best is not None
+        centre = np.array(best[1:])
+    return centre
+
+
+def refine_poses(
+    frames: list[dict], cameras: dict, volume: Volume, options: ReconOptions, **scene
+) -> tuple[dict, dict]:
+    """Cameras turned so that the input views agree (options.pose_rounds rounds): fit each frameset of
+    `frames` (name -> (H, W) DN), find each view's shift of its render onto its image (binned pixels), take
+    away the mean shift (the density's position is the gauge) and turn the models by the rest.
+
+    scene: fit_frame's I_inf, sigma_t, background. Returns (cameras, name -> total shift (dx, dy) in
+    pixels of the given images)."""
+    total = {n: np.zeros(2) for n in cameras}
+    cams = dict(cameras)
+    bg = scene.get("background", 0.0)
+    for _ in range(options.pose_rounds):
+        shifts = {n: np.zeros(2) for n in cams}
+        for images in frames:
+            res = fit_frame(images, cams, volume, options, **scene)
+            bgs = bg if isinstance(bg, dict) else {n: bg for n in images}
+            ims, mods, bgs, fs = resolution.match(images, cams, volume, options.binning, dict(bgs))
+            for n in ims:
+                L = scene["sigma_t"] * res.rho
+                R = render_image(L, volume, mods[n], 1.0, scene["I_inf"], bgs[n]) - bgs[n]
+                shifts[n] += image_shift(res.gains[n] * R, ims[n] - bgs[n]) * fs[n] / len(frames)
+        mean = np.mean(list(shifts.values()), axis=0)
+        for n in cams:
+            cams[n] = rotated(cams[n], shifts[n] - mean)
+            total[n] += shifts[n] - mean
+    return cams, {n: [float(v) for v in d] for n, d in total.items()}
+
+
+# ---------------------------------------------------------------------------------------- sequences
+def reconstruct_sequence(
+    frames: list[dict],
+    cameras: dict,
+    volume: Volume,
+    options: ReconOptions | dict | None = None,
+    times_s=None,
+    *,
+    I_inf: float,
+    sigma_t: float,
+    background=0.0,
+    poses: bool = True,
+) -> list[VoxelResult]:
+    """Density and velocity for each frameset of `frames` (name -> (H, W) DN each) at times_s (s;
+    default 1/30 s apart): the documented entry of the space-time reconstruction.
+
+    With poses (and options.pose_rounds > 0) the cameras are first turned so that the views agree
+    (refine_poses, on up to three framesets spread over `frames`). The first frameset is solved alone;
+    each later one starts from the previous density advected by the last velocity and keeps it as the
+    transport term (options.transport; 0 solves every timestep alone). The velocity of step t is the flow
+    from t-1 to t; the first timestep takes the second's. Each result's figures hold pose_shift_px."""
+    opts = ReconOptions.build(options)
+    if not frames:
+        raise InputError("reconstruct_sequence: no framesets")
+    times = np.arange(len(frames)) / 30.0 if times_s is None else np.asarray(times_s, float)
+    if len(times) != len(frames):
+        raise InputError(f"reconstruct_sequence: {len(frames)} framesets but {len(times)} times")
+    scene = {"I_inf": float(I_inf), "sigma_t": float(sigma_t), "background": background}
+    shifts: dict = {}
+    if poses and opts.pose_rounds > 0 and len(cameras) > 1:
+        picks = sorted({int(round(v)) for v in np.linspace(0, len(frames) - 1, min(3, len(frames)))})
+        cameras, shifts = refine_poses([frames[k] for k in picks], cameras, volume, opts, **scene)
+    return solve_window(frames, cameras, volume, opts, times, scene, shifts)
+
+
+def solve_window(frames, cameras, volume, opts: ReconOptions, times, scene: dict, shifts=None) -> list[VoxelResult]:
+    """reconstruct_sequence's forward pass over `frames` with the cameras as given (poses already refined)."""
+    out: list[VoxelResult] = []
+    velocity = None
+    for t, images in enumerate(frames):
+        prior, dt = None, float(times[t] - times[t - 1]) if t > 0 else 0.0
+        if t > 0 and opts.transport > 0:
+            prior = out[-1].rho if velocity is None else advect(out[-1].rho, velocity, volume, dt)
+        res = fit_frame(
+            images,
+            {n: cameras[n] for n in images},
+            volume,
+            opts,
+            prior=prior,
+            transport=opts.transport * (t > 0),
+            **scene,
+        )
+        if t > 0 and dt > 0:
+            velocity = estimate_velocity(out[-1].rho, res.rho, volume, dt)
+            res.velocity = velocity
+        res.figures["pose_shift_px"] = dict(shifts or {})
+        res.volume, res.sigma_t, res.I_inf = volume, scene["sigma_t"], scene["I_inf"]
+        res.background = scene["background"] if np.ndim(scene["background"]) == 0 else 0.0
+        out.append(res)
+    if len(out) > 1 and out[0].velocity is None:
+        out[0].velocity = out[1].velocity
+    return out
