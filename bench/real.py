@@ -14,6 +14,9 @@ recorded image, MSE (input) over the four input views, seconds, and two banding 
   banding_3d     RMS of the density's differences between adjacent z slices / RMS of its differences
                  between adjacent y and x voxels (the grid is cubic; slice-to-slice steps raise it)
 
+`--protocol hyfluid` instead runs HyFluid's published protocol (PSNR and SSIM of train02 at 540 x 960)
+through `firerig import`, `process` and `render --camera -o DIR/`, one row per variant (bench.hyfluid).
+
 Methods: the default options, the fast and accurate presets, ASTRA non-negative SART and sirt3d
 (recon.peers), and any --variant; ratios default/SART and default/sirt3d from the same run, and the issue-10
 target (held-out <= 0.75 x sirt3d). A picture: held-out image | default's render | sirt3d's render.
@@ -100,6 +103,15 @@ def add_arguments(p) -> None:
         "--quick", action="store_true", help="one frame, downscale 8, a 48 x 32 x 32 grid, default and peers"
     )
     p.add_argument("--blas-threads", type=int, default=1)
+    p.add_argument(
+        "--protocol",
+        choices=("frames", "hyfluid"),
+        default="frames",
+        help="frames: the table below per --frames; hyfluid: HyFluid's PSNR/SSIM through import, process and "
+        "render (bench.hyfluid; --variant LABEL:PRESET[:K=V,...], --span, --workers)",
+    )
+    p.add_argument("--span", default=None, help="hyfluid: frames A:B (default every frame of the videos)")
+    p.add_argument("--workers", type=int, default=2, help="hyfluid: process workers (default 2)")
 
 
 def run(args) -> int:
@@ -117,6 +129,10 @@ def run(args) -> int:
         frames = [int(f) for f in args.frames.split(",")]
     except ValueError:
         raise OptionError(f"--frames must be comma-separated frame numbers, not {args.frames!r}") from None
+    if args.protocol == "hyfluid":
+        from .hyfluid import run_protocol
+
+        return run_protocol(args, print)
     presets = [p for p in args.presets.split(",") if p]
     peer_names = [p for p in args.peers.split(",") if p]
     downscale, grid = args.downscale, args.grid

@@ -399,7 +399,7 @@ def knob_label(options: dict, resolution: int, full_slices: int) -> str:
 def run_scene(scene: Scene, projector: Projector, mode: str = "full", log=print) -> tuple[list[dict], list[dict]]:
     """Every study on one scene: (rows with COLUMNS, solver rows with SOLVER_COLUMNS)."""
     from recon import peers
-    from recon.presets import PRESETS
+    from recon.presets import BLOB_PRESETS as PRESETS
     from recon.presets import options as preset_options
 
     quick, tiny = mode != "full", mode == "tiny"
@@ -467,7 +467,7 @@ def run_scene(scene: Scene, projector: Projector, mode: str = "full", log=print)
 
 def solver_studies(scene: Scene, mode: str, log=print) -> list[dict]:
     """solver_study at each preset's blobs_per_ray: every slice (full), 16 around the middle (quick) or one (tiny)."""
-    from recon.presets import PRESETS
+    from recon.presets import BLOB_PRESETS as PRESETS
 
     log(f"[{scene.name}] solvers on the same slice systems (5 cameras)")
     full = scene.volume.shape[0]
@@ -501,7 +501,7 @@ def finer_truth_study(rig, azimuths, models, projector, log=print) -> list[dict]
         f"reconstructed on {coarse.shape}"
     )
     from recon import peers
-    from recon.presets import PRESETS
+    from recon.presets import BLOB_PRESETS as PRESETS
     from recon.presets import options as preset_options
 
     R = Runner(scene, projector, log)

@@ -113,8 +113,14 @@ def cmd_reconstruct(args) -> int:
 def cmd_evaluate(args) -> int:
     from capture.safeio import check_output, replacing
 
-    from .report import compare_heldout
+    from .report import compare_heldout, predict_lines
 
+    if args.predict is None and not args.png:
+        raise OptionError("evaluate: give --png (the comparison image) or --predict K")
+    if args.predict is not None:
+        for line in predict_lines(args.density, args.take, args.cameras, args.predict):
+            print(line)
+        return 0
     check_output(args.png, [args.density, args.take, args.cameras], "PNG image", args.force, option="--png")
     with replacing(args.png) as tmp:
         lines = compare_heldout(args.density, args.take, args.cameras, tmp, args.timestep, args.method, args.layers)
@@ -174,8 +180,15 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("density")
     e.add_argument("--take", required=True)
     e.add_argument("--cameras", required=True)
-    e.add_argument("--png", required=True, help="side-by-side comparison image to write")
+    e.add_argument("--png", help="side-by-side comparison image to write (required unless --predict)")
     e.add_argument("--timestep", type=int, default=0)
+    e.add_argument(
+        "--predict",
+        type=int,
+        metavar="K",
+        help="advect each density K timesteps by its velocity and score the held-out view against frameset t+K, "
+        "beside persistence (needs a density file with velocity; --png is not written)",
+    )
     from .render_cmd import add_method_arguments
 
     add_method_arguments(e)  # --method ray|mlvr|ldi, --layers (recon.ibr)

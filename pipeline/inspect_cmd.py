@@ -48,7 +48,33 @@ def density_lines(path, f: h5py.File) -> list[str]:
         f"{', '.join(prov.get('background_images', [])) or 'none'}",
         f"  preset {prov.get('preset')}, parameters {json.dumps(prov['parameters'], sort_keys=True)}",
     ]
-    return lines + summary_lines(read_figures(f))
+    return lines + calibration_lines(f, prov) + summary_lines(read_figures(f))
+
+
+def calibration_lines(f: h5py.File, prov: dict) -> list[str]:
+    """What the space-time reconstruction estimated from the take: each input camera's refined pose (its
+    image shift, px) and photometric gain (median over the stored timesteps), and the velocity's size."""
+    lines = []
+    poses = prov.get("poses") or {}
+    gains = {}
+    if "gains" in f:
+        g = f["gains"][()][f["done"][()]]
+        gains = {n: float(np.nanmedian(g[:, c])) for c, n in enumerate(f["gains"].attrs["cameras"]) if len(g)}
+    for n in prov.get("cameras", []):
+        if n in poses or n in gains:
+            dx, dy = poses.get(n, {}).get("shift_px", [0.0, 0.0])
+            gain = f"gain {gains[n]:.3f}" if n in gains else "gain -"
+            lines.append(f"  camera {n:10s} {gain}  pose turned by ({dx:+.2f}, {dy:+.2f}) px (x, y)")
+    if "velocity" in f and f["done"][()].any():
+        t = int(np.flatnonzero(f["done"][()])[-1])
+        rho = f["density"][t]
+        speed = np.linalg.norm(f["velocity"][t], axis=-1)[rho > 0.1 * max(float(rho.max()), 1e-30)]
+        if np.isfinite(speed).any():
+            lines.append(
+                f"  velocity (m/s) at timestep {t} where the density is above 10 % of its peak: median "
+                f"{np.nanmedian(speed):.3f}, 99th percentile {np.nanpercentile(speed, 99):.3f}"
+            )
+    return lines
 
 
 def take_lines(path, swmr: bool = False) -> list[str]:

@@ -41,7 +41,7 @@ from .take import InputError, Take, load_camera_models
 from .timesteps import parse_timesteps as _timesteps
 
 RUN_DEFAULTS = {
-    "preset": "balanced",
+    "preset": "spacetime",
     "timesteps": None,
     "workers": None,
     "scheduler": None,
@@ -69,7 +69,7 @@ def frameset_range(n: int, timesteps: slice | None, path) -> range:
     return ts
 
 
-def plan(take_path, cameras_dir, timesteps=None, preset="balanced", options=None, workers: int = 1):
+def plan(take_path, cameras_dir, timesteps=None, preset="spacetime", options=None, workers: int = 1):
     """Check the inputs; returns (tasks, volume, times_s, provenance)."""
     take_path, cameras_dir = os.path.abspath(take_path), os.path.abspath(cameras_dir)
     options = check_options(options or {})
@@ -251,7 +251,7 @@ def _compute(writer, tasks, workers, scheduler, logger, stats: dict, t_start: fl
                 for k, f in enumerate(t.window[t.warmup :] or (t.frameset,)):
                     frameset[t.index + k] = f
             todo = set(writer.todo)
-            pending = [t for t in tasks if todo & set(range(t.index, t.index + len(t.window) - t.warmup or 1))]
+            pending = [t for t in tasks if todo & set(range(t.index, t.index + max(len(t.window) - t.warmup, 1)))]
             for r in (x for batch in results(run_task, pending) for x in batch):
                 if r["index"] not in todo:
                     continue  # a window's timestep stored before an interruption
@@ -272,7 +272,7 @@ def run(
     cameras,
     out,
     timesteps=None,
-    preset="balanced",
+    preset="spacetime",
     options=None,
     workers=None,
     scheduler=None,

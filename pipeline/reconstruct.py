@@ -175,7 +175,7 @@ def reconstruct_window(task: Task) -> list[dict]:
     for k, res in enumerate(results[task.warmup :]):
         frameset = task.window[task.warmup + k]
         q = voxel_quality(res, take, frameset, models, bg)
-        q.update(seconds=res.seconds, n_blobs=0, input_rmse=res.figures["input_rmse"], task_seconds=res.seconds)
+        q.update(seconds=res.seconds, n_blobs=0, input_rmse_dn=res.figures["input_rmse"], task_seconds=res.seconds)
         out.append(
             {
                 "index": task.index + k,

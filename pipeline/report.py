@@ -21,6 +21,7 @@ def summary_lines(figures: list[dict]) -> list[str]:
         ("heldout_rel_rmse", "held-out relative RMSE"),
         ("density_nrmse", "3D density NRMSE"),
         ("input_rmse", "input residual RMS (optical depth)"),
+        ("input_rmse_dn", "input residual RMS (DN, fitted pixels)"),
         ("seconds", "seconds per timestep"),
     ):
         vals = np.array([f[key] for f in figures if key in f], float)
@@ -117,3 +118,45 @@ def compare_heldout(
     if isinstance(png, (str, bytes)) or hasattr(png, "__fspath__"):
         lines.append(f"  comparison image: {png}")
     return lines
+
+
+def predict_lines(density_path, take_path, cameras_dir, k: int) -> list[str]:
+    """`evaluate --predict K`: each stored timestep t's density advected K timesteps forward by its stored
+    velocity (recon.spacetime.advect), rendered into the held-out cameras and scored (relative RMSE) against
+    their recorded frameset t + K, beside persistence (the unmoved density at t); means over t."""
+    from recon.spacetime import advect
+
+    if not 1 <= k <= 1000:
+        raise InputError(f"--predict must be 1..1000 timesteps, got {k}")
+    models = load_camera_models(cameras_dir)
+    with open_density(density_path) as f, Take(take_path) as take:
+        if "velocity" not in f:
+            raise InputError(f"{density_path}: holds no velocity (made by a per-timestep method)")
+        prov = json.loads(f.attrs["provenance"])
+        held = [h for h in take.holdout_cameras() if h in models]
+        if not held:
+            raise InputError(f"{take_path}: no held-out camera with a model in {cameras_dir}")
+        T, volume, times = f["density"].shape[0], volume_of(f), f["time"][()]
+        if T <= k:
+            raise InputError(f"{density_path}: {T} timesteps, too few to predict {k} ahead")
+        params = prov["parameters"]
+        sigma_t = params.get("sigma_t", 1.0)
+        errors: dict[str, list[float]] = {"prediction": [], "persistence": []}
+        for t in range(T - k):
+            rho, v = f["density"][t], f["velocity"][t]
+            dt = float(times[t + k] - times[t]) / k
+            moved = rho
+            for _ in range(k):
+                moved = advect(moved, v, volume, dt)
+            imgs = take.images(prov["timesteps"][0] + t + k, held)
+            I_inf = params.get("I_inf", recon.api.default_I_inf(next(iter(imgs.values()))))
+            bg = backgrounds_used(take, imgs, params.get("background", 0.0))
+            for label, r in (("prediction", moved), ("persistence", rho)):
+                renders = heldout_renders(r, volume, models, imgs, bg, sigma_t, I_inf)
+                errors[label].append(float(np.mean([e for _, e in renders.values()])))
+    pred, pers = np.mean(errors["prediction"]), np.mean(errors["persistence"])
+    return [
+        f"  predict {k} timestep{'s' * (k > 1)} ahead over {T - k} timesteps, held out {', '.join(held)}: "
+        f"relative RMSE {pred:.4f} advected by the stored velocity, {pers:.4f} unmoved (persistence); "
+        f"ratio {pred / max(pers, 1e-12):.3f}"
+    ]

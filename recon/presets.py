@@ -54,7 +54,17 @@ FAST = BALANCED.replace(blobs_per_ray=0.15, refine_iterations=0, binning="auto")
 ACCURATE = BALANCED.replace(blobs_per_ray=0.5, refine_iterations=30, binning="auto")
 # live use: the thesis's coarse pass alone on 16 slices, for images of ~80x60 pixels
 PREVIEW = BALANCED.replace(blobs_per_ray=0.5, resample_steps=0, refine_iterations=0, n_slices=16, binning="auto")
-PRESETS: dict[str, ReconOptions] = {"fast": FAST, "balanced": BALANCED, "accurate": ACCURATE, "preview": PREVIEW}
+# `firerig process`'s default (issue 19, recon.spacetime): voxels inside the visual hull, per-view gains, poses
+# refined from the take, transport between timesteps; measured by `firerig bench real --protocol hyfluid`
+SPACETIME = BALANCED.replace(method="voxels")
+PRESETS: dict[str, ReconOptions] = {
+    "fast": FAST,
+    "balanced": BALANCED,
+    "accurate": ACCURATE,
+    "preview": PREVIEW,
+    "spacetime": SPACETIME,
+}
+BLOB_PRESETS = {k: v for k, v in PRESETS.items() if v.method == "blobs"}  # Algorithm 2 and refinement
 
 
 def options(preset: str, **overrides) -> dict:

@@ -203,6 +203,10 @@ def fit_frame(
     and, weighted by `transport`, a term of the fit. Returns rho (Z, Y, X) float32 in 1/(sigma_t m).
     """
     t0 = time.perf_counter()
+    missing = [n for n in images if n not in cameras]
+    if missing:
+        raise InputError(f"no camera model for {', '.join(missing)}")
+    cameras = {n: cameras[n] for n in images}
     bgs = background if isinstance(background, dict) else {n: background for n in images}
     ims, mods, bgs, _ = resolution.match(images, cameras, volume, options.binning, dict(bgs))
     inside = hull_mask(ims, mods, volume, HULL_DN, HULL_DILATE_PX, bgs)
@@ -333,19 +337,23 @@ def refine_poses(
 
     scene: fit_frame's I_inf, sigma_t, background. Returns (cameras, name -> total shift (dx, dy) in
     pixels of the given images)."""
-    total = {n: np.zeros(2) for n in cameras}
-    cams = dict(cameras)
+    seen = {n for images in frames for n in images}
+    cams = {n: m for n, m in cameras.items() if n in seen}  # the cameras with images: never a held-out one
+    total = {n: np.zeros(2) for n in cams}
     bg = scene.get("background", 0.0)
     for _ in range(options.pose_rounds):
         shifts = {n: np.zeros(2) for n in cams}
+        counts = dict.fromkeys(cams, 0)
         for images in frames:
             res = fit_frame(images, cams, volume, options, **scene)
             bgs = bg if isinstance(bg, dict) else {n: bg for n in images}
             ims, mods, bgs, fs = resolution.match(images, cams, volume, options.binning, dict(bgs))
             for n in ims:
                 L = scene["sigma_t"] * res.rho
+                counts[n] += 1
                 R = render_image(L, volume, mods[n], 1.0, scene["I_inf"], bgs[n]) - bgs[n]
-                shifts[n] += image_shift(res.gains[n] * R, ims[n] - bgs[n]) * fs[n] / len(frames)
+                shifts[n] += image_shift(res.gains[n] * R, ims[n] - bgs[n]) * fs[n]
+        shifts = {n: d / max(counts[n], 1) for n, d in shifts.items()}
         mean = np.mean(list(shifts.values()), axis=0)
         for n in cams:
             cams[n] = rotated(cams[n], shifts[n] - mean)

@@ -15,7 +15,7 @@ echo "== 2. calibrate: a simulated chessboard take, then mrcal (OPENCV8) on its 
 $F sim-chessboard "$RIG" --views 40 -o "$OUT/chessboard.h5"
 $F calibrate "$OUT/chessboard.h5" -o "$OUT/cameras"
 $F calibrate --report "$OUT/cameras" | sed -n '4,11p'
-echo "== 3. reconstruct (balanced preset: images binned to one pixel per voxel, thesis Algorithm 2 with k = 2 and 0.5 blobs per ray, 1 variance resample with Delaunay sigmas, exact NNLS per slice; then 15 iterations of exact-ray refinement)"
+echo "== 3. reconstruct (spacetime preset, recon.spacetime: camera poses refined from the take, then per window of timesteps a voxel density inside the visual hull fitted to the images with per-view gains, each timestep warm-started from the previous one advected by the estimated velocity)"
 $F reconstruct "$OUT/take.h5" --cameras "$OUT/cameras" -o "$OUT/density.h5"
 echo "== 4. held-out view: rendered reconstruction beside the simulator's image"
 $F evaluate "$OUT/density.h5" --take "$OUT/take.h5" --cameras "$OUT/cameras" --png "$OUT/heldout.png"

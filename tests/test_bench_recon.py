@@ -27,7 +27,9 @@ def test_pareto_front_marks_exactly_the_non_dominated_points():
 
 
 def test_preset_options():
-    assert set(presets.PRESETS) == {"fast", "balanced", "accurate", "preview"}
+    assert set(presets.PRESETS) == {"fast", "balanced", "accurate", "preview", "spacetime"}
+    assert set(presets.BLOB_PRESETS) == {"fast", "balanced", "accurate", "preview"}
+    assert presets.SPACETIME.method == "voxels" and presets.SPACETIME.transport > 0
     assert presets.BALANCED == ReconOptions() and presets.PRESETS["fast"] is presets.FAST
     fast = presets.options("fast", I_inf=240.0)
     assert fast["I_inf"] == 240.0 and {k: v for k, v in fast.items() if k != "I_inf"} == presets.FAST.to_dict()
@@ -35,7 +37,7 @@ def test_preset_options():
     fast["blobs_per_ray"] = -1  # a copy: the registry is untouched
     assert presets.FAST.blobs_per_ray == 0.15
     assert presets.options("accurate", blobs_per_ray=0.3)["blobs_per_ray"] == 0.3
-    with pytest.raises(ValueError, match="unknown preset 'bogus'.*fast, balanced, accurate, preview"):
+    with pytest.raises(ValueError, match="unknown preset 'bogus'.*fast, balanced, accurate, preview, spacetime"):
         presets.options("bogus")
     with pytest.raises(ValueError, match="option blobs_per_ray must be > 0"):
         presets.options("fast", blobs_per_ray=0)

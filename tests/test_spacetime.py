@@ -1,0 +1,103 @@
+"""recon.spacetime: the voxel fit, per-view gains, pose refinement, velocity and the sequence solver at its
+extremes, on a synthetic plume seen by the simulated rig's cameras (images binned 4x to 80 x 60)."""
+
+import numpy as np
+import pytest
+
+from capture.rig import load_rig
+from capture.simrig import sim_camera_models
+from recon import ReconOptions, resolution, spacetime
+from recon.geometry import Volume
+from recon.metrics import relative_rmse
+from recon.render import render_image
+
+from .conftest import SIM_RIG
+
+CAMS = {n: resolution.binned_model(m, 4) for n, m in sim_camera_models(load_rig(SIM_RIG)).items()}
+INPUTS = ("cam0", "cam1", "cam2", "cam3", "cam4")
+VOL = Volume((-0.16, -0.16, 0.0), (0.16, 0.16, 0.48), (24, 16, 16))
+OPTS = ReconOptions(method="voxels", binning=1, pose_rounds=0)
+SCENE = {"I_inf": 256.0, "sigma_t": 1.0}
+
+
+def plume(shift_z: float = 0.0) -> np.ndarray:
+    """(24, 16, 16) rho: two Gaussian puffs (1/m), moved up by shift_z metres."""
+    zs, ys, xs = (VOL.axis(a) for a in "zyx")
+    Z, Y, X = np.meshgrid(zs, ys, xs, indexing="ij")
+    rho = 8.0 * np.exp(-((X - 0.02) ** 2 + Y**2 + (Z - 0.16 - shift_z) ** 2) / (2 * 0.04**2))
+    rho += 5.0 * np.exp(-((X + 0.05) ** 2 + (Y - 0.03) ** 2 + (Z - 0.28 - shift_z) ** 2) / (2 * 0.03**2))
+    return rho.astype(np.float32)
+
+
+def images_of(rho, names=INPUTS, cams=CAMS) -> dict:
+    return {n: np.round(render_image(rho, VOL, cams[n], 1.0, 256.0)).astype(np.uint8) for n in names}
+
+
+def heldout_error(rho) -> float:
+    truth = render_image(plume(), VOL, CAMS["val0"], 1.0, 256.0)
+    return relative_rmse(render_image(rho, VOL, CAMS["val0"], 1.0, 256.0), truth)
+
+
+def test_fit_reproduces_a_held_out_view_and_recovers_gains():
+    res = spacetime.fit_frame(images_of(plume()), CAMS, VOL, OPTS.replace(gains=False), **SCENE)
+    assert res.rho.shape == VOL.shape and res.rho.dtype == np.float32 and (res.rho >= 0).all()
+    assert res.figures["input_rmse"] < 0.6  # DN, 8-bit quantized images
+    assert heldout_error(res.rho) < 0.03
+    brighter = images_of(plume())
+    brighter["cam2"] = np.clip(np.round(brighter["cam2"] * 1.2), 0, 255).astype(np.uint8)
+    res = spacetime.fit_frame(brighter, CAMS, VOL, OPTS, **SCENE)
+    others = np.exp(np.mean([np.log(res.gains[n]) for n in INPUTS if n != "cam2"]))
+    assert res.gains["cam2"] / others == pytest.approx(1.2, rel=0.04)
+
+
+def test_pose_refinement_finds_a_turned_camera():
+    cams = dict(CAMS)
+    cams["cam1"] = spacetime.rotated(CAMS["cam1"], (0.0, 2.0))  # the model believes a 2 px turn that is not there
+    frames = [images_of(plume())]
+    before = spacetime.fit_frame(frames[0], cams, VOL, OPTS, **SCENE)
+    refined, shifts = spacetime.refine_poses(frames, cams, VOL, OPTS.replace(pose_rounds=2), **SCENE)
+    after = spacetime.fit_frame(frames[0], refined, VOL, OPTS, **SCENE)
+    relative = np.array(shifts["cam1"]) - np.mean([shifts[n] for n in INPUTS if n != "cam1"], axis=0)
+    assert relative[1] == pytest.approx(-2.0, abs=0.6) and abs(relative[0]) < 0.6
+    assert after.figures["input_rmse"] < 0.8 * before.figures["input_rmse"]
+    assert "val0" not in shifts  # only the cameras given (the inputs) are refined
+
+
+def test_velocity_of_a_rising_plume_and_prediction_beats_persistence():
+    dt = 1 / 30
+    rho0, rho1 = plume(), plume(0.03)  # 3 cm up in one frame: 0.9 m/s, 1.5 voxels
+    v = spacetime.estimate_velocity(rho0, rho1, VOL, dt)
+    assert v.shape == (*VOL.shape, 3) and np.isfinite(v).all()
+    smoke = rho0 + rho1 > 1.0
+    assert np.median(v[smoke][:, 2]) == pytest.approx(0.9, rel=0.35)
+    assert abs(np.median(v[smoke][:, 0])) < 0.2 and abs(np.median(v[smoke][:, 1])) < 0.2
+    predicted = spacetime.advect(rho0, v, VOL, dt)
+    assert np.abs(predicted - rho1).mean() < 0.2 * np.abs(rho0 - rho1).mean()
+
+
+def test_sequence_at_the_extremes():
+    empty = {n: np.zeros((60, 80), np.uint8) for n in INPUTS}
+    saturated = images_of(plume())
+    saturated["cam3"] = np.full((60, 80), 255, np.uint8)
+    missing = {n: im for n, im in images_of(plume()).items() if n != "cam4"}
+    fast = images_of(plume(0.25))  # the smoke moved half the box in one frame
+    frames = [images_of(plume()), empty, saturated, missing, fast]
+    res = spacetime.reconstruct_sequence(frames, CAMS, VOL, OPTS, np.arange(5) / 30, **SCENE)
+    assert len(res) == 5
+    for r in res:
+        assert np.isfinite(r.rho).all() and (r.rho >= 0).all()
+        assert r.velocity is not None and np.isfinite(r.velocity).all()
+    assert res[1].rho.max() == 0 and res[1].figures["hull_voxels"] == 0
+    assert set(res[3].gains) == set(INPUTS) - {"cam4"}
+    per_frame = spacetime.fit_frame(fast, CAMS, VOL, OPTS, **SCENE)
+    truth = render_image(plume(0.25), VOL, CAMS["val0"], 1.0, 256.0)
+    err_seq = relative_rmse(render_image(res[4].rho, VOL, CAMS["val0"], 1.0, 256.0), truth)
+    err_alone = relative_rmse(render_image(per_frame.rho, VOL, CAMS["val0"], 1.0, 256.0), truth)
+    assert err_seq < 1.1 * err_alone  # transport never drags far-moved smoke back
+    two = spacetime.reconstruct_sequence(frames[:2], CAMS, VOL, OPTS, [0.0, 1 / 30], **SCENE)
+    assert len(two) == 2 and two[0].velocity is not None
+
+
+def test_sequence_refuses_mismatched_times():
+    with pytest.raises(ValueError, match="times"):
+        spacetime.reconstruct_sequence([images_of(plume())], CAMS, VOL, OPTS, [0.0, 1.0], **SCENE)
