@@ -128,10 +128,10 @@ class Runner:
                     background=self.scene.background,
                     **options,
                 )
-            assert isinstance(res, recon.Reconstruction)  # the blob method
+            assert isinstance(res, (recon.Reconstruction, recon.VoxelResult))  # blobs or voxels
             o = res.options
             row = dict(
-                method="blobs",
+                method=o["method"],
                 cameras=cameras,
                 blobs_per_ray=o["blobs_per_ray"],
                 resample_steps=o["resample_steps"],

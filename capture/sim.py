@@ -52,6 +52,7 @@ class SimScene:
         self._path = rig.path
         self._sim: FlameSimulation | None = None  # started (with its warm-up) on the first density() call
         self._cache: dict[int, np.ndarray] = {}
+        self._velocity: dict[int, np.ndarray] = {}
 
     @classmethod
     def for_rig(cls, rig: Rig) -> SimScene:
@@ -74,8 +75,15 @@ class SimScene:
                 raise ValueError(f"the simulation has moved past frame {t}")
             self._sim.step(t - self._sim.time_index)
             self._cache = {k: v for k, v in self._cache.items() if k >= t - 2}
+            self._velocity = {k: v for k, v in self._velocity.items() if k >= t - 2}
             self._cache[t] = self._sim.density
+            self._velocity[t] = self._sim.velocity
         return self._cache[t]
+
+    def velocity(self, t: int) -> np.ndarray:
+        """The flame's velocity (Z, Y, X, 3) float32, m/s (x, y, z components), at frame index t."""
+        self.density(t)
+        return self._velocity[t]
 
 
 class SimCamera(Camera):

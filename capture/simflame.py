@@ -235,6 +235,11 @@ class FlameSimulation:
         """(Z, Y, X) float32 copy of the fuel density, >= 0, finite; about 1 at the source."""
         return np.maximum(self._rho, np.float32(0))
 
+    @property
+    def velocity(self) -> np.ndarray:
+        """(Z, Y, X, 3) float32 copy of the velocity, m/s, components along the world's x, y, z."""
+        return np.ascontiguousarray(np.moveaxis(self._vel[::-1], 0, -1))
+
 
 def flame_density(preset: str, shape=(96, 64, 64), seed: int = 0, t: int = 0) -> np.ndarray:
     """(Z, Y, X) float32 density of ``preset`` after the warm-up plus ``t`` frames (deterministic)."""

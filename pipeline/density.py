@@ -28,7 +28,16 @@ from recon.geometry import Volume
 
 from .take import InputError
 
-QUALITY = ("seconds", "task_seconds", "input_rmse", "input_rmse_dn", "heldout_rel_rmse", "density_nrmse", "n_blobs")
+QUALITY = (
+    "seconds",
+    "task_seconds",
+    "input_rmse",
+    "input_rmse_dn",
+    "heldout_rel_rmse",
+    "density_nrmse",
+    "velocity_rel_rmse",
+    "n_blobs",
+)
 FINGERPRINT = ("take_sha256", "camera_sha256", "parameters", "timesteps", "shape")  # must match to resume
 BLOBS = ("centres", "sigma", "weight")
 DENSITY_UNITS = (

@@ -55,6 +55,11 @@ def write_vti(d: Density, out: pathlib.Path) -> None:
         values = numpy_to_vtk(np.ascontiguousarray(rho, np.float32).ravel(), deep=True)  # x fastest: VTK order
         values.SetName("density")
         image.GetPointData().SetScalars(values)
+        if d.velocity is not None:  # point data 'velocity' (m/s), 3 components x, y, z: ParaView's glyphs
+            k = int(np.flatnonzero(d.timesteps == t)[0])
+            vec = numpy_to_vtk(np.ascontiguousarray(d.velocity[k], np.float32).reshape(-1, 3), deep=True)
+            vec.SetName("velocity")
+            image.GetPointData().SetVectors(vec)
         writer = vtkXMLImageDataWriter()
         writer.SetFileName(str(out / _name(int(t), "vti")))
         writer.SetInputData(image)
@@ -149,6 +154,16 @@ def write_zarr(d: Density, out: pathlib.Path) -> None:
         c = root.create_array(name, shape=values.shape, dtype="float64", dimension_names=(name,))
         c[...] = values
         c.attrs["units"] = unit
+    if d.velocity is not None:
+        v = root.create_array(
+            "velocity",
+            shape=d.velocity.shape,
+            dtype="float32",
+            chunks=(1, nz, ny, nx, 3),
+            dimension_names=("time", "z", "y", "x", "component"),
+        )
+        v[...] = d.velocity
+        v.attrs.update(units="m/s", components=["x", "y", "z"], long_name="velocity of the density")
     ts = root.create_array("timestep", shape=(T,), dtype="int64", dimension_names=("time",))
     ts[...] = d.timesteps
     dt = float(np.median(np.diff(d.time))) if T > 1 else 1.0

@@ -131,6 +131,17 @@ def camera_rows(take: Take) -> list[list]:
     return rows
 
 
+def take_estimate_lines(density_path) -> list[str]:
+    """inspect's gains / poses / model / velocity lines of a density file (empty for the blob method)."""
+    import json
+
+    from .density import open_h5
+    from .inspect_cmd import calibration_lines
+
+    with open_h5(density_path) as f:
+        return calibration_lines(f, json.loads(f.attrs["provenance"]))
+
+
 def build_report(take_path, density_path=None, cameras_dir=None, turntable_frames: int = 12) -> str:
     """The HTML page (text)."""
     from .inspect_cmd import plot_slices, plot_summary, take_lines
@@ -202,6 +213,13 @@ def build_report(take_path, density_path=None, cameras_dir=None, turntable_frame
             ),
             f"<pre>{html.escape(chr(10).join(summary_lines(figures)))}</pre>",
         ]
+        estimated = take_estimate_lines(density_path)
+        if estimated:
+            dens.append(
+                "<h3>Estimated from the take (input cameras only)</h3><p class='note'>Per-view photometric gains, "
+                "the refined camera poses and the chosen model of the space-time reconstruction.</p>"
+                f"<pre>{html.escape(chr(10).join(estimated))}</pre>"
+            )
         t0 = int(stored[0]) if len(stored) else 0
         buf = io.BytesIO()
         if cameras_dir and pathlib.Path(cameras_dir).is_dir():

@@ -65,6 +65,10 @@ def calibration_lines(f: h5py.File, prov: dict) -> list[str]:
             dx, dy = poses.get(n, {}).get("shift_px", [0.0, 0.0])
             gain = f"gain {gains[n]:.3f}" if n in gains else "gain -"
             lines.append(f"  camera {n:10s} {gain}  pose turned by ({dx:+.2f}, {dy:+.2f}) px (x, y)")
+    sel = prov.get("model_selection")
+    if sel:
+        table = ", ".join(f"{r['smoothness']:g}: {r['cv_rel_rmse']:.4f}" for r in sel["table"])
+        lines.append(f"  model: {sel['option']} {sel['chosen']:g} chosen ({sel['rule']}); CV error per choice {table}")
     if "velocity" in f and f["done"][()].any():
         t = int(np.flatnonzero(f["done"][()])[-1])
         rho = f["density"][t]

@@ -65,6 +65,7 @@ class Density:
     timesteps: np.ndarray
     volume: Volume
     attrs: dict
+    velocity: np.ndarray | None = None  # (T, Z, Y, X, 3) m/s, components x, y, z; None when not stored
 
     @property
     def spacing(self) -> tuple[float, float, float]:
@@ -98,6 +99,7 @@ def load_density(path, timesteps: slice | None = None) -> Density:
             stored,
             volume_of(f),
             attrs,
+            np.stack([f["velocity"][int(t)] for t in stored]) if "velocity" in f else None,
         )
 
 

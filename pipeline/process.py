@@ -36,7 +36,7 @@ from recon.options import ReconOptions
 from .blas import one_thread_env
 from .density import DensityWriter, open_h5, read_figures, sha256
 from .recon_options import check_memory, check_options, parse_set
-from .reconstruct import Task, check_models, refine_take_poses, run_task, scene_parameters
+from .reconstruct import Task, check_models, run_task, scene_parameters, take_estimates
 from .take import InputError, Take, load_camera_models
 from .timesteps import parse_timesteps as _timesteps
 
@@ -126,12 +126,14 @@ def voxel_windows(tasks: list, ts: range, params: dict, provenance: dict, take_p
     `window` timesteps, each solved in sequence after `window_overlap` earlier framesets (warm-up, not
     stored). Window k stores timesteps k*window .. (k+1)*window - 1."""
     opts = ReconOptions.from_dict({k: v for k, v in params.items() if k in ReconOptions.keys()})
-    poses: dict = {}
-    if opts.pose_rounds > 0 and len(inputs) > 1:
-        with Take(take_path) as take:
-            poses = refine_take_poses(take, models, inputs, list(ts), params)
+    with Take(take_path) as take:
+        est = take_estimates(take, models, inputs, list(ts), params)
+    poses = est["poses"]
     provenance["poses"] = poses
+    provenance["model_selection"] = est["model_selection"]
     provenance["velocity"] = True
+    params["smoothness"] = est["smoothness"]  # the chosen value: every window solves with it
+    tasks = [dataclasses.replace(t, options=dict(params)) for t in tasks]
     pose_items = tuple((n, tuple(p["rt_cam_ref"])) for n, p in poses.items())
     out = []
     for a in range(0, len(tasks), opts.window):

@@ -131,17 +131,36 @@ def scene_of(options: dict, images: dict, backgrounds: dict) -> dict:
     }
 
 
-def refine_take_poses(take: Take, models: dict, inputs, framesets, params: dict) -> dict:
-    """name -> {'rt_cam_ref': [6], 'shift_px': [dx, dy]}: the input cameras turned so that their views of
-    up to three framesets spread over `framesets` agree (recon.spacetime.refine_poses; never a held-out
-    camera)."""
+def take_estimates(take: Take, models: dict, inputs, framesets, params: dict) -> dict:
+    """What method voxels estimates once per take from the input cameras' own images (never a held-out
+    camera): 'poses', name -> {'rt_cam_ref': [6], 'shift_px': [dx, dy]} (recon.spacetime.refine_poses on up
+    to three framesets spread over `framesets`, when pose_rounds > 0), and 'model_selection', the
+    leave-one-input-out table of recon.spacetime.select_model on the middle frameset with its choice (when
+    select). Returns {'poses': ..., 'model_selection': ... or None, 'smoothness': chosen or given}."""
     opts = recon.ReconOptions.from_dict({k: v for k, v in params.items() if k in recon.ReconOptions.keys()})
     picks = sorted({framesets[int(round(k))] for k in np.linspace(0, len(framesets) - 1, min(3, len(framesets)))})
-    frames = [take.images(f, inputs) for f in picks]
-    frames = [f for f in frames if len(f) == len(inputs)] or frames
+    frames = [f for f in (take.images(f, inputs) for f in picks) if f]
+    cams = {n: models[n] for n in inputs}
+    out: dict = {"poses": {}, "model_selection": None, "smoothness": opts.smoothness}
+    if not frames:
+        return out
     scene = scene_of(params, frames[0], {n: take.background(n) for n in inputs})
-    cams, shifts = recon.spacetime.refine_poses(frames, {n: models[n] for n in inputs}, take.volume(), opts, **scene)
-    return {n: {"rt_cam_ref": [float(v) for v in cams[n].rt_cam_ref()], "shift_px": shifts[n]} for n in inputs}
+    if opts.pose_rounds > 0 and len(inputs) > 1:
+        cams, shifts = recon.spacetime.refine_poses(frames, cams, take.volume(), opts, **scene)
+        out["poses"] = {
+            n: {"rt_cam_ref": [float(v) for v in cams[n].rt_cam_ref()], "shift_px": shifts[n]} for n in shifts
+        }
+    if opts.select and len(inputs) >= 3:
+        middle = take.images(framesets[len(framesets) // 2], inputs) or frames[0]
+        chosen, table = recon.spacetime.select_model([middle], cams, take.volume(), opts, **scene)
+        out["smoothness"] = chosen.smoothness
+        out["model_selection"] = {
+            "option": "smoothness",
+            "chosen": chosen.smoothness,
+            "table": table,
+            "rule": "leave one input out; the strongest smoothing within 2 % of the best error",
+        }
+    return out
 
 
 def reconstruct_window(task: Task) -> list[dict]:
@@ -199,7 +218,19 @@ def voxel_quality(res, take: Take, t: int, models: dict, backgrounds: dict) -> d
     truth = take.truth_density(t)
     if truth is not None:
         q["density_nrmse"] = nrmse(res.density(truth.shape), truth)
+    v_true = take.truth_velocity(t)
+    if v_true is not None and res.velocity is not None and v_true.shape == res.velocity.shape and truth is not None:
+        q["velocity_rel_rmse"] = velocity_error(res.velocity, v_true, truth)
     return q
+
+
+def velocity_error(v, v_true, rho_true) -> float:
+    """|v - v_true| / |v_true| (RMS over the voxels whose true density is above 10 % of its peak)."""
+    smoke = rho_true > 0.1 * max(float(rho_true.max()), 1e-30)
+    if not smoke.any():
+        return float("nan")
+    d, r = (v - v_true)[smoke], v_true[smoke]
+    return float(np.sqrt((d**2).sum() / max(float((r**2).sum()), 1e-30)))
 
 
 def run_task(task: Task) -> list[dict]:

@@ -163,6 +163,15 @@ class _SimTruth:
             compression="gzip",
             compression_opts=1,
         )
+        g.create_dataset(
+            "velocity",
+            shape=(0, *sc.volume.shape, 3),
+            maxshape=(None, *sc.volume.shape, 3),
+            dtype=np.float32,
+            chunks=(1, *sc.volume.shape, 3),
+            compression="gzip",
+            compression_opts=1,
+        ).attrs.update(units="m/s", components=["x", "y", "z"])
         for c in self.cams:
             buf = io.StringIO()
             c.model.write(buf)
@@ -178,6 +187,9 @@ class _SimTruth:
         t = self.cams[0].frame_index(stamp)
         ds.resize(i + 1, axis=0)
         ds[i] = self.scene.density(t)
+        vs = writer.f["truth/velocity"]
+        vs.resize(i + 1, axis=0)
+        vs[i] = self.scene.velocity(t)
         with self.lock:
             for old in [k for k in self.kept if k <= t]:
                 del self.kept[old]

@@ -20,6 +20,7 @@ def summary_lines(figures: list[dict]) -> list[str]:
     for key, label in (
         ("heldout_rel_rmse", "held-out relative RMSE"),
         ("density_nrmse", "3D density NRMSE"),
+        ("velocity_rel_rmse", "velocity relative RMSE (in the smoke)"),
         ("input_rmse", "input residual RMS (optical depth)"),
         ("input_rmse_dn", "input residual RMS (DN, fitted pixels)"),
         ("seconds", "seconds per timestep"),

@@ -119,6 +119,10 @@ class Take:
         """The simulator's density (Z, Y, X) at frameset t, or None for real takes."""
         return self.f["truth/density"][t] if "truth/density" in self.f else None
 
+    def truth_velocity(self, t: int):
+        """The simulator's velocity (Z, Y, X, 3) m/s (x, y, z) at frameset t, or None (real or older takes)."""
+        return self.f["truth/velocity"][t] if "truth/velocity" in self.f else None
+
     def close(self):
         self.f.close()
 

@@ -97,6 +97,9 @@ class ReconOptions:
         'voxels' in `firerig process`: timesteps per independently solved window. >= 1.
     window_overlap : int
         'voxels' in `firerig process`: timesteps solved before each window (not stored) to warm it. >= 0.
+    select : bool
+        'voxels' in `firerig process`: pick `smoothness` per take by leave-one-input-out cross-validation
+        (recon.spacetime.select_model) and record the table in the provenance.
 
     Raises
     ------
@@ -128,6 +131,7 @@ class ReconOptions:
     pose_rounds: int = 3
     window: int = 8
     window_overlap: int = 2
+    select: bool = True
 
     def __post_init__(self) -> None:
         _number(self, "k", positive=True, maximum=10.0)
@@ -148,6 +152,8 @@ class ReconOptions:
         _integer(self, "pose_rounds", minimum=0, maximum=20)
         _integer(self, "window", minimum=1, maximum=100000)
         _integer(self, "window_overlap", minimum=0, maximum=1000)
+        if not isinstance(self.select, bool):
+            raise OptionError(f"option select must be true or false, got {self.select!r}")
         if not isinstance(self.gains, bool):
             raise OptionError(f"option gains must be true or false, got {self.gains!r}")
         if self.hull < 0:

@@ -423,3 +423,47 @@ def solve_window(frames, cameras, volume, opts: ReconOptions, times, scene: dict
     if len(out) > 1 and out[0].velocity is None:
         out[0].velocity = out[1].velocity
     return out
+
+
+# ------------------------------------------------------------------------------------- model economy
+SMOOTHNESS_CHOICES = (1e-5, 1e-4, 1e-3)
+SELECTION_TOLERANCE = 0.02  # the least-regularised choice within 2 % of the best error is not preferred
+
+
+def select_model(frames: list[dict], cameras: dict, volume: Volume, options: ReconOptions, **scene):
+    """Leave-one-input-out cross-validation of the smoothness weight on `frames` (name -> (H, W) DN; at
+    least three views each): every choice of SMOOTHNESS_CHOICES is fitted without each input in turn and
+    scored by the relative RMSE of the left-out view's render (its own least-squares gain) against its
+    image, at the fit's binning. Picks the strongest smoothing within SELECTION_TOLERANCE of the best
+    mean error (the most economical model that the data does not reject).
+
+    Returns (options with the chosen smoothness, table: list of {'smoothness', 'cv_rel_rmse'})."""
+    table = []
+    bg = scene.get("background", 0.0)
+    for s in SMOOTHNESS_CHOICES:
+        opts = options.replace(smoothness=s)
+        errors = []
+        for images in frames:
+            names = list(images)
+            if len(names) < 3:
+                continue
+            bgs = bg if isinstance(bg, dict) else {n: bg for n in names}
+            ims, mods, bgs, _ = resolution.match(
+                images, {n: cameras[n] for n in names}, volume, opts.binning, dict(bgs)
+            )
+            for n in names:
+                rest = {m: images[m] for m in names if m != n}
+                res = fit_frame(rest, cameras, volume, opts, **scene)
+                R = render_image(scene["sigma_t"] * res.rho, volume, mods[n], 1.0, scene["I_inf"], bgs[n]) - bgs[n]
+                b = np.asarray(ims[n], float) - bgs[n]
+                g = float((R * b).sum() / max(float((R * R).sum()), 1e-12))
+                errors.append(float(np.linalg.norm(g * R - b) / max(np.linalg.norm(b), 1e-12)))
+        table.append({"smoothness": s, "cv_rel_rmse": float(np.mean(errors)) if errors else float("nan")})
+    scored = [r for r in table if np.isfinite(r["cv_rel_rmse"])]
+    if not scored:
+        return options, table
+    best = min(r["cv_rel_rmse"] for r in scored)
+    chosen = max(
+        (r for r in scored if r["cv_rel_rmse"] <= (1 + SELECTION_TOLERANCE) * best), key=lambda r: r["smoothness"]
+    )
+    return options.replace(smoothness=chosen["smoothness"]), table

@@ -1,6 +1,8 @@
 """recon.spacetime: the voxel fit, per-view gains, pose refinement, velocity and the sequence solver at its
 extremes, on a synthetic plume seen by the simulated rig's cameras (images binned 4x to 80 x 60)."""
 
+import json
+
 import numpy as np
 import pytest
 
@@ -101,3 +103,43 @@ def test_sequence_at_the_extremes():
 def test_sequence_refuses_mismatched_times():
     with pytest.raises(ValueError, match="times"):
         spacetime.reconstruct_sequence([images_of(plume())], CAMS, VOL, OPTS, [0.0, 1.0], **SCENE)
+
+
+def test_process_render_export_and_predict_through_the_cli(sim_take, tmp_path, capsys):
+    import h5py
+    import tifffile
+
+    from pipeline.cli import main
+
+    take, cams = sim_take
+    out = tmp_path / "d.h5"
+    # the default preset is spacetime; two rounds of pose refinement keep the test short
+    assert main(["process", str(take), "--cameras", str(cams), "-o", str(out), "--set", "pose_rounds=1"]) == 0
+    with h5py.File(out, "r") as f:
+        prov = json.loads(f.attrs["provenance"])
+        assert prov["parameters"]["method"] == "voxels" and set(prov["poses"]) == set(prov["cameras"])
+        assert "val0" not in prov["poses"]  # the held-out camera is never refined
+        v, g = f["velocity"][()], f["gains"][()]
+        assert (
+            v.shape == (2, *f["density"].shape[1:], 3)
+            and np.isfinite(v).all()
+            and f["velocity"].attrs["units"] == "m/s"
+        )
+        assert np.isfinite(g).all() and np.exp(np.log(g).mean(axis=1)) == pytest.approx(1.0, abs=1e-6)
+        assert f["quality/heldout_rel_rmse"][()].max() < 0.15
+    capsys.readouterr()
+    assert main(["inspect", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "pose turned by" in text and "gain" in text and "velocity (m/s)" in text
+    raw = tmp_path / "renders"
+    assert main(["render", str(out), "--camera", str(cams / "val0.cameramodel"), "-o", f"{raw}/"]) == 0
+    tifs = sorted(raw.glob("*.tif"))
+    assert len(tifs) == 2 and not (tmp_path / "renders.partial").exists()
+    img = tifffile.imread(tifs[0])
+    assert img.dtype == np.float32 and img.shape == (240, 320) and img.max() > 10
+    assert main(["export", str(out), "--format", "zarr", "-o", str(tmp_path / "d.zarr")]) == 0
+    import zarr
+
+    assert zarr.open_group(str(tmp_path / "d.zarr"), mode="r")["velocity"].shape == v.shape
+    assert main(["evaluate", str(out), "--take", str(take), "--cameras", str(cams), "--predict", "1"]) == 0
+    assert "persistence" in capsys.readouterr().out
