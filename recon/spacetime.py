@@ -34,6 +34,7 @@ from .render import ray_operator, render_image
 
 HULL_DN = 3.0  # a pixel is smoke 3 DN above its background (8-bit data: a few quantization steps)
 HULL_DILATE_PX = 2  # masks grown by 2 binned pixels before the hull is carved
+POSE_TOLERANCE_PX = 0.3  # refine_poses stops when no view moves by more (pixels of the given images)
 
 __all__ = ["VoxelResult", "fit_frame", "estimate_velocity", "advect", "reconstruct_sequence", "estimate_gains"]
 
@@ -358,6 +359,8 @@ def refine_poses(
         for n in cams:
             cams[n] = rotated(cams[n], shifts[n] - mean)
             total[n] += shifts[n] - mean
+        if max(float(np.abs(shifts[n] - mean).max()) for n in cams) < POSE_TOLERANCE_PX:
+            break  # the views agree to a fraction of a pixel: further rounds would not turn them
     return cams, {n: [float(v) for v in d] for n, d in total.items()}
 
 
@@ -428,20 +431,22 @@ def solve_window(frames, cameras, volume, opts: ReconOptions, times, scene: dict
 # ------------------------------------------------------------------------------------- model economy
 SMOOTHNESS_CHOICES = (1e-5, 1e-4, 1e-3)
 SELECTION_TOLERANCE = 0.02  # the least-regularised choice within 2 % of the best error is not preferred
+SELECTION_FOLDS = 3  # inputs left out in turn (evenly spread over the sorted names)
 
 
 def select_model(frames: list[dict], cameras: dict, volume: Volume, options: ReconOptions, **scene):
     """Leave-one-input-out cross-validation of the smoothness weight on `frames` (name -> (H, W) DN; at
     least three views each): every choice of SMOOTHNESS_CHOICES is fitted without each input in turn and
     scored by the relative RMSE of the left-out view's render (its own least-squares gain) against its
-    image, at the fit's binning. Picks the strongest smoothing within SELECTION_TOLERANCE of the best
-    mean error (the most economical model that the data does not reject).
+    image, at the fit's binning (at most SELECTION_FOLDS inputs left out, half the iterations). Picks the
+    strongest smoothing within SELECTION_TOLERANCE of the best mean error (the most economical model that
+    the data does not reject).
 
     Returns (options with the chosen smoothness, table: list of {'smoothness', 'cv_rel_rmse'})."""
     table = []
     bg = scene.get("background", 0.0)
     for s in SMOOTHNESS_CHOICES:
-        opts = options.replace(smoothness=s)
+        opts = options.replace(smoothness=s, voxel_iterations=max(options.voxel_iterations // 2, 3))
         errors = []
         for images in frames:
             names = list(images)
@@ -451,7 +456,9 @@ def select_model(frames: list[dict], cameras: dict, volume: Volume, options: Rec
             ims, mods, bgs, _ = resolution.match(
                 images, {n: cameras[n] for n in names}, volume, opts.binning, dict(bgs)
             )
-            for n in names:
+            folds = sorted(names)
+            folds = [folds[int(round(k))] for k in np.linspace(0, len(folds) - 1, min(SELECTION_FOLDS, len(folds)))]
+            for n in folds:
                 rest = {m: images[m] for m in names if m != n}
                 res = fit_frame(rest, cameras, volume, opts, **scene)
                 R = render_image(scene["sigma_t"] * res.rho, volume, mods[n], 1.0, scene["I_inf"], bgs[n]) - bgs[n]
