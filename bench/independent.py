@@ -53,7 +53,7 @@ COLUMNS = (
     "heldout_clean_rel_rmse",
     "nrmse_3d",
 )
-PRESET_ROWS = ("default", "fast", "balanced", "accurate")
+PRESET_ROWS = ("default", "fast", "balanced", "accurate", "spacetime")
 PEERS = ("astra_sart", "sirt3d")
 TARGETS = {"sart_heldout": 0.75, "sirt3d_heldout": 0.85, "sart_nrmse": 1.0}
 

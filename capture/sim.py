@@ -85,6 +85,10 @@ class SimScene:
         self.density(t)
         return self._velocity[t]
 
+    def velocity_of_cached(self, t: int) -> np.ndarray:
+        """velocity(t) of a frame whose density() was just computed (no simulation step)."""
+        return self._velocity[t]
+
 
 class SimCamera(Camera):
     """A genlocked simulated camera. In 'software' trigger mode, trigger() exposes the next frame;

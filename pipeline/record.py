@@ -12,6 +12,7 @@ import os
 import sys
 import threading
 
+import hdf5plugin
 import numpy as np
 
 from capture.backends import open_camera, settings_from_spec
@@ -140,12 +141,14 @@ class _SimTruth:
     def __init__(self, sim_cams):
         self.cams, self.scene = sim_cams, sim_cams[0]._scene
         self.kept: dict[int, np.ndarray] = {}
+        self.kept_velocity: dict[int, np.ndarray] = {}
         self.lock, density = threading.Lock(), self.scene.density
 
         def locked_density(t):
             with self.lock:
                 if t not in self.kept:
                     self.kept[t] = density(t)
+                    self.kept_velocity[t] = self.scene.velocity_of_cached(t)
                 return self.kept[t]
 
         self.scene.density = locked_density
@@ -169,8 +172,7 @@ class _SimTruth:
             maxshape=(None, *sc.volume.shape, 3),
             dtype=np.float32,
             chunks=(1, *sc.volume.shape, 3),
-            compression="gzip",
-            compression_opts=1,
+            **hdf5plugin.Blosc(cname="lz4", clevel=1, shuffle=hdf5plugin.Blosc.SHUFFLE),  # fast: beside the frames
         ).attrs.update(units="m/s", components=["x", "y", "z"])
         for c in self.cams:
             buf = io.StringIO()
@@ -189,7 +191,8 @@ class _SimTruth:
         ds[i] = self.scene.density(t)
         vs = writer.f["truth/velocity"]
         vs.resize(i + 1, axis=0)
-        vs[i] = self.scene.velocity(t)
+        vs[i] = self.kept_velocity[t]
         with self.lock:
             for old in [k for k in self.kept if k <= t]:
                 del self.kept[old]
+                self.kept_velocity.pop(old, None)

@@ -119,6 +119,11 @@ def test_process_render_export_and_predict_through_the_cli(sim_take, tmp_path, c
         prov = json.loads(f.attrs["provenance"])
         assert prov["parameters"]["method"] == "voxels" and set(prov["poses"]) == set(prov["cameras"])
         assert "val0" not in prov["poses"]  # the held-out camera is never refined
+        sel = prov["model_selection"]
+        assert [r["smoothness"] for r in sel["table"]] == list(spacetime.SMOOTHNESS_CHOICES)
+        best = min(r["cv_rel_rmse"] for r in sel["table"])
+        chosen = next(r for r in sel["table"] if r["smoothness"] == sel["chosen"])
+        assert chosen["cv_rel_rmse"] <= 1.02 * best and prov["parameters"]["smoothness"] == sel["chosen"]
         v, g = f["velocity"][()], f["gains"][()]
         assert (
             v.shape == (2, *f["density"].shape[1:], 3)
