@@ -381,10 +381,12 @@ def reconstruct_sequence(
     default 1/30 s apart): the documented entry of the space-time reconstruction.
 
     With poses (and options.pose_rounds > 0) the cameras are first turned so that the views agree
-    (refine_poses, on up to three framesets spread over `frames`). The first frameset is solved alone;
-    each later one starts from the previous density advected by the last velocity and keeps it as the
-    transport term (options.transport; 0 solves every timestep alone). The velocity of step t is the flow
-    from t-1 to t; the first timestep takes the second's. Each result's figures hold pose_shift_px."""
+    (refine_poses, on up to three framesets spread over `frames`); with options.select the smoothness is
+    then chosen by select_model on the middle frameset (its table in each result's options). The first
+    frameset is solved alone; each later one starts from the previous density advected by the last
+    velocity and keeps it as the transport term (options.transport; 0 solves every timestep alone). The
+    velocity of step t is the flow from t-1 to t; the first timestep takes the second's. Each result's
+    figures hold pose_shift_px."""
     opts = ReconOptions.build(options)
     if not frames:
         raise InputError("reconstruct_sequence: no framesets")
@@ -396,7 +398,13 @@ def reconstruct_sequence(
     if poses and opts.pose_rounds > 0 and len(cameras) > 1:
         picks = sorted({int(round(v)) for v in np.linspace(0, len(frames) - 1, min(3, len(frames)))})
         cameras, shifts = refine_poses([frames[k] for k in picks], cameras, volume, opts, **scene)
-    return solve_window(frames, cameras, volume, opts, times, scene, shifts)
+    table = None
+    if opts.select and len(frames[len(frames) // 2]) >= 3:
+        opts, table = select_model([frames[len(frames) // 2]], cameras, volume, opts, **scene)
+    out = solve_window(frames, cameras, volume, opts, times, scene, shifts)
+    for res in out:
+        res.options["model_selection"] = table
+    return out
 
 
 def solve_window(frames, cameras, volume, opts: ReconOptions, times, scene: dict, shifts=None) -> list[VoxelResult]:
