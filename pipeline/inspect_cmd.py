@@ -170,12 +170,15 @@ def plot_slices(density_path, png, t: int = 0, take_path=None) -> tuple[str, boo
             raise InputError(f"{density_path}: timestep {t} is not stored ({int(done.sum())} of {len(done)} are)")
         prov = json.loads(f.attrs["provenance"])
         rho, volume, time = f["density"][t], volume_of(f), float(f["time"][t])
+        velocity = f["velocity"][t] if "velocity" in f else None
     truth = truth_of(prov, t, take_path)
     title = (
         f"{os.path.basename(density_path)}: timestep {t} (frameset {prov['timesteps'][0] + t}, t = {time:.3f} s)"
         + ("; truth from the simulated take" if truth is not None else "")
     )
-    save(slices_figure(rho, volume, truth, title), png)
+    if velocity is not None:
+        title += "; arrows: velocity in the slice's plane"
+    save(slices_figure(rho, volume, truth, title, velocity), png)
     return str(png), truth is not None
 
 

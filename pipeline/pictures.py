@@ -102,10 +102,12 @@ def _centre_of_mass(rho) -> tuple[int, int, int]:
     return i, j, k
 
 
-def slices_figure(rho, volume: Volume, truth=None, title: str = ""):
+def slices_figure(rho, volume: Volume, truth=None, title: str = "", velocity=None):
     """Figure: rows (reconstruction[, truth]) x (slices through the reconstruction's centre of mass, maximum
     projections); columns z (top view, x-y), y (front, x-z) and x (side, y-z), axes in metres.
-    rho: (Z, Y, X); truth: (Z', Y', X') over the same box, or None. Both rows share each colour scale."""
+    rho: (Z, Y, X); truth: (Z', Y', X') over the same box, or None. Both rows share each colour scale.
+    velocity: (Z, Y, X, 3) m/s (x, y, z) or None: its in-plane components as arrows on the reconstruction's
+    slices, where the density is above 5 % of its peak."""
     plt = _plt()
     (x0, y0, z0), (x1, y1, z1) = volume.lo, volume.hi
     kz, ky, kx = _centre_of_mass(rho)
@@ -138,7 +140,7 @@ def slices_figure(rho, volume: Volume, truth=None, title: str = ""):
     for r, (name, sl, mp) in enumerate(per):
         for kind, images, vmax, heads in (("slices", sl, vs, where), ("projections", mp, vm, mips)):
             row = axes[2 * r + (kind == "projections")]
-            for ax, im, ext, (xl, yl), head in zip(row, images, extents, labels, heads):
+            for view, (ax, im, ext, (xl, yl), head) in enumerate(zip(row, images, extents, labels, heads)):
                 art = ax.imshow(
                     im,
                     origin="lower",
@@ -149,6 +151,8 @@ def slices_figure(rho, volume: Volume, truth=None, title: str = ""):
                     interpolation="nearest",
                     aspect="equal",
                 )
+                if velocity is not None and name == "reconstruction" and kind == "slices":
+                    _arrows(ax, velocity, rho, (kz, ky, kx), view, ext)
                 ax.set_title(f"{name}: {head}", fontsize=9)
                 ax.set_xlabel(xl, fontsize=8)
                 ax.set_ylabel(yl, fontsize=8)
@@ -159,6 +163,25 @@ def slices_figure(rho, volume: Volume, truth=None, title: str = ""):
     if title:
         fig.suptitle(title, fontsize=10)
     return fig
+
+
+def _arrows(ax, velocity, rho, centre, view: int, ext, every: int = 4) -> None:
+    """Quiver of the in-plane velocity on slice `view` (0: z, 1: y, 2: x) through `centre` (voxel indices)."""
+    v, r = np.asarray(velocity, float), np.asarray(rho, float)
+    k = centre[view]
+    plane = [slice(None)] * 3
+    plane[view] = k
+    vp, rp = v[tuple(plane)], r[tuple(plane)]
+    comps = {0: (0, 1), 1: (0, 2), 2: (1, 2)}[view]  # (horizontal, vertical) components of the picture
+    H, W = rp.shape
+    ys, xs = np.mgrid[0:H:every, 0:W:every]
+    keep = rp[ys, xs] > 0.05 * max(float(r.max()), 1e-30)
+    if not keep.any():
+        return
+    px = ext[0] + (xs + 0.5) * (ext[1] - ext[0]) / W
+    py = ext[2] + (ys + 0.5) * (ext[3] - ext[2]) / H
+    u, w = vp[ys, xs, comps[0]], vp[ys, xs, comps[1]]
+    ax.quiver(px[keep], py[keep], u[keep], w[keep], color="cyan", angles="xy", width=0.004, alpha=0.8)
 
 
 def save(fig, out) -> None:

@@ -87,6 +87,7 @@ def compare_heldout(
             I_inf,
             renderer,
         )
+        velocity_lines = velocity_score_lines(f, take, t, frameset)
     fig, axes = plt.subplots(len(renders), 3, figsize=(11, 3.4 * len(renders)), squeeze=False)
     lines = []
     for row, (h, (rendered, err)) in zip(axes, renders.items()):
@@ -116,9 +117,25 @@ def compare_heldout(
     fig.tight_layout()
     fig.savefig(png, dpi=90)
     plt.close(fig)
+    lines += velocity_lines
     if isinstance(png, (str, bytes)) or hasattr(png, "__fspath__"):
         lines.append(f"  comparison image: {png}")
     return lines
+
+
+def velocity_score_lines(f, take: Take, t: int, frameset: int) -> list[str]:
+    """The stored velocity of timestep t against a simulated take's true velocity (pipeline.reconstruct's
+    velocity_error), or nothing when either is missing."""
+    from .reconstruct import velocity_error
+
+    v_true, rho_true = take.truth_velocity(frameset), take.truth_density(frameset)
+    if "velocity" not in f or v_true is None or rho_true is None or v_true.shape != f["velocity"].shape[1:]:
+        return []
+    err = velocity_error(f["velocity"][t], v_true, rho_true)
+    speed = float(np.sqrt((v_true[rho_true > 0.1 * rho_true.max()] ** 2).sum(axis=-1).mean()))
+    return [
+        f"  velocity against the simulator's: relative RMSE {err:.4f} in the smoke (true RMS speed {speed:.3f} m/s)"
+    ]
 
 
 def predict_lines(density_path, take_path, cameras_dir, k: int) -> list[str]:

@@ -132,6 +132,7 @@ def test_process_render_export_and_predict_through_the_cli(sim_take, tmp_path, c
         )
         assert np.isfinite(g).all() and np.exp(np.log(g).mean(axis=1)) == pytest.approx(1.0, abs=1e-6)
         assert f["quality/heldout_rel_rmse"][()].max() < 0.15
+        assert np.isfinite(f["quality/velocity_rel_rmse"][()]).all()
     capsys.readouterr()
     assert main(["inspect", str(out)]) == 0
     text = capsys.readouterr().out
@@ -148,3 +149,12 @@ def test_process_render_export_and_predict_through_the_cli(sim_take, tmp_path, c
     assert zarr.open_group(str(tmp_path / "d.zarr"), mode="r")["velocity"].shape == v.shape
     assert main(["evaluate", str(out), "--take", str(take), "--cameras", str(cams), "--predict", "1"]) == 0
     assert "persistence" in capsys.readouterr().out
+    png = tmp_path / "h.png"
+    assert (
+        main(["evaluate", str(out), "--take", str(take), "--cameras", str(cams), "--png", str(png), "--timestep", "1"])
+        == 0
+    )
+    line = next(x for x in capsys.readouterr().out.splitlines() if "velocity against the simulator" in x)
+    assert 0 < float(line.split("relative RMSE ")[1].split()[0]) < 1.5
+    assert main(["inspect", str(out), "--slices", str(tmp_path / "s.png"), "--timestep", "1"]) == 0
+    assert (tmp_path / "s.png").stat().st_size > 10000
