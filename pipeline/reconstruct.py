@@ -158,7 +158,7 @@ def take_estimates(take: Take, models: dict, inputs, framesets, params: dict) ->
             "option": "smoothness",
             "chosen": chosen.smoothness,
             "table": table,
-            "rule": "leave one input out; the strongest smoothing within 2 % of the best error",
+            "rule": "leave one input out; the best error (ties within 0.5 %: the strongest smoothing)",
         }
     return out
 

@@ -320,9 +320,12 @@ def _reconstruct_voxels(images, cameras, volume, opts, I_inf, background, sigma_
     first = np.asarray(images[names[0]])
     I = float(default_I_inf(first) if I_inf is None else I_inf)
     frames = [{n: images[n] for n in names}]
-    return spacetime.reconstruct_sequence(
+    t0 = time.perf_counter()
+    res = spacetime.reconstruct_sequence(
         frames, {n: cameras[n] for n in names}, volume, opts, I_inf=I, sigma_t=float(sigma_t), background=background
     )[0]
+    res.seconds = time.perf_counter() - t0  # pose refinement and model selection included
+    return res
 
 
 def _reconstruct_auto(

@@ -438,7 +438,7 @@ def solve_window(frames, cameras, volume, opts: ReconOptions, times, scene: dict
 
 # ------------------------------------------------------------------------------------- model economy
 SMOOTHNESS_CHOICES = (1e-5, 1e-4, 1e-3)
-SELECTION_TOLERANCE = 0.02  # the least-regularised choice within 2 % of the best error is not preferred
+SELECTION_TOLERANCE = 0.005  # ties: the strongest smoothing within 0.5 % of the best CV error
 SELECTION_FOLDS = 3  # inputs left out in turn (evenly spread over the sorted names)
 
 
@@ -447,8 +447,7 @@ def select_model(frames: list[dict], cameras: dict, volume: Volume, options: Rec
     least three views each): every choice of SMOOTHNESS_CHOICES is fitted without each input in turn and
     scored by the relative RMSE of the left-out view's render (its own least-squares gain) against its
     image, at the fit's binning (at most SELECTION_FOLDS inputs left out, half the iterations). Picks the
-    strongest smoothing within SELECTION_TOLERANCE of the best mean error (the most economical model that
-    the data does not reject).
+    best mean error; within SELECTION_TOLERANCE of it (a tie) the strongest smoothing.
 
     Returns (options with the chosen smoothness, table: list of {'smoothness', 'cv_rel_rmse'})."""
     table = []

@@ -123,7 +123,7 @@ def test_process_render_export_and_predict_through_the_cli(sim_take, tmp_path, c
         assert [r["smoothness"] for r in sel["table"]] == list(spacetime.SMOOTHNESS_CHOICES)
         best = min(r["cv_rel_rmse"] for r in sel["table"])
         chosen = next(r for r in sel["table"] if r["smoothness"] == sel["chosen"])
-        assert chosen["cv_rel_rmse"] <= 1.02 * best and prov["parameters"]["smoothness"] == sel["chosen"]
+        assert chosen["cv_rel_rmse"] <= 1.005 * best and prov["parameters"]["smoothness"] == sel["chosen"]
         v, g = f["velocity"][()], f["gains"][()]
         assert (
             v.shape == (2, *f["density"].shape[1:], 3)
