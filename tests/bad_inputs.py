@@ -253,6 +253,16 @@ def build_cases(d: pathlib.Path, inp: dict) -> list[tuple[str, str, list[str], s
         "evaluate --timestep 99",
         ["evaluate", dens, "--take", take, "--cameras", cams, "--png", o("e99.png"), "--timestep", "99"],
     )
+    add("options", "render -o DIR/ without --camera", ["render", dens, "--turntable", "-o", o("raw") + "/"])
+    add("options", "evaluate --predict 0", ["evaluate", dens, "--take", take, "--cameras", cams, "--predict", "0"])
+    add("options", "evaluate without --png or --predict", ["evaluate", dens, "--take", take, "--cameras", cams])
+    for name, extra in (
+        ("--set transport=-1", ["--set", "transport=-1"]),
+        ("--set window=0", ["--set", "window=0"]),
+        ("--set gains=maybe", ["--set", "gains=maybe"]),
+        ("--set method=voxels --set pose_rounds=99", ["--set", "method=voxels", "--set", "pose_rounds=99"]),
+    ):
+        add("options", f"process {name}", ["process", take, "--cameras", cams, "-o", o(f"st{len(cases)}.h5"), *extra])
     add("options", "unknown command", ["frobnicate"])
     return cases
 
