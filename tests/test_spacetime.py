@@ -158,3 +158,6 @@ def test_process_render_export_and_predict_through_the_cli(sim_take, tmp_path, c
     assert 0 < float(line.split("relative RMSE ")[1].split()[0]) < 1.5
     assert main(["inspect", str(out), "--slices", str(tmp_path / "s.png"), "--timestep", "1"]) == 0
     assert (tmp_path / "s.png").stat().st_size > 10000
+    assert main(["report", str(take), str(out), "-o", str(tmp_path / "r.html")]) == 0
+    page = (tmp_path / "r.html").read_text()
+    assert "Estimated from the take" in page and "pose turned by" in page
