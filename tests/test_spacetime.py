@@ -161,3 +161,28 @@ def test_process_render_export_and_predict_through_the_cli(sim_take, tmp_path, c
     assert main(["report", str(take), str(out), "-o", str(tmp_path / "r.html")]) == 0
     page = (tmp_path / "r.html").read_text()
     assert "Estimated from the take" in page and "pose turned by" in page
+
+
+def test_windows_resume_to_the_same_file(sim_take, tmp_path):
+    import shutil
+
+    import h5py
+    import hdf5plugin  # noqa: F401  (the density is Blosc-compressed)
+
+    from pipeline.cli import main
+
+    take, cams = sim_take
+    out, full = tmp_path / "w.h5", tmp_path / "full.h5"
+    args = ["process", str(take), "--cameras", str(cams), "-o", str(out), "--workers", "1"]
+    quick = ["--set", "window=1", "--set", "window_overlap=1", "--set", "pose_rounds=0", "--set", "select=false"]
+    assert main(args + quick) == 0
+    shutil.copy(out, full)
+    with h5py.File(out, "r+") as f:  # as if killed after the first window
+        f["done"][1] = False
+        f.attrs["complete"] = False
+    assert main(args + quick) == 0
+    with h5py.File(out, "r") as a, h5py.File(full, "r") as b:
+        assert a.attrs["complete"] and np.array_equal(a["density"][()], b["density"][()])
+        assert np.array_equal(a["velocity"][()], b["velocity"][()], equal_nan=True) and np.array_equal(
+            a["gains"][()], b["gains"][()]
+        )
