@@ -116,7 +116,26 @@ def solve(
     obs, idx, views = _observations(corners, names, cfg.reference_view)
     imagersizes = np.array([corners.imagersizes[n] for n in names], dtype=np.int32)
     focal = focal_estimate_px or cfg.focal_estimate_px or [float(w) for w, _ in imagersizes]
-    spacing = corners.board.spacing
+    oi = _seeded_inputs(obs, idx, imagersizes, focal, corners.board.spacing)
+    result = _optimize(oi, lensmodel, warp)
+    iframe_ref = int(np.searchsorted(views, cfg.reference_view))
+    Rt_world_ref = _world_from_reference(oi, cfg, iframe_ref)
+    models, stats = _world_models(oi, result, corners, names, idx, mrcal.invert_Rt(Rt_world_ref))
+    seen = [names[c] for f, c in idx if f == iframe_ref]
+    rms = float(np.sqrt(np.mean(np.sum(mrcal.measurements_board(oi, x=result["x"]) ** 2, axis=-1))))
+    return Solution(
+        models,
+        stats,
+        rms,
+        Rt_world_ref,
+        seen,
+        np.array(oi["calobject_warp"] if warp else np.zeros(2)),
+        time.perf_counter() - t0,
+    )
+
+
+def _seeded_inputs(obs, idx, imagersizes, focal, spacing) -> dict:
+    """mrcal's optimization inputs seeded by seed_stereographic (geometry only, nothing optimized yet)."""
     try:
         intrinsics, rt_cam_ref, rt_ref_frame = mrcal.seed_stereographic(
             imagersizes=imagersizes,
@@ -127,7 +146,7 @@ def solve(
         )
     except Exception as e:  # mrcal raises bare Exceptions on degenerate geometry
         raise CalibError(f"mrcal could not seed the calibration: {str(e).splitlines()[0]}") from None
-    oi = dict(
+    return dict(
         intrinsics=intrinsics,
         rt_cam_ref=rt_cam_ref,
         rt_ref_frame=rt_ref_frame,
@@ -149,6 +168,11 @@ def solve(
         do_apply_regularization=False,
         verbose=False,
     )
+
+
+def _optimize(oi: dict, lensmodel: str, warp: bool) -> dict:
+    """The staged solve, updating `oi` in place: geometry, then the core, then `lensmodel` with outlier
+    rejection and regularization, then the board's warp; returns mrcal.optimize's last result."""
     mrcal.optimize(**oi)  # geometry only
     mrcal.optimize(**{**oi, "do_optimize_intrinsics_core": True})
     oi.update(
@@ -162,17 +186,21 @@ def solve(
     mrcal.optimize(**oi)
     if warp:
         oi.update(calobject_warp=np.zeros(2), do_optimize_calobject_warp=True)
-    result = mrcal.optimize(**oi)
+    return mrcal.optimize(**oi)
 
-    # world frame from the reference board view
+
+def _world_from_reference(oi: dict, cfg: CalibConfig, iframe_ref: int) -> np.ndarray:
+    """Rt_world_ref: the world frame from the reference board view (cfg.Rt_world_board, default x along the
+    board's x, z up out of its face)."""
     Rt_world_board = (
         cfg.Rt_world_board if cfg.Rt_world_board is not None else frame_from_axes([0, 0, 0], [1, 0, 0], [0, 0, -1])
     )
-    iframe_ref = int(np.searchsorted(views, cfg.reference_view))
     Rt_ref_board = mrcal.Rt_from_rt(oi["rt_ref_frame"][iframe_ref])
-    Rt_world_ref = mrcal.compose_Rt(Rt_world_board, mrcal.invert_Rt(Rt_ref_board))
-    Rt_ref_world = mrcal.invert_Rt(Rt_world_ref)
+    return mrcal.compose_Rt(Rt_world_board, mrcal.invert_Rt(Rt_ref_board))
 
+
+def _world_models(oi: dict, result: dict, corners: Corners, names, idx, Rt_ref_world) -> tuple[dict, dict]:
+    """name -> mrcal.cameramodel in the world frame, and name -> residual statistics (px)."""
     models, stats = {}, {}
     w = oi["observations_board"][..., 2]
     for icam, n in enumerate(names):
@@ -188,17 +216,7 @@ def solve(
             worst_px=float(r.max()),
             outliers=int((w[mine] < 0).sum()),
         )
-    seen = [names[c] for f, c in idx if f == iframe_ref]
-    rms = float(np.sqrt(np.mean(np.sum(mrcal.measurements_board(oi, x=result["x"]) ** 2, axis=-1))))
-    return Solution(
-        models,
-        stats,
-        rms,
-        Rt_world_ref,
-        seen,
-        np.array(oi["calobject_warp"] if warp else np.zeros(2)),
-        time.perf_counter() - t0,
-    )
+    return models, stats
 
 
 def _rig_of_take(f: h5py.File, rig) -> Rig:

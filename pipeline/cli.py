@@ -129,6 +129,27 @@ def cmd_evaluate(args) -> int:
     return 0
 
 
+def _add_evaluate(sub) -> None:
+    """`firerig evaluate`: held-out comparison (--png), or --predict K."""
+    e = sub.add_parser("evaluate", help="render held-out views of a density file beside the recorded ones")
+    e.add_argument("density")
+    e.add_argument("--take", required=True)
+    e.add_argument("--cameras", required=True)
+    e.add_argument("--png", help="side-by-side comparison image to write (required unless --predict)")
+    e.add_argument("--timestep", type=int, default=0)
+    e.add_argument(
+        "--predict",
+        type=int,
+        metavar="K",
+        help="advect each density K timesteps by its velocity and score the held-out view against frameset t+K, "
+        "beside persistence (needs a density file with velocity; --png is not written)",
+    )
+    from .render_cmd import add_method_arguments
+
+    add_method_arguments(e)  # --method ray|mlvr|ldi, --layers (recon.ibr)
+    e.set_defaults(func=cmd_evaluate)
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = Parser(prog="firerig", description="Capture, calibrate and reconstruct fire.")
     p.add_argument("--debug", action="store_true", help="show the traceback of expected errors too")
@@ -176,23 +197,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--log", help="log file (default: OUTPUT.log)")
     c.set_defaults(func=cmd_reconstruct)
 
-    e = sub.add_parser("evaluate", help="render held-out views of a density file beside the recorded ones")
-    e.add_argument("density")
-    e.add_argument("--take", required=True)
-    e.add_argument("--cameras", required=True)
-    e.add_argument("--png", help="side-by-side comparison image to write (required unless --predict)")
-    e.add_argument("--timestep", type=int, default=0)
-    e.add_argument(
-        "--predict",
-        type=int,
-        metavar="K",
-        help="advect each density K timesteps by its velocity and score the held-out view against frameset t+K, "
-        "beside persistence (needs a density file with velocity; --png is not written)",
-    )
-    from .render_cmd import add_method_arguments
-
-    add_method_arguments(e)  # --method ray|mlvr|ldi, --layers (recon.ibr)
-    e.set_defaults(func=cmd_evaluate)
+    _add_evaluate(sub)
 
     for module in (
         "capture.cli",

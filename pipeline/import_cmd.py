@@ -156,43 +156,8 @@ def rig_text(name: str, cameras: dict, lo, hi, grid, fps: float, provenance: dic
     return "\n".join(lines) + "\n"
 
 
-def import_take(
-    frames_dir,
-    calibration,
-    output,
-    cameras_out,
-    *,
-    fmt: str | None = None,
-    up: str | None = None,
-    downscale: int = 1,
-    first: int = 0,
-    stop: int | None = None,
-    holdout=None,
-    box=None,
-    grid=None,
-    fps: float | None = None,
-    scene: dict | None = None,
-    log=print,
-) -> dict:
-    """Import a capture; returns a summary (framesets, cameras, box, grid, image size per camera)."""
-    if downscale < 1:
-        raise ImportInputError(f"--downscale must be an integer >= 1, got {downscale}")
-    if first < 0 or (stop is not None and stop <= first):
-        raise ImportInputError(f"--frames must be A:B with 0 <= A < B, got {first}:{stop}")
-    out, models_dir = pathlib.Path(output), pathlib.Path(cameras_out)
-    if out.exists() and out.is_dir():
-        raise ImportInputError(f"{output}: is a folder, not a take file")
-    if out.resolve() == pathlib.Path(calibration).resolve():
-        raise ImportInputError(f"{output}: the output would overwrite the calibration")
-    models, extras = formats.read_calibration(calibration, fmt, up)
-    sources = find_sources(frames_dir, models)
-    if not sources:
-        raise ImportInputError(
-            f"{frames_dir}: no video or image folder named after any camera of {calibration} ({', '.join(models)})"
-        )
-    missing = [n for n in models if n not in sources]
-    if missing:
-        log(f"import: no frames for {', '.join(missing)}: left out")
+def _checked_scene(models, extras, calibration, holdout, box, grid, fps):
+    """(held-out names, box lo, hi (3,) m, grid (Z, Y, X), fps) from the options or the calibration, checked."""
     held = list(extras["holdout"] if holdout is None else holdout)
     unknown = [h for h in held if h not in models]
     if unknown:
@@ -212,22 +177,12 @@ def import_take(
     fps = float(fps or extras["frame_rate"] or 30.0)
     if not fps > 0:
         raise ImportInputError(f"--fps must be > 0, got {fps}")
-    names = [n for n in models if n in sources]
-    scaled = {n: formats.downscale_model(models[n], downscale) for n in names}
-    roles = {n: ("holdout" if n in held else "input", sources[n].resolve()) for n in names}
-    if all(r == "holdout" for r, _ in roles.values()):
-        raise ImportInputError("every camera is a hold-out: at least one must be an input")
-    provenance = {
-        "calibration": str(pathlib.Path(calibration).resolve()),
-        "format": extras["format"],
-        "source_up": extras["up"],
-        "frames_dir": str(pathlib.Path(frames_dir).resolve()),
-        "downscale": downscale,
-        "first_frame": first,
-    }
-    text = rig_text(out.stem, roles, lo, hi, grid, fps, provenance, scene or {})
-    period_ns = 1e9 / fps
+    return held, lo, hi, grid, fps
 
+
+def _write_take(out: pathlib.Path, text: str, names, sources, scaled, first, stop, downscale, period_ns):
+    """Stream every camera's frames into a take at `out` (written beside it, renamed when complete); returns
+    (frames per camera, framesets)."""
     # First frames size the datasets; then each camera's frames stream into the writer in turn.
     firsts = {}
     for n in names:
@@ -271,6 +226,64 @@ def import_take(
         if tmp.exists():
             tmp.unlink()
         raise
+    return counts, T
+
+
+def import_take(
+    frames_dir,
+    calibration,
+    output,
+    cameras_out,
+    *,
+    fmt: str | None = None,
+    up: str | None = None,
+    downscale: int = 1,
+    first: int = 0,
+    stop: int | None = None,
+    holdout=None,
+    box=None,
+    grid=None,
+    fps: float | None = None,
+    scene: dict | None = None,
+    log=print,
+) -> dict:
+    """Import a capture; returns a summary (framesets, cameras, box, grid, image size per camera)."""
+    if downscale < 1:
+        raise ImportInputError(f"--downscale must be an integer >= 1, got {downscale}")
+    if first < 0 or (stop is not None and stop <= first):
+        raise ImportInputError(f"--frames must be A:B with 0 <= A < B, got {first}:{stop}")
+    out, models_dir = pathlib.Path(output), pathlib.Path(cameras_out)
+    if out.exists() and out.is_dir():
+        raise ImportInputError(f"{output}: is a folder, not a take file")
+    if out.resolve() == pathlib.Path(calibration).resolve():
+        raise ImportInputError(f"{output}: the output would overwrite the calibration")
+    models, extras = formats.read_calibration(calibration, fmt, up)
+    sources = find_sources(frames_dir, models)
+    if not sources:
+        raise ImportInputError(
+            f"{frames_dir}: no video or image folder named after any camera of {calibration} ({', '.join(models)})"
+        )
+    missing = [n for n in models if n not in sources]
+    if missing:
+        log(f"import: no frames for {', '.join(missing)}: left out")
+    held, lo, hi, grid, fps = _checked_scene(models, extras, calibration, holdout, box, grid, fps)
+    names = [n for n in models if n in sources]
+    scaled = {n: formats.downscale_model(models[n], downscale) for n in names}
+    roles = {n: ("holdout" if n in held else "input", sources[n].resolve()) for n in names}
+    if all(r == "holdout" for r, _ in roles.values()):
+        raise ImportInputError("every camera is a hold-out: at least one must be an input")
+    provenance = {
+        "calibration": str(pathlib.Path(calibration).resolve()),
+        "format": extras["format"],
+        "source_up": extras["up"],
+        "frames_dir": str(pathlib.Path(frames_dir).resolve()),
+        "downscale": downscale,
+        "first_frame": first,
+    }
+    text = rig_text(out.stem, roles, lo, hi, grid, fps, provenance, scene or {})
+    period_ns = 1e9 / fps
+
+    counts, T = _write_take(out, text, names, sources, scaled, first, stop, downscale, period_ns)
     models_dir.mkdir(parents=True, exist_ok=True)
     for n in names:
         part = models_dir / f".{n}.cameramodel.tmp"

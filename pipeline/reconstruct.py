@@ -188,8 +188,7 @@ def reconstruct_window(task: Task) -> list[dict]:
             f"{task.take}: framesets {task.window[0]}..{task.window[-1]}: {' '.join(str(e).split())}"
         ) from None
     out = []
-    bg = {n: scene["background"] if np.ndim(scene["background"]) == 0 else 0.0 for n in take.names}
-    bg.update({n: b for n, b in backgrounds.items() if b is not None})
+    bg = backgrounds_used(take, take.names, options.get("background", 0.0))
     no_blobs = [np.zeros((0, 3)), np.zeros(0), np.zeros(0)]
     for k, res in enumerate(results[task.warmup :]):
         frameset = task.window[task.warmup + k]

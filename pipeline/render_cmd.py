@@ -222,29 +222,11 @@ def render(
             raise InputError(f"{density_path}: no stored timesteps in the requested range")
         sigma_t, I_inf = params.get("sigma_t", 1.0), params.get("I_inf", 256.0)
         background = params.get("background", 0.0)
+        first_only = str(out).lower().endswith(".png") and not raw
         if camera is not None:
-            try:
-                models = [mrcal.cameramodel(str(camera))]
-            except Exception as e:  # mrcal raises several types for a malformed file
-                raise InputError(
-                    f"{camera}: not a readable mrcal cameramodel ({str(e).splitlines()[0][:80]})"
-                ) from None
-            name = pathlib.Path(camera).stem
-            background = _background(prov, name, background, models[0])
-            n = 1 if str(out).lower().endswith(".png") and not raw else len(stored)
-            shots = [(models[0], stored[i], f"camera {name}") for i in range(n)]
+            shots, background = _camera_shots(camera, prov, background, stored, first_only)
         else:
-            if not 1 <= turntable_frames <= 3600:
-                raise OptionError(f"--frames must be 1..3600, got {turntable_frames}")
-            ring = turntable_cameras(volume, turntable_frames, size, elevation_deg, zoom)
-            shots = [
-                (
-                    m,
-                    stored[i * len(stored) // len(ring)],
-                    f"azimuth {360 * i / len(ring):5.1f} deg, elevation {elevation_deg:.0f} deg",
-                )
-                for i, m in enumerate(ring)
-            ][: 1 if str(out).lower().endswith(".png") else None]
+            shots = _turntable_shots(volume, stored, turntable_frames, size, elevation_deg, zoom, first_only)
         full_scale = I_inf - 1.0  # the recording's I_max = I_inf - eps (eps = 1 DN, thesis section 5.1)
         frames = []
         warp: dict[int, ImageBasedRenderer] = {}  # timestep -> its recon.ibr renderer, built once
@@ -314,6 +296,33 @@ def _render_raw(args) -> int:
     os.replace(tmp, out)
     print(f"render: wrote {n} 32-bit TIFF{'s' * (n > 1)} (DN) to {out}/")
     return 0
+
+
+def _camera_shots(camera, prov: dict, background, stored, first_only: bool):
+    """([(model, timestep, caption)] for every stored timestep (or the first), the camera's background)."""
+    try:
+        model = mrcal.cameramodel(str(camera))
+    except Exception as e:  # mrcal raises several types for a malformed file
+        raise InputError(f"{camera}: not a readable mrcal cameramodel ({str(e).splitlines()[0][:80]})") from None
+    name = pathlib.Path(camera).stem
+    n = 1 if first_only else len(stored)
+    return [(model, stored[i], f"camera {name}") for i in range(n)], _background(prov, name, background, model)
+
+
+def _turntable_shots(volume, stored, frames, size, elevation_deg: float, zoom: float, first_only: bool):
+    """[(model, timestep, caption)] around the ring while the stored timesteps play once."""
+    if not 1 <= frames <= 3600:
+        raise OptionError(f"--frames must be 1..3600, got {frames}")
+    ring = turntable_cameras(volume, frames, size, elevation_deg, zoom)
+    shots = [
+        (
+            m,
+            stored[i * len(stored) // len(ring)],
+            f"azimuth {360 * i / len(ring):5.1f} deg, elevation {elevation_deg:.0f} deg",
+        )
+        for i, m in enumerate(ring)
+    ]
+    return shots[:1] if first_only else shots
 
 
 def _size(text: str) -> tuple[int, int]:

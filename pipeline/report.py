@@ -55,11 +55,6 @@ def compare_heldout(
     from .render_cmd import take_renderer
 
     check_method(method, layers)
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     models = load_camera_models(cameras_dir)
     with open_density(density_path) as f, Take(take_path) as take:
         prov = json.loads(f.attrs["provenance"])
@@ -88,6 +83,25 @@ def compare_heldout(
             renderer,
         )
         velocity_lines = velocity_score_lines(f, take, t, frameset)
+    title = (
+        f"{pathlib.Path(density_path).name}: timestep {t} (frameset {frameset}); recorded and rendered "
+        "on the same scale, DN"
+    )
+    lines = _heldout_figure(renders, imgs, frameset, method, layers, png, title)
+    lines += velocity_lines
+    if isinstance(png, (str, bytes)) or hasattr(png, "__fspath__"):
+        lines.append(f"  comparison image: {png}")
+    return lines
+
+
+def _heldout_figure(renders: dict, imgs: dict, frameset: int, method: str, layers, png, title: str) -> list[str]:
+    """recorded | rendered | difference per held-out camera (one DN scale a row) written to `png`; returns the
+    per-camera error lines."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
     fig, axes = plt.subplots(len(renders), 3, figsize=(11, 3.4 * len(renders)), squeeze=False)
     lines = []
     for row, (h, (rendered, err)) in zip(axes, renders.items()):
@@ -110,16 +124,10 @@ def compare_heldout(
             ax.set_title(title)
             ax.axis("off")
             fig.colorbar(art, ax=ax, fraction=0.035).set_label("intensity (DN)")
-    fig.suptitle(
-        f"{pathlib.Path(density_path).name}: timestep {t} (frameset {frameset}); recorded and rendered "
-        "on the same scale, DN"
-    )
+    fig.suptitle(title)
     fig.tight_layout()
     fig.savefig(png, dpi=90)
     plt.close(fig)
-    lines += velocity_lines
-    if isinstance(png, (str, bytes)) or hasattr(png, "__fspath__"):
-        lines.append(f"  comparison image: {png}")
     return lines
 
 

@@ -289,14 +289,7 @@ def reconstruct(
         return twoview.reconstruct_two_view(images, cameras, volume, opts.method, **scene)
     if opts.method == "voxels":
         return _reconstruct_voxels(images, cameras, volume, opts, I_inf, background, sigma_t)
-    names = sorted(images)
-    if not names:
-        raise ValueError("no images to reconstruct from")
-    missing = [n for n in names if n not in cameras]
-    if missing:
-        raise ValueError(f"no camera model for {', '.join(missing)}")
-    cams = {n: cameras[n] for n in names}
-    _check_views(cams, volume)
+    names, cams = _cameras_of(images, cameras, volume)
     first = np.asarray(images[names[0]])
     n_channels = 1 if first.ndim == 2 else first.shape[2]
     if opts.colour == "per-channel" and n_channels > 1:
@@ -310,6 +303,19 @@ def reconstruct(
     # what recon.ibr warps: the images as given (before any binning), at their own models
     result.inputs = ibr.InputViews({n: images[n] for n in names}, cams, background, result.I_inf, eps)
     return result
+
+
+def _cameras_of(images: dict, cameras: dict, volume: Volume) -> tuple[list[str], dict]:
+    """The images' names (sorted) and their models, checked: some images, a model each, views of the box."""
+    names = sorted(images)
+    if not names:
+        raise ValueError("no images to reconstruct from")
+    missing = [n for n in names if n not in cameras]
+    if missing:
+        raise ValueError(f"no camera model for {', '.join(missing)}")
+    cams = {n: cameras[n] for n in names}
+    _check_views(cams, volume)
+    return names, cams
 
 
 def _reconstruct_voxels(images, cameras, volume, opts, I_inf, background, sigma_t) -> spacetime.VoxelResult:

@@ -34,6 +34,7 @@ from .render import ray_operator, render_image
 
 HULL_DN = 3.0  # a pixel is smoke 3 DN above its background (8-bit data: a few quantization steps)
 HULL_DILATE_PX = 2  # masks grown by 2 binned pixels before the hull is carved
+MATRIX_ALWAYS = 1 << 40  # ray_operator keeps its matrix at any size (the binned images keep it small)
 POSE_TOLERANCE_PX = 0.3  # refine_poses stops when no view moves by more (pixels of the given images)
 
 __all__ = ["VoxelResult", "fit_frame", "estimate_velocity", "advect", "reconstruct_sequence", "estimate_gains"]
@@ -107,8 +108,9 @@ class _Problem:
         self.cols = np.flatnonzero(inside.ravel())
         self.P, self.b, self.A = {}, {}, {}
         for n in self.names:
-            op = ray_operator(volume, cameras[n])
-            M = op.matrix if op.matrix is not None else _dense_rows(op)
+            op = ray_operator(volume, cameras[n], max_matrix_bytes=MATRIX_ALWAYS)  # only hull columns are kept
+            M = op.matrix
+            assert M is not None  # MATRIX_ALWAYS
             Ph = M[:, self.cols].tocsr()
             rows = np.flatnonzero(np.diff(Ph.indptr))
             self.P[n] = Ph[rows]
@@ -122,16 +124,6 @@ class _Problem:
         """(F - I_bg (m,) DN, dF/dL (m,)) of view n for hull densities x (sigma_t rho, 1/m) (Eq. 5.5)."""
         e = np.exp(-(self.P[n] @ x))
         return self.A[n] * (1.0 - e), self.A[n] * e
-
-
-def _dense_rows(op) -> scipy.sparse.csr_matrix:
-    """The operator's matrix built regardless of its size cap (only the hull's columns are kept after)."""
-    from .render import _ray_matrix_csr
-
-    Z, Y, X = op.volume.shape
-    lo = np.asarray(op.volume.lo, float)
-    indptr, indices, data = _ray_matrix_csr(op.origin, op.dirs, op.t0, op.t1, op.n, lo, op.volume.voxel, Z, Y, X)
-    return scipy.sparse.csr_matrix((data, indices, indptr), shape=(len(op.n), Z * Y * X))
 
 
 def _neighbour_pairs(inside: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
