@@ -116,7 +116,8 @@ def add_arguments(p) -> None:
 
 def run(args) -> int:
     import recon
-    from pipeline.take import Take, load_camera_models
+    from calib.formats import load_camera_models
+    from capture.recording import Take
     from recon import peers as recon_peers
     from recon.metrics import mse, relative_rmse
     from recon.presets import options as preset_options

@@ -441,3 +441,34 @@ def read_calibration(path, fmt: str | None = None, up: str | None = None, sizes:
         extras["box"] = rotate_box(lo, hi, R)
     extras["format"], extras["up"] = fmt, up or ("y" if fmt == "nerf" else "z")
     return models, extras
+
+
+# ------------------------------------------------- the calibration output: a folder of mrcal models
+def load_camera_models(folder) -> dict[str, mrcal.cameramodel]:
+    """Every DIR/<name>.cameramodel, by name."""
+    d = pathlib.Path(folder)
+    if not d.is_dir():
+        raise InputError(f"{folder}: no such camera-model folder")
+    models = {}
+    for p in sorted(d.glob("*.cameramodel")):
+        try:
+            models[p.stem] = mrcal.cameramodel(str(p))
+        except Exception as e:  # mrcal raises several types for a malformed file
+            raise InputError(f"{p}: not a readable mrcal cameramodel ({str(e).splitlines()[0][:100]})") from None
+    if not models:
+        raise InputError(f"{folder}: holds no .cameramodel files")
+    for name, m in models.items():
+        check_model(m, f"{d / name}.cameramodel")
+    return models
+
+
+def check_model(m: mrcal.cameramodel, where: str) -> None:
+    """A usable model: positive image size, finite intrinsics with positive focal lengths, finite pose."""
+    intr = np.asarray(m.intrinsics()[1], float)
+    size = np.asarray(m.imagersize())
+    if size.shape != (2,) or np.any(size < 1):
+        raise InputError(f"{where}: image size {size.tolist()} is not positive")
+    if not np.all(np.isfinite(intr)) or len(intr) < 2 or np.any(intr[:2] <= 0):
+        raise InputError(f"{where}: focal lengths must be finite and > 0, got {intr[:2].tolist()}")
+    if not np.all(np.isfinite(m.extrinsics_rt_fromref())):
+        raise InputError(f"{where}: the pose (rt_cam_ref) is not finite")

@@ -1,13 +1,21 @@
 """The recording file: one HDF5 file per take, written in SWMR mode (layout in README.md).
 
-    /                              attrs: rig (TOML text), software_version, started_at, complete, stopped
+    /                              attrs: rig (TOML text), software_version, started_at, complete, stopped,
+                                   layout "firerig-take", layout_version (LAYOUT_VERSION; absent: 1), take_id
     /cameras/<name>/frames         [N, H, W] uint8/uint16, one frame per chunk
     /cameras/<name>/timestamp_ns   [N] int64 device clock    host_timestamp_ns [N] int64
     /cameras/<name>/frame_id [N] int64   exposure_us [N]   gain_db [N] float64   status [N] uint8
     /framesets/index               [T, C] int64 index into each camera's frames, -1 where missing
     /framesets/timestamp_ns        [T] int64   skew_ns [T] int64 (spread of the frames' timestamps, -1 unknown)
                                    (attrs cameras: the column order; clock: "host" or "device")
-    /truth/...                     simulated takes only: density [T, Z, Y, X], true camera models
+    /truth/density [T, Z, Y, X] float32, /truth/velocity [T, Z, Y, X, 3] m/s, /truth/cameras/<name> (mrcal
+                                   model text): simulated takes only (attrs sigma_t, I_inf, background,
+                                   preset, seed, colour: per-channel density weights of a colour flame)
+
+Layout versions: 1 (no attribute; before 2026-12-18), 2 (layout_version, take_id: a UUID that names the take
+for life, so a density file can name the take it came from even after parts are added; Fletcher-32
+checksums on every frame chunk and column, which `firerig verify` reads). Readers accept versions 1..2 and
+refuse newer ones in one line.
 
 Further parts of a take (``part="background"``, ``"calibration"``...) may be added to a new or an existing
 file, each by its own writer: frames at /<part>/<name> [N, H, W] (what pipeline.take reads as the
@@ -28,13 +36,18 @@ import importlib.metadata
 import os
 import re
 import time
+import uuid
 
 import h5py
+import hdf5plugin  # noqa: F401  (registers the filters of compressed takes)
 import numpy as np
 
-from recon.errors import OptionError, OutputError
+from recon.errors import InputError, OptionError, OutputError
+from recon.geometry import Volume
 
 from .base import STATUS_CODES, Frame
+from .h5io import open_h5
+from .rig import Rig, parse_rig
 
 META = {
     "timestamp_ns": np.int64,
@@ -47,6 +60,10 @@ META = {
 FRAMESET_COLUMNS = {"timestamp_ns": np.int64, "skew_ns": np.int64}
 MAIN_PART = "cameras"
 COMPRESSORS = ("none", "lz4", "zstd", "gzip")
+LAYOUT = "firerig-take"
+LAYOUT_VERSION = 2
+FRAME_DTYPES = (np.uint8, np.uint16)
+CHECKSUM = {"fletcher32": True}  # h5py keyword: HDF5's Fletcher-32 filter on every chunk (layout version 2)
 
 
 class DiskFull(OSError):
@@ -84,7 +101,6 @@ def compression_options(name: str | None) -> dict:
         return {}
     if name == "gzip":
         return {"compression": "gzip", "compression_opts": 1}
-    import hdf5plugin
 
     if name == "lz4":
         return dict(hdf5plugin.Blosc(cname="lz4", clevel=1, shuffle=hdf5plugin.Blosc.SHUFFLE))
@@ -95,7 +111,13 @@ def compression_options(name: str | None) -> dict:
 
 def _growable(group, name, shape, dtype, **kw):
     return group.create_dataset(
-        name, shape=(0, *shape), maxshape=(None, *shape), dtype=dtype, chunks=(1, *shape) if shape else (1024,), **kw
+        name,
+        shape=(0, *shape),
+        maxshape=(None, *shape),
+        dtype=dtype,
+        chunks=(1, *shape) if shape else (1024,),
+        **CHECKSUM,
+        **kw,
     )
 
 
@@ -136,7 +158,16 @@ class RecordingWriter:
             if (f"{part}" in f) or (f"parts/{part}" in f):
                 raise OutputError(f"{self.path} already holds part {part!r} (write it to another -o file)")
             if not exists:
-                f.attrs.update(rig=rig_text, software_version=software_version(), started_at=_now())
+                f.attrs.update(
+                    rig=rig_text,
+                    software_version=software_version(),
+                    started_at=_now(),
+                    layout=LAYOUT,
+                    layout_version=LAYOUT_VERSION,
+                    take_id=str(uuid.uuid4()),
+                )
+            else:
+                check_version(f, self.path)
             f.attrs.update(complete=False, stopped="recording")
             self.attrs = f.attrs if main else f.require_group(f"parts/{part}").attrs
             if not main:
@@ -156,7 +187,7 @@ class RecordingWriter:
             fs.attrs.update(cameras=self.names, clock=clock)
             c = len(self.names)
             self.fs_index = fs.create_dataset(
-                "index", shape=(0, c), maxshape=(None, c), dtype=np.int64, chunks=(1024, c)
+                "index", shape=(0, c), maxshape=(None, c), dtype=np.int64, chunks=(1024, c), **CHECKSUM
             )
             self.fs_cols = {key: _growable(fs, key, (), dt) for key, dt in FRAMESET_COLUMNS.items()}
             if extra is not None:
@@ -169,7 +200,6 @@ class RecordingWriter:
         self.n_framesets = 0
         self._meta_rows: dict[str, list[tuple]] = {name: [] for name in self.names}
         self._fs_rows: list[tuple] = []
-        self._direct = not compression or compression == "none"
         self.flush_interval_s = flush_interval_s
         self._last_flush = time.monotonic()
         self.bytes_written = 0
@@ -193,10 +223,7 @@ class RecordingWriter:
         if self.reserve_bytes and self.free_bytes() < self.reserve_bytes:
             raise DiskFull(f"disk full: less than {self.reserve_bytes / 1e6:.1f} MB free beside {self.path}")
         ds.resize(i + 1, axis=0)
-        if self._direct:
-            ds.id.write_direct_chunk((i,) + (0,) * img.ndim, np.ascontiguousarray(img).tobytes())
-        else:
-            ds[i] = img
+        ds[i] = img  # through HDF5's filters (checksum; write_direct_chunk would skip them)
         self._meta_rows[name].append(
             (
                 frame.device_timestamp_ns,
@@ -261,3 +288,230 @@ class RecordingWriter:
 
     def __exit__(self, exc_type, *_):
         self.close(complete=exc_type is None, stopped="done" if exc_type is None else "error")
+
+
+# ------------------------------------------------------------------------------------------ versions
+def layout_version(f: h5py.File, layout: str = LAYOUT) -> int:
+    """The layout version a take (or, with layout=..., another firerig file) was written with: 1 when unmarked."""
+    return int(f.attrs.get("layout_version", 1)) if f.attrs.get("layout", layout) == layout else 0
+
+
+def check_version(f: h5py.File, path, layout: str = LAYOUT, newest: int = LAYOUT_VERSION) -> int:
+    """layout_version(f), after refusing (InputError) a file of a newer layout than this software reads."""
+    v = layout_version(f, layout)
+    if v > newest:
+        raise InputError(
+            f"{path}: {layout} layout version {v} is newer than this firerig reads (1..{newest}); "
+            f"update firerig (this is {software_version()})"
+        )
+    return v
+
+
+# ------------------------------------------------------------------------------------- simulated truth
+def create_truth(f: h5py.File, shape: tuple, attrs: dict, models: dict) -> None:
+    """/truth of a simulated take, before SWMR starts: growable density (T, *shape) and velocity
+    (T, *shape, 3) m/s, and the true models (name -> mrcal.cameramodel) as text."""
+    import io
+
+    g = f.create_group("truth")
+    g.attrs.update(attrs)
+    g.create_dataset("density", compression="gzip", compression_opts=1, **_growable_kw(shape, np.float32))
+    fast = hdf5plugin.Blosc(cname="lz4", clevel=1, shuffle=hdf5plugin.Blosc.SHUFFLE)  # beside the frames
+    v = g.create_dataset("velocity", **fast, **_growable_kw((*shape, 3), np.float32))
+    v.attrs.update(units="m/s", components=["x", "y", "z"])
+    for name, m in models.items():
+        buf = io.StringIO()
+        m.write(buf)
+        g.create_dataset(f"cameras/{name}", data=buf.getvalue())
+
+
+def _growable_kw(shape: tuple, dtype) -> dict:
+    return {"shape": (0, *shape), "maxshape": (None, *shape), "dtype": dtype, "chunks": (1, *shape), **CHECKSUM}
+
+
+def append_truth(f: h5py.File, i: int, density: np.ndarray, velocity: np.ndarray) -> None:
+    """Store the truth of frameset i (density (Z, Y, X), velocity (Z, Y, X, 3) m/s)."""
+    for key, value in (("density", density), ("velocity", velocity)):
+        ds = f[f"truth/{key}"]
+        ds.resize(i + 1, axis=0)
+        ds[i] = value
+
+
+# ---------------------------------------------------------------------------------------- the reader
+def _check_take(f: h5py.File, path: str, names: list[str], index: np.ndarray, ts: np.ndarray) -> None:
+    """Structure, shapes, dtypes and index ranges of a recording (layout above)."""
+    if len(set(names)) != len(names) or not names:
+        raise InputError(f"{path}: /framesets attribute cameras must name each camera once, got {names}")
+    if index.ndim != 2 or index.shape[1] != len(names) or not np.issubdtype(index.dtype, np.integer):
+        raise InputError(
+            f"{path}: /framesets/index must be an integer [T, {len(names)}] array, got {index.dtype} {index.shape}"
+        )
+    if ts.shape != (len(index),) or not np.issubdtype(ts.dtype, np.integer):
+        raise InputError(f"{path}: /framesets/timestamp_ns must be integer [{len(index)}], got {ts.dtype} {ts.shape}")
+    for c, n in enumerate(names):
+        key = f"cameras/{n}/frames"
+        if key not in f or not isinstance(f[key], h5py.Dataset):
+            raise InputError(f"{path}: framesets name camera {n!r} but /{key} is missing")
+        ds = f[key]
+        if (
+            ds.ndim not in (3, 4)
+            or ds.ndim == 4
+            and ds.shape[3] != 3
+            or ds.dtype not in FRAME_DTYPES
+            or min(ds.shape[1:3], default=0) < 1
+        ):
+            raise InputError(
+                f"{path}: /{key} must be [N, H, W] or [N, H, W, 3] uint8/uint16, got {ds.dtype} {ds.shape}"
+            )
+        col = index[:, c] if len(index) else np.zeros(0, int)
+        if len(col) and (col.min() < -1 or col.max() >= ds.shape[0]):
+            raise InputError(
+                f"{path}: /framesets/index column {n!r} holds {col.min()}..{col.max()}, "
+                f"outside -1..{ds.shape[0] - 1} (the camera's frames)"
+            )
+
+
+def _text(v) -> str:
+    return v.decode() if isinstance(v, bytes) else str(v)
+
+
+class Take:
+    """An open recording. images(t) gives frameset t as name -> (H, W) or (H, W, 3) array (missing cameras absent).
+
+    Checked when opened (InputError / RigError): the HDF5 file is whole (capture.h5io), its layout version
+    is one this software reads, its rig parses, the framesets' shapes, dtypes and index ranges fit the
+    frames. `complete` is False for a take whose recorder did not close it cleanly (killed, crashed) and
+    for one still being written.
+    """
+
+    def __init__(self, path):
+        self.path = str(path)
+        self.f = open_h5(self.path, "HDF5 recording")
+        try:
+            self.version = check_version(self.f, self.path)
+            try:
+                self.rig: Rig = parse_rig(_text(self.f.attrs["rig"]), f"{path}:/rig")
+                self.names = [_text(n) for n in self.f["framesets"].attrs["cameras"]]
+                self.index = self.f["framesets/index"][()]
+                self.frameset_ts = self.f["framesets/timestamp_ns"][()]
+            except KeyError as e:
+                raise InputError(f"{path}: not a firerig recording (missing {e.args[0]})") from None
+            except (TypeError, AttributeError, OSError) as e:
+                raise InputError(f"{path}: not a firerig recording ({str(e).splitlines()[0][:100]})") from None
+            _check_take(self.f, self.path, self.names, self.index, self.frameset_ts)
+            for n in self.names:
+                self.rig.camera(n)  # RigError when the take's framesets name a camera its rig lacks
+            self.complete = bool(self.f.attrs.get("complete", False)) and not self.f.swmr_mode
+            self.take_id = _text(self.f.attrs.get("take_id", ""))  # "" for layout version 1
+            self.clock = _text(self.f["framesets"].attrs.get("clock", "device"))
+        except BaseException:
+            self.f.close()
+            raise
+
+    @property
+    def n_framesets(self) -> int:
+        return len(self.index)
+
+    def role(self, name: str) -> str:
+        return self.rig.camera(name).role
+
+    def input_cameras(self) -> list[str]:
+        return [n for n in self.names if self.role(n) == "input"]
+
+    def holdout_cameras(self) -> list[str]:
+        return [n for n in self.names if self.role(n) == "holdout"]
+
+    def frames(self, name: str) -> h5py.Dataset:
+        """Camera `name`'s frames, [N, H, W] or [N, H, W, 3] uint8/uint16 (read rows as needed)."""
+        return self.f[f"{MAIN_PART}/{name}/frames"]
+
+    def frame_shape(self, name: str) -> tuple[int, ...]:
+        """(H, W) or (H, W, 3) of camera `name`'s frames."""
+        return tuple(self.frames(name).shape[1:])
+
+    def channels(self) -> int:
+        """Colour channels of the take's frames: 3 when any camera records RGB, else 1."""
+        return 3 if any(len(self.frame_shape(n)) == 3 for n in self.names) else 1
+
+    def column(self, name: str, key: str) -> np.ndarray:
+        """Camera `name`'s per-frame column `key` (META: timestamp_ns, status, ...); empty when absent."""
+        path = f"{MAIN_PART}/{name}/{key}"
+        return self.f[path][()] if path in self.f else np.zeros(0, META.get(key, np.int64))
+
+    def images(self, t: int, names=None) -> dict[str, np.ndarray]:
+        if not 0 <= t < self.n_framesets:
+            raise InputError(f"{self.path}: frameset {t} out of range (the take has {self.n_framesets})")
+        out = {}
+        for c, n in enumerate(self.names):
+            i = self.index[t, c]
+            if i >= 0 and (names is None or n in names):
+                try:
+                    out[n] = self.frames(n)[i]
+                except OSError as e:  # a failed checksum or a damaged chunk
+                    raise InputError(
+                        f"{self.path}: camera {n} frame {i} (frameset {t}) cannot be read ({str(e)[:60]}); "
+                        f"`firerig verify {self.path}` lists the damage"
+                    ) from None
+        return out
+
+    def background(self, name: str):
+        """Mean background image of camera `name` (float64), or None when the take has none."""
+        key = f"background/{name}"
+        return self.f[key][()].mean(axis=0) if key in self.f else None
+
+    def frameset_skew_ns(self) -> np.ndarray:
+        """(T,) int64 spread of each frameset's timestamps, ns (-1 unknown); empty for takes without it."""
+        key = "framesets/skew_ns"
+        return self.f[key][()] if key in self.f else np.zeros(0, np.int64)
+
+    def background_frames(self, name: str) -> int:
+        """How many empty-scene frames camera `name` has (0 when none)."""
+        key = f"background/{name}"
+        return int(self.f[key].shape[0]) if key in self.f else 0
+
+    def volume(self, shape=None) -> Volume:
+        sc = self.rig.scene or {}
+        shape = shape or sc.get("shape", (64, 64, 64))
+        return Volume(tuple(self.rig.volume_min), tuple(self.rig.volume_max), tuple(shape))
+
+    @property
+    def simulated(self) -> bool:
+        """Whether the take holds a simulator's truth."""
+        return "truth/density" in self.f
+
+    def truth_density(self, t: int):
+        """The simulator's density at frameset t, (Z, Y, X), or (Z, Y, X, C) for a colour flame (its weights
+        per channel); None for real takes."""
+        if not self.simulated:
+            return None
+        rho = self.f["truth/density"][t]
+        weights = self.f["truth"].attrs.get("colour")
+        return rho if weights is None else rho[..., None] * np.asarray(weights, np.float32)
+
+    def truth_velocity(self, t: int):
+        """The simulator's velocity (Z, Y, X, 3) m/s (x, y, z) at frameset t, or None (real or older takes)."""
+        return self.f["truth/velocity"][t] if "truth/velocity" in self.f else None
+
+    def truth_models(self) -> dict:
+        """The simulator's true camera models (name -> mrcal.cameramodel); {} for real takes."""
+        import io
+
+        import mrcal
+
+        g = self.f.get("truth/cameras")
+        return {} if g is None else {n: mrcal.cameramodel(io.StringIO(_text(g[n][()]))) for n in g}
+
+    def close(self):
+        self.f.close()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *_):
+        self.close()
+
+
+def has_part(path, part: str) -> bool:
+    """Whether the take at `path` holds `part` (the main part "cameras", "background", ...)."""
+    with open_h5(path, "take") as f:
+        return part in f or f"parts/{part}" in f

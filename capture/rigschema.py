@@ -143,6 +143,7 @@ SCENE = {
     "sigma_t": POSITIVE,
     "I_inf": POSITIVE,
     "background": number(0),
+    "colour": vector(3, POSITIVE),  # per-channel density weights of a simulated colour flame (RGB8 cameras)
 }
 CAMERA = {  # every backend (capture.backends.settings_from_spec)
     "name": string(),

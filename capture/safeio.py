@@ -147,6 +147,16 @@ def check_output_dir(path, inputs=(), writes=(), option: str = "-o") -> pathlib.
     return d
 
 
+def check_replaced(path, inputs=(), option: str = "-o") -> pathlib.Path:
+    """An output (a file or a folder) that the command replaces as a whole: neither it nor anything inside
+    it may be an input (compared by device and inode, links followed), and its parent folder must exist."""
+    p = pathlib.Path(path)
+    if p.is_dir():
+        return check_output_dir(p, inputs, ["**/*"], option)
+    check_output(p, inputs, option=option)
+    return p
+
+
 def check_log(path, inputs=()) -> pathlib.Path:
     """A log file appended to: not an input, and (when it exists) a text file."""
     p = check_output(path, inputs, option="--log")
@@ -179,4 +189,4 @@ def replacing(path, suffix: str | None = None):
 def write_text(path, text: str) -> None:
     """Write a text file atomically (temporary name, then rename)."""
     with replacing(path) as tmp:
-        pathlib.Path(tmp).write_text(text)
+        pathlib.Path(tmp).write_text(text, encoding="utf-8")

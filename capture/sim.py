@@ -3,8 +3,10 @@ with recon's image-formation model (one implementation of the physics), plus sen
 
 Sensor model per pixel: signal S (DN, float) -> electrons S * full_well / full_scale, Poisson shot noise
 -> back to DN, + Gaussian read noise (DN), rounded, clipped to [0, full_scale] (saturation), cast to
-uint8 (Mono8) or uint16 (Mono16). Intensities in the rig's [scene] (I_inf, background) are 8-bit DN and
-scale by 257 for Mono16.
+uint8 (Mono8, RGB8) or uint16 (Mono16). A colour flame (RGB8 cameras) renders channel c from the density
+times the [scene] colour weight c (default FLAME_COLOUR: the red channel sees the densest smoke, blue the
+least), so the channels differ in optical depth, not only in scale. Intensities in the rig's [scene]
+(I_inf, background) are 8-bit DN and scale by 257 for Mono16.
 """
 
 from __future__ import annotations
@@ -21,7 +23,9 @@ from .rig import CameraSpec, Rig, RigError
 from .simflame import PRESETS, FlameSimulation
 from .simrig import sim_camera_model
 
-PIXEL_FORMATS = {"Mono8": (np.uint8, 1.0), "Mono16": (np.uint16, 257.0)}
+PIXEL_FORMATS = {"Mono8": (np.uint8, 1.0), "Mono16": (np.uint16, 257.0), "RGB8": (np.uint8, 1.0)}
+COLOUR_FORMATS = ("RGB8",)
+FLAME_COLOUR = (1.0, 0.55, 0.2)  # default density weight per channel (R, G, B) of a colour flame: orange
 
 
 def add_noise(clean_dn, dtype, full_well: float, read_noise: float, rng: np.random.Generator) -> np.ndarray:
@@ -47,6 +51,7 @@ class SimScene:
         self.sigma_t = float(sc.get("sigma_t", 10.0))
         self.I_inf = float(sc.get("I_inf", 240.0))
         self.background = float(sc.get("background", 0.0))
+        self.colour = tuple(float(w) for w in sc.get("colour", FLAME_COLOUR))
         if self.preset not in PRESETS:
             raise RigError(f"{rig.path}: [scene] preset must be one of {', '.join(PRESETS)}, not {self.preset!r}")
         self._path = rig.path
@@ -170,12 +175,20 @@ class SimCamera(Camera):
         return int(round(device_timestamp_ns * self.rig.frame_rate_hz / 1e9)) - 1
 
     def render(self, t: int) -> np.ndarray:
-        """The noisy, quantized image of frame t: (H, W) uint8 or uint16."""
+        """The noisy, quantized image of frame t: (H, W) uint8 or uint16, (H, W, 3) uint8 for RGB8."""
         sc = self._scene
         assert sc is not None, "render() before open()"
         dtype, scale = PIXEL_FORMATS[self.pixel_format]
         rho = np.zeros(sc.volume.shape, np.float32) if self.empty_scene else sc.density(t)
-        clean = scale * render_image(rho, sc.volume, self.model, sc.sigma_t, sc.I_inf, sc.background)
+        weights = sc.colour if self.pixel_format in COLOUR_FORMATS else (1.0,)
+        clean = np.stack(
+            [
+                scale * render_image(rho, sc.volume, self.model, w * sc.sigma_t, sc.I_inf, sc.background)
+                for w in weights
+            ],
+            axis=-1,
+        )
+        clean = clean[..., 0] if len(weights) == 1 else clean
         return self.add_noise(clean, dtype)
 
     def add_noise(self, clean_dn, dtype) -> np.ndarray:

@@ -10,6 +10,7 @@ pin_env(1)  # before numpy loads (pipeline.blas)
 
 import argparse  # noqa: E402
 import importlib  # noqa: E402
+import os  # noqa: E402
 import pathlib  # noqa: E402
 import sys  # noqa: E402
 import traceback  # noqa: E402
@@ -118,12 +119,14 @@ def cmd_evaluate(args) -> int:
     if args.predict is None and not args.png:
         raise OptionError("evaluate: give --png (the comparison image) or --predict K")
     if args.predict is not None:
-        for line in predict_lines(args.density, args.take, args.cameras, args.predict):
+        for line in predict_lines(args.density, args.take, args.cameras, args.predict, args.force):
             print(line)
         return 0
     check_output(args.png, [args.density, args.take, args.cameras], "PNG image", args.force, option="--png")
     with replacing(args.png) as tmp:
-        lines = compare_heldout(args.density, args.take, args.cameras, tmp, args.timestep, args.method, args.layers)
+        lines = compare_heldout(
+            args.density, args.take, args.cameras, tmp, args.timestep, args.method, args.layers, args.force
+        )
     for line in lines:
         print(line.replace(tmp, str(args.png)))
     return 0
@@ -143,6 +146,12 @@ def _add_evaluate(sub) -> None:
         metavar="K",
         help="advect each density K timesteps by its velocity and score the held-out view against frameset t+K, "
         "beside persistence (needs a density file with velocity; --png is not written)",
+    )
+    e.add_argument(
+        "--force",
+        action="store_true",
+        help="replace an existing --png of another kind, and score a take or models that are not those the density "
+        "was made from (each skipped check is printed)",
     )
     from .render_cmd import add_method_arguments
 
@@ -209,6 +218,7 @@ def build_parser() -> argparse.ArgumentParser:
         "pipeline.export",
         "pipeline.html_report",
         "pipeline.import_cmd",
+        "pipeline.verify",
     ):
         try:
             importlib.import_module(module).register(sub)
@@ -245,6 +255,9 @@ def main(argv=None) -> int:
     warnings.formatwarning = lambda msg, cat, *a, **k: f"firerig: warning: {msg}\n"
     try:
         return int(args.func(args) or 0)
+    except BrokenPipeError:  # `firerig inspect ... | head`: the reader left; say nothing more (Python docs' recipe)
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 141  # 128 + SIGPIPE, as a shell reports it
     except KeyboardInterrupt:
         _finish_progress()
         print("firerig: interrupted", file=sys.stderr)

@@ -19,8 +19,12 @@ import tempfile
 
 import numpy as np
 
-from .density import is_density, open_h5, read_figures
-from .take import InputError, Take, load_camera_models
+from calib.formats import load_camera_models
+from capture.recording import Take
+from capture.safeio import check_output, write_text
+from recon.errors import InputError
+
+from .density import DensityFile, check_identity
 
 STYLE = """body{font-family:sans-serif;max-width:1100px;margin:1em auto;color:#222}
 h1{font-size:1.4em}h2{font-size:1.15em;border-bottom:1px solid #ccc;margin-top:1.6em}
@@ -49,13 +53,8 @@ def _models(take: Take, cameras_dir) -> tuple[dict, str]:
     """Camera models to draw the rig with, and where they came from."""
     if cameras_dir and pathlib.Path(cameras_dir).is_dir():
         return load_camera_models(cameras_dir), f"models in {cameras_dir}"
-    if "truth/cameras" in take.f:
-        import mrcal
-
-        g = take.f["truth/cameras"]
-        models = {
-            n: mrcal.cameramodel(io.StringIO(g[n][()].decode() if isinstance(g[n][()], bytes) else g[n][()])) for n in g
-        }
+    models = take.truth_models()
+    if models:
         return models, "the simulator's true models stored in the take"
     return {}, "no camera models (pass --cameras)"
 
@@ -99,19 +98,16 @@ def rig_figure(take: Take, models: dict):
 def camera_rows(take: Take) -> list[list]:
     """Per camera: role, size, frames, framesets missing it (drops), flagged frames, frame-id gaps, and the
     offset of its timestamps from the frameset's (median and max |offset|, ms, on the take's clock)."""
-    f, rows = take.f, []
-    clock = str(f["framesets"].attrs.get("clock", "device"))
-    key = "host_timestamp_ns" if clock == "host" else "timestamp_ns"
+    rows = []
+    key = "host_timestamp_ns" if take.clock == "host" else "timestamp_ns"
     for c, n in enumerate(take.names):
-        g = f[f"cameras/{n}"]
-        frames = g["frames"]
+        frames = take.frames(n)
         idx = take.index[:, c]
         ok = idx >= 0
-        status = g["status"][()] if "status" in g else np.zeros(0)
-        fid = g["frame_id"][()] if "frame_id" in g else np.zeros(0)
+        status, fid, stamps = take.column(n, "status"), take.column(n, "frame_id"), take.column(n, key)
         gaps = int(np.sum((np.diff(fid) % 65536) > 1)) if len(fid) > 1 else 0
-        if key in g and ok.any():
-            off = np.abs(g[key][()][idx[ok]] - take.frameset_ts[ok]) / 1e6
+        if len(stamps) and ok.any():
+            off = np.abs(stamps[idx[ok]] - take.frameset_ts[ok]) / 1e6
             skew = f"{np.median(off):.3f} / {off.max():.3f}"
         else:
             skew = "n/a"
@@ -133,150 +129,155 @@ def camera_rows(take: Take) -> list[list]:
 
 def take_estimate_lines(density_path) -> list[str]:
     """inspect's gains / poses / model / velocity lines of a density file (empty for the blob method)."""
-    import json
-
-    from .density import open_h5
     from .inspect_cmd import calibration_lines
 
-    with open_h5(density_path) as f:
-        return calibration_lines(f, json.loads(f.attrs["provenance"]))
+    with DensityFile(density_path) as d:
+        return calibration_lines(d)
 
 
-def build_report(take_path, density_path=None, cameras_dir=None, turntable_frames: int = 12) -> str:
-    """The HTML page (text)."""
-    from .inspect_cmd import plot_slices, plot_summary, take_lines
-    from .render_cmd import render
-
-    sections = []
-    prov = None
+def build_report(
+    take_path, density_path=None, cameras_dir=None, turntable_frames: int = 12, force: bool = False
+) -> str:
+    """The HTML page (text). A density file must have been made from this take (and cameras_dir's models,
+    when given): pipeline.density.check_identity; force: a warning instead."""
     if density_path is not None:
-        with open_h5(density_path) as f:
-            if not is_density(f):
-                raise InputError(f"{density_path}: not a firerig density file")
-            prov = json.loads(f.attrs["provenance"])
-            figures = read_figures(f)
-            units = f["density"].attrs.get("units", "")
-            stored = np.flatnonzero(f["done"][()])
-        cameras_dir = cameras_dir or prov.get("cameras_dir")
-    with Take(take_path) as take:
-        models, source = _models(take, cameras_dir)
-        title = f"firerig take report: {pathlib.Path(take_path).name}"
-        sections.append(f"<h1>{html.escape(title)}</h1><pre>{html.escape(chr(10).join(take_lines(take_path)))}</pre>")
-        rig = [f"<h2>Rig and cameras</h2><p class='note'>Drawn from {html.escape(source)}.</p>"]
-        if models:
-            rig.append(_img(_png(rig_figure(take, models)), "image/png", "rig"))
-        rig.append(
-            _table(
-                [
-                    "camera",
-                    "role",
-                    "image",
-                    "frames",
-                    "framesets missing it (drops)",
-                    "flagged frames",
-                    "frame-id gaps",
-                    "|time offset| median / max (ms)",
-                    "background",
-                ],
-                camera_rows(take),
-            )
-        )
-        skew = take.f["framesets/skew_ns"][()] if "framesets/skew_ns" in take.f else np.zeros(0)
-        skew = skew[skew >= 0]
-        if len(skew):
-            rig.append(
-                f"<p>Frameset skew (spread of a frameset's timestamps): median {np.median(skew) / 1e6:.3f} ms, "
-                f"max {skew.max() / 1e6:.3f} ms over {len(skew)} framesets.</p>"
-            )
-        sections.append("".join(rig))
-    if cameras_dir and pathlib.Path(cameras_dir).is_dir():
-        calib = ["<h2>Calibration</h2>"]
-        d = pathlib.Path(cameras_dir)
-        if (d / "report.txt").exists():
-            calib.append(f"<pre>{html.escape((d / 'report.txt').read_text())}</pre>")
-        for p in sorted(d.glob("report_*.png")):
-            calib.append(f"<p>{html.escape(p.name)}</p>" + _img(p.read_bytes(), "image/png", p.stem))
-        if len(calib) == 1:
-            calib.append(
-                f"<p class='note'>{html.escape(str(d))} holds no calibration report "
-                "(firerig calibrate --report DIR writes one).</p>"
-            )
-        sections.append("".join(calib))
+        with DensityFile(density_path) as d:
+            check_identity(d, take_path, cameras_dir, force)
+            cameras_dir = cameras_dir or d.provenance.get("cameras_dir")
+    title = f"firerig take report: {pathlib.Path(take_path).name}"
+    sections = [_take_section(take_path, cameras_dir, title), _calibration_section(cameras_dir)]
     if density_path is not None:
-        from .report import compare_heldout, summary_lines
-
-        dens = [
-            f"<h2>Reconstruction: {html.escape(str(density_path))}</h2>",
-            (
-                f"<p>{len(stored)} timesteps stored; density units: {html.escape(str(units))} "
-                "(rho, dimensionless; sigma_t * rho is the extinction coefficient in 1/m).</p>"
-            ),
-            f"<pre>{html.escape(chr(10).join(summary_lines(figures)))}</pre>",
-        ]
-        estimated = take_estimate_lines(density_path)
-        if estimated:
-            dens.append(
-                "<h3>Estimated from the take (input cameras only)</h3><p class='note'>Per-view photometric gains, "
-                "the refined camera poses and the chosen model of the space-time reconstruction.</p>"
-                f"<pre>{html.escape(chr(10).join(estimated))}</pre>"
-            )
-        t0 = int(stored[0]) if len(stored) else 0
-        buf = io.BytesIO()
-        if cameras_dir and pathlib.Path(cameras_dir).is_dir():
-            try:
-                lines = compare_heldout(density_path, take_path, cameras_dir, buf, t0)
-                dens += [
-                    "<h2>Held-out comparison</h2>",
-                    f"<pre>{html.escape(chr(10).join(lines))}</pre>",
-                    _img(buf.getvalue(), "image/png", "held-out comparison"),
-                ]
-            except InputError as e:
-                dens.append(f"<p class='note'>No held-out comparison: {html.escape(str(e))}</p>")
-        buf = io.BytesIO()
-        _, truth = plot_slices(density_path, buf, t0, take_path)
-        dens += [
-            f"<h2>Slices and maximum projections{' beside the truth' if truth else ''}</h2>",
-            _img(buf.getvalue(), "image/png", "slices"),
-        ]
-        with tempfile.TemporaryDirectory() as tmp:
-            gif = os.path.join(tmp, "turntable.gif")
-            render(density_path, gif, turntable_frames=turntable_frames, size=(240, 180), fps=6)
-            dens += [
-                "<h2>Turntable</h2><p class='note'>The stored timesteps play once while it turns.</p>",
-                _img(pathlib.Path(gif).read_bytes(), "image/gif", "turntable"),
-            ]
-        buf = io.BytesIO()
-        plot_summary(density_path, buf)
-        dens += [
-            "<h2>Quality per timestep</h2>",
-            _img(buf.getvalue(), "image/png", "quality per timestep"),
-            "<h2>Provenance</h2>",
-            f"<pre>{html.escape(json.dumps(prov, indent=2, sort_keys=True))}</pre>",
-        ]
-        sections.append("".join(dens))
+        sections.append(_density_section(density_path, take_path, cameras_dir, turntable_frames, force))
     return (
         f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
         f"<style>{STYLE}</style></head><body>{''.join(sections)}</body></html>\n"
     )
 
 
-def write_report(take_path, out, density_path=None, cameras_dir=None, turntable_frames: int = 12) -> int:
+CAMERA_COLUMNS = [
+    "camera",
+    "role",
+    "image",
+    "frames",
+    "framesets missing it (drops)",
+    "flagged frames",
+    "frame-id gaps",
+    "|time offset| median / max (ms)",
+    "background",
+]
+
+
+def _take_section(take_path, cameras_dir, title: str) -> str:
+    """The take's summary, the rig drawing and the per-camera table."""
+    from .inspect_cmd import take_lines
+
+    with Take(take_path) as take:
+        models, source = _models(take, cameras_dir)
+        out = [f"<h1>{html.escape(title)}</h1><pre>{html.escape(chr(10).join(take_lines(take_path)))}</pre>"]
+        out.append(f"<h2>Rig and cameras</h2><p class='note'>Drawn from {html.escape(source)}.</p>")
+        if models:
+            out.append(_img(_png(rig_figure(take, models)), "image/png", "rig"))
+        out.append(_table(CAMERA_COLUMNS, camera_rows(take)))
+        skew = take.frameset_skew_ns()
+        skew = skew[skew >= 0]
+        if len(skew):
+            out.append(
+                f"<p>Frameset skew (spread of a frameset's timestamps): median {np.median(skew) / 1e6:.3f} ms, "
+                f"max {skew.max() / 1e6:.3f} ms over {len(skew)} framesets.</p>"
+            )
+    return "".join(out)
+
+
+def _calibration_section(cameras_dir) -> str:
+    """The calibration report of the camera-model folder (report.txt, report_*.png), when there is one."""
+    if not cameras_dir or not pathlib.Path(cameras_dir).is_dir():
+        return ""
+    calib = ["<h2>Calibration</h2>"]
+    d = pathlib.Path(cameras_dir)
+    if (d / "report.txt").exists():
+        calib.append(f"<pre>{html.escape((d / 'report.txt').read_text())}</pre>")
+    for p in sorted(d.glob("report_*.png")):
+        calib.append(f"<p>{html.escape(p.name)}</p>" + _img(p.read_bytes(), "image/png", p.stem))
+    if len(calib) == 1:
+        calib.append(
+            f"<p class='note'>{html.escape(str(d))} holds no calibration report "
+            "(firerig calibrate --report DIR writes one).</p>"
+        )
+    return "".join(calib)
+
+
+def _density_section(density_path, take_path, cameras_dir, turntable_frames: int, force: bool) -> str:
+    """Figures, estimates, held-out comparison, slices, turntable, quality plot and provenance."""
+    from .inspect_cmd import plot_slices, plot_summary
+    from .render_cmd import render
+    from .report import compare_heldout, summary_lines
+
+    with DensityFile(density_path) as d:
+        prov, figures, stored, channels = d.provenance, d.figures(), d.stored, d.channels
+        units = d.density_attrs().get("units", "")
+    dens = [
+        f"<h2>Reconstruction: {html.escape(str(density_path))}</h2>",
+        (
+            f"<p>{len(stored)} timesteps stored; channels {html.escape(', '.join(channels))}; density units: "
+            f"{html.escape(str(units))} (rho, dimensionless; sigma_t * rho is the extinction coefficient in 1/m).</p>"
+        ),
+        f"<pre>{html.escape(chr(10).join(summary_lines(figures)))}</pre>",
+    ]
+    estimated = take_estimate_lines(density_path)
+    if estimated:
+        dens.append(
+            "<h3>Estimated from the take (input cameras only)</h3><p class='note'>Per-view photometric gains, "
+            "the refined camera poses and the chosen model of the space-time reconstruction.</p>"
+            f"<pre>{html.escape(chr(10).join(estimated))}</pre>"
+        )
+    t0 = int(stored[0]) if len(stored) else 0
+    buf = io.BytesIO()
+    if cameras_dir and pathlib.Path(cameras_dir).is_dir():
+        try:
+            lines = compare_heldout(density_path, take_path, cameras_dir, buf, t0, force=force)
+            dens += [
+                "<h2>Held-out comparison</h2>",
+                f"<pre>{html.escape(chr(10).join(lines))}</pre>",
+                _img(buf.getvalue(), "image/png", "held-out comparison"),
+            ]
+        except InputError as e:
+            dens.append(f"<p class='note'>No held-out comparison: {html.escape(str(e))}</p>")
+    buf = io.BytesIO()
+    _, truth = plot_slices(density_path, buf, t0, take_path)
+    dens += [
+        f"<h2>Slices and maximum projections{' beside the truth' if truth else ''}</h2>",
+        _img(buf.getvalue(), "image/png", "slices"),
+    ]
+    with tempfile.TemporaryDirectory() as tmp:
+        gif = os.path.join(tmp, "turntable.gif")
+        render(density_path, gif, turntable_frames=turntable_frames, size=(240, 180), fps=6)
+        dens += [
+            "<h2>Turntable</h2><p class='note'>The stored timesteps play once while it turns.</p>",
+            _img(pathlib.Path(gif).read_bytes(), "image/gif", "turntable"),
+        ]
+    buf = io.BytesIO()
+    plot_summary(density_path, buf)
+    dens += [
+        "<h2>Quality per timestep</h2>",
+        _img(buf.getvalue(), "image/png", "quality per timestep"),
+        "<h2>Provenance</h2>",
+        f"<pre>{html.escape(json.dumps(prov, indent=2, sort_keys=True))}</pre>",
+    ]
+    return "".join(dens)
+
+
+def write_report(
+    take_path, out, density_path=None, cameras_dir=None, turntable_frames: int = 12, force: bool = False
+) -> int:
     """Build the page and write it to `out` (via a temporary file, renamed at the end); returns its size."""
-    out = pathlib.Path(out)
-    if not out.parent.is_dir():
-        raise InputError(f"{out}: its folder {out.parent} does not exist")
-    for p in (take_path, density_path):
-        if p is not None and os.path.exists(p) and out.exists() and out.resolve() == pathlib.Path(p).resolve():
-            raise InputError(f"{out}: the output is an input")
-    text = build_report(take_path, density_path, cameras_dir, turntable_frames)
-    tmp = out.with_name(f".{out.name}.partial")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, out)
+    out = check_output(out, [take_path, density_path, cameras_dir])  # capture.safeio: device and inode
+    text = build_report(take_path, density_path, cameras_dir, turntable_frames, force)
+    write_text(out, text)
     return len(text)
 
 
 def cmd_report(args) -> int:
-    n = write_report(args.take, args.output, args.density, args.cameras, args.turntable_frames)
+    n = write_report(args.take, args.output, args.density, args.cameras, args.turntable_frames, args.force)
     print(f"report: wrote {args.output} ({n / 1e6:.1f} MB, self-contained)")
     return 0
 
@@ -288,4 +289,9 @@ def register(sub) -> None:
     p.add_argument("-o", "--output", required=True, help="report.html")
     p.add_argument("--cameras", help="camera-model folder (default: the density's, else the take's true models)")
     p.add_argument("--turntable-frames", type=int, default=12, help="frames of the turntable (default 12)")
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="report a density file with a take or models it was not made from (the skipped check is printed)",
+    )
     p.set_defaults(func=cmd_report)

@@ -25,6 +25,7 @@ import numpy as np
 from calib import formats
 from capture.base import Frame
 from capture.recording import RecordingWriter
+from capture.safeio import check_output
 from recon.errors import InputError
 
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v")
@@ -253,10 +254,7 @@ def import_take(
     if first < 0 or (stop is not None and stop <= first):
         raise ImportInputError(f"--frames must be A:B with 0 <= A < B, got {first}:{stop}")
     out, models_dir = pathlib.Path(output), pathlib.Path(cameras_out)
-    if out.exists() and out.is_dir():
-        raise ImportInputError(f"{output}: is a folder, not a take file")
-    if out.resolve() == pathlib.Path(calibration).resolve():
-        raise ImportInputError(f"{output}: the output would overwrite the calibration")
+    check_output(out, [calibration, frames_dir, *pathlib.Path(frames_dir).rglob("*")])  # capture.safeio
     models, extras = formats.read_calibration(calibration, fmt, up)
     sources = find_sources(frames_dir, models)
     if not sources:

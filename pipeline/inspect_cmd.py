@@ -9,9 +9,11 @@ import os
 import h5py
 import numpy as np
 
-from .density import QUALITY, is_density, open_h5, read_figures, volume_of
+from capture.recording import Take
+from recon.errors import InputError
+
+from .density import DensityFile, is_density, open_h5
 from .report import summary_lines
-from .take import InputError, Take
 
 
 def _filters(ds: h5py.Dataset) -> str:
@@ -36,30 +38,34 @@ def structure(f: h5py.File) -> list[str]:
     return lines
 
 
-def density_lines(path, f: h5py.File) -> list[str]:
-    prov = json.loads(f.attrs["provenance"])
-    done = f["done"][()]
+def density_lines(d: DensityFile) -> list[str]:
+    prov = d.provenance
     lines = [
-        f"{path}: firerig density sequence, {int(done.sum())}/{len(done)} timesteps stored, "
-        f"{'complete' if f.attrs.get('complete', False) else 'INCOMPLETE'}, software {f.attrs.get('software_version')}",
-        f"  take {prov['take']} (sha256 {prov['take_sha256'][:12]}), framesets {prov['timesteps'][0]}.."
-        f"{prov['timesteps'][1] - 1}",
+        f"{d.path}: firerig density sequence, {len(d.stored)}/{d.n_timesteps} timesteps stored, "
+        f"{'complete' if d.complete else 'INCOMPLETE'}, software {d.f.attrs.get('software_version')}, "
+        f"layout {d.version}",
+        f"  take {prov['take']} (sha256 {prov['take_sha256'][:12]}"
+        + (f", id {prov['take_id']}" if prov.get("take_id") else "")
+        + f"), framesets {prov['timesteps'][0]}..{prov['timesteps'][1] - 1}",
         f"  cameras {', '.join(prov['cameras'])} from {prov['cameras_dir']}; background images: "
         f"{', '.join(prov.get('background_images', [])) or 'none'}",
-        f"  preset {prov.get('preset')}, parameters {json.dumps(prov['parameters'], sort_keys=True)}",
+        f"  channels {', '.join(d.channels)}; preset {prov.get('preset')}, parameters "
+        f"{json.dumps(prov['parameters'], sort_keys=True)}",
     ]
-    return lines + calibration_lines(f, prov) + summary_lines(read_figures(f))
+    return lines + calibration_lines(d) + summary_lines(d.figures())
 
 
-def calibration_lines(f: h5py.File, prov: dict) -> list[str]:
+def calibration_lines(d: DensityFile) -> list[str]:
     """What the space-time reconstruction estimated from the take: each input camera's refined pose (its
     image shift, px) and photometric gain (median over the stored timesteps), and the velocity's size."""
     lines = []
+    prov = d.provenance
     poses = prov.get("poses") or {}
+    stored = d.gains()
     gains = {}
-    if "gains" in f:
-        g = f["gains"][()][f["done"][()]]
-        gains = {n: float(np.nanmedian(g[:, c])) for c, n in enumerate(f["gains"].attrs["cameras"]) if len(g)}
+    if stored is not None and len(d.stored):
+        names, g = stored
+        gains = {n: float(np.nanmedian(g[d.stored, c])) for c, n in enumerate(names)}
     for n in prov.get("cameras", []):
         if n in poses or n in gains:
             dx, dy = poses.get(n, {}).get("shift_px", [0.0, 0.0])
@@ -69,10 +75,11 @@ def calibration_lines(f: h5py.File, prov: dict) -> list[str]:
     if sel:
         table = ", ".join(f"{r['smoothness']:g}: {r['cv_rel_rmse']:.4f}" for r in sel["table"])
         lines.append(f"  model: {sel['option']} {sel['chosen']:g} chosen ({sel['rule']}); CV error per choice {table}")
-    if "velocity" in f and f["done"][()].any():
-        t = int(np.flatnonzero(f["done"][()])[-1])
-        rho = f["density"][t]
-        speed = np.linalg.norm(f["velocity"][t], axis=-1)[rho > 0.1 * max(float(rho.max()), 1e-30)]
+    if d.has_velocity and len(d.stored):
+        t = int(d.stored[-1])
+        rho = d.density(t)
+        rho = rho.sum(axis=-1) if rho.ndim == 4 else rho
+        speed = np.linalg.norm(d.velocity(t), axis=-1)[rho > 0.1 * max(float(rho.max()), 1e-30)]
         if np.isfinite(speed).any():
             lines.append(
                 f"  velocity (m/s) at timestep {t} where the density is above 10 % of its peak: median "
@@ -81,36 +88,38 @@ def calibration_lines(f: h5py.File, prov: dict) -> list[str]:
     return lines
 
 
-def take_lines(path, swmr: bool = False) -> list[str]:
-    with Take(path, swmr=swmr) as take:
-        f = take.f
+def take_lines(path) -> list[str]:
+    with Take(path) as take:
         ts = take.frameset_ts
         rate = 1e9 / np.median(np.diff(ts)) if len(ts) > 1 else float("nan")
         lines = [
             f"{path}: firerig recording of rig {take.rig.name}, {take.n_framesets} framesets "
-            f"({rate:.1f}/s), {'complete' if take.complete else 'INCOMPLETE (not closed cleanly)'}"
+            f"({rate:.1f}/s), {'complete' if take.complete else 'INCOMPLETE (not closed cleanly)'}, "
+            f"layout {take.version}" + (f", id {take.take_id}" if take.take_id else "")
         ]
         for c, n in enumerate(take.names):
-            frames = f[f"cameras/{n}/frames"]
-            status = f[f"cameras/{n}/status"][()] if f"cameras/{n}/status" in f else np.zeros(0)
+            frames, status = take.frames(n), take.column(n, "status")
+            colour = " RGB" if frames.ndim == 4 else ""
             lines.append(
-                f"  {n:8s} {take.role(n):8s} {frames.shape[0]} frames {frames.shape[2]}x{frames.shape[1]} "
+                f"  {n:8s} {take.role(n):8s} {frames.shape[0]} frames {frames.shape[2]}x{frames.shape[1]}{colour} "
                 f"{frames.dtype}, missing in {int((take.index[:, c] < 0).sum())} framesets, "
                 f"{int((status != 0).sum())} flagged, background {'yes' if take.background(n) is not None else 'no'}"
             )
-        lines.append(f"  simulated truth: {'yes' if 'truth/density' in f else 'no'}")
+        lines.append(f"  simulated truth: {'yes' if take.simulated else 'no'}")
     return lines
 
 
 def inspect_file(path) -> list[str]:
     """The description of a take or a density file; InputError for anything else."""
     with open_h5(path) as f:
-        if is_density(f):
-            return density_lines(path, f) + ["  structure:"] + structure(f)
-        if "framesets" not in f:
+        density = is_density(f)
+        if not density and "framesets" not in f:
             raise InputError(f"{path}: neither a firerig recording nor a density file")
-        tree, swmr = structure(f), f.swmr_mode
-    return take_lines(path, swmr) + ["  structure:"] + tree
+        tree = structure(f)
+    if density:
+        with DensityFile(path) as d:
+            return density_lines(d) + ["  structure:"] + tree
+    return take_lines(path) + ["  structure:"] + tree
 
 
 def plot_summary(density_path, png) -> str:
@@ -120,12 +129,9 @@ def plot_summary(density_path, png) -> str:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    with open_h5(density_path) as f:
-        if not is_density(f):
-            raise InputError(f"{density_path}: not a firerig density file")
-        done = f["done"][()]
-        q = {k: np.where(done, f["quality"][k][()], np.nan) for k in QUALITY if k in f["quality"]}
-    t = np.arange(len(done))
+    with DensityFile(density_path) as d:
+        q, n_stored, T = d.quality(), len(d.stored), d.n_timesteps
+    t = np.arange(T)
     fig, (a, b) = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
     for key, label in (("heldout_rel_rmse", "held-out relative RMSE"), ("density_nrmse", "3D density NRMSE")):
         if key in q and np.isfinite(q[key]).any():
@@ -133,7 +139,7 @@ def plot_summary(density_path, png) -> str:
     a.set_ylabel("error")
     a.set_ylim(bottom=0)
     a.legend()
-    a.set_title(f"{density_path}: {int(done.sum())}/{len(done)} timesteps")
+    a.set_title(f"{density_path}: {n_stored}/{T} timesteps")
     for key, label in (("seconds", "reconstruction"), ("task_seconds", "whole task (read, solve, evaluate)")):
         if key in q:
             b.plot(t, q[key], "o-", label=label)
@@ -157,23 +163,27 @@ def truth_of(prov: dict, t: int, take_path=None):
         return take.truth_density(prov["timesteps"][0] + t)
 
 
-def plot_slices(density_path, png, t: int = 0, take_path=None) -> tuple[str, bool]:
+def plot_slices(density_path, png, t: int = 0, take_path=None, channel: str | None = None) -> tuple[str, bool]:
     """PNG (path or binary file) of slices and maximum projections of timestep t of a density file, beside
     the simulator's truth when the take has it; returns (png, whether the truth is shown)."""
     from .pictures import save, slices_figure
 
-    with open_h5(density_path) as f:
-        if not is_density(f):
-            raise InputError(f"{density_path}: not a firerig density file")
-        done = f["done"][()]
-        if not (0 <= t < len(done) and done[t]):
-            raise InputError(f"{density_path}: timestep {t} is not stored ({int(done.sum())} of {len(done)} are)")
-        prov = json.loads(f.attrs["provenance"])
-        rho, volume, time = f["density"][t], volume_of(f), float(f["time"][t])
-        velocity = f["velocity"][t] if "velocity" in f else None
+    with DensityFile(density_path) as d:
+        if t not in d.stored:
+            raise InputError(f"{density_path}: timestep {t} is not stored ({len(d.stored)} of {d.n_timesteps} are)")
+        c = d.channel_index(channel)
+        prov, volume, time = d.provenance, d.volume, float(d.times[t])
+        rho, velocity, channels = d.density(t, channel), d.velocity(t), d.channels
     truth = truth_of(prov, t, take_path)
+    if rho.ndim == 4:  # colour, no channel named: the channels' sum
+        rho, truth = rho.sum(axis=-1), None if truth is None else truth.sum(axis=-1)
+        what = f"sum of channels {', '.join(channels)}"
+    else:
+        truth = truth[..., c] if truth is not None and truth.ndim == 4 and c is not None else truth
+        what = f"channel {channel}" if channel else ""
     title = (
         f"{os.path.basename(density_path)}: timestep {t} (frameset {prov['timesteps'][0] + t}, t = {time:.3f} s)"
+        + (f"; {what}" if what else "")
         + ("; truth from the simulated take" if truth is not None else "")
     )
     if velocity is not None:
@@ -197,7 +207,7 @@ def cmd_inspect(args) -> int:
 
         check_output(args.slices, [args.file, args.take], "PNG image", args.force, option="--slices")
         with replacing(args.slices) as tmp:
-            _, truth = plot_slices(args.file, tmp, args.timestep, args.take)
+            _, truth = plot_slices(args.file, tmp, args.timestep, args.take, args.channel)
         print(f"  slices and projections{' beside the truth' if truth else ''}: {args.slices}")
     return 0
 
@@ -213,5 +223,6 @@ def register(sub) -> None:
         "(metre axes), beside the simulator's truth on simulated takes",
     )
     p.add_argument("--timestep", type=int, default=0, help="--slices: the timestep (default 0)")
+    p.add_argument("--channel", help="--slices of a colour density: one channel (default: the channels' sum)")
     p.add_argument("--take", help="--slices: the take holding the truth (default: the one in the provenance)")
     p.set_defaults(func=cmd_inspect)

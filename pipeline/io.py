@@ -15,11 +15,13 @@ from typing import Any
 
 import numpy as np
 
+from calib.formats import load_camera_models
+from capture.recording import Take
+from recon.errors import InputError
 from recon.geometry import Volume
 
-from .density import DENSITY_UNITS, is_density, open_h5, volume_of
+from .density import DensityFile
 from .reconstruct import backgrounds_used, check_models, scene_parameters
-from .take import InputError, Take, load_camera_models
 
 
 def load_frameset(take_path, cameras_dir, t: int = 0, holdout: bool = False) -> tuple[dict, dict, Volume]:
@@ -52,7 +54,8 @@ def scene_options(take_path, names=None) -> dict:
 
 @dataclasses.dataclass
 class Density:
-    """A density sequence as arrays. density: (T, Z, Y, X) float32 (rho, dimensionless; see `units`);
+    """A density sequence as arrays. density: (T, Z, Y, X) float32, (T, Z, Y, X, C) for colour (rho,
+    dimensionless; see `units`);
     x, y, z: voxel-centre coordinates (m); time: (T,) s from the take's first frameset; timesteps: the
     indices of these T timesteps in the file; spacing, origin: (dx, dy, dz) and the first voxel centre
     (x0, y0, z0), m; volume: the box; attrs: units, sigma_t and the provenance (dict)."""
@@ -66,6 +69,7 @@ class Density:
     volume: Volume
     attrs: dict
     velocity: np.ndarray | None = None  # (T, Z, Y, X, 3) m/s, components x, y, z; None when not stored
+    channels: list = dataclasses.field(default_factory=lambda: ["grey"])  # density (T, Z, Y, X, C) when > 1
 
     @property
     def spacing(self) -> tuple[float, float, float]:
@@ -79,38 +83,35 @@ class Density:
 
 def load_density(path, timesteps: slice | None = None) -> Density:
     """The stored timesteps (optionally a slice of them) of a firerig density file, as arrays."""
-    with open_h5(path) as f:
-        if not is_density(f):
-            raise InputError(f"{path}: not a firerig density file")
-        stored = np.flatnonzero(f["done"][()])[timesteps or slice(None)]
+    with DensityFile(path) as f:
+        stored = f.stored[timesteps or slice(None)]
         if len(stored) == 0:
             raise InputError(f"{path}: no stored timesteps in the requested range")
-        d = f["density"]
-        attrs: dict[str, Any] = {k: (v.decode() if isinstance(v, bytes) else v) for k, v in d.attrs.items()}
-        attrs.setdefault("description", DENSITY_UNITS)
-        attrs["provenance"] = json.loads(f.attrs["provenance"])
-        attrs.setdefault("sigma_t", float(attrs["provenance"]["parameters"].get("sigma_t", 1.0)))
+        attrs: dict[str, Any] = f.density_attrs()
+        attrs["provenance"] = f.provenance
+        velocity = np.stack([f.velocity(int(t)) for t in stored]) if f.has_velocity else None
         return Density(
-            np.stack([d[int(t)] for t in stored]),
-            f["x"][()],
-            f["y"][()],
-            f["z"][()],
-            f["time"][()][stored],
+            np.stack([f.density(int(t)) for t in stored]),
+            f.volume.axis("x"),
+            f.volume.axis("y"),
+            f.volume.axis("z"),
+            f.times[stored],
             stored,
-            volume_of(f),
+            f.volume,
             attrs,
-            np.stack([f["velocity"][int(t)] for t in stored]) if "velocity" in f else None,
+            velocity,
+            f.channels,
         )
 
 
 def open_density(path, timesteps: slice | None = None):
-    """The density as an xarray.DataArray named 'density', dims (time, z, y, x), coordinates x, y, z (m,
-    voxel centres), time (s) and timestep (index in the file); attrs: units, sigma_t, description and
-    provenance (JSON text)."""
+    """The density as an xarray.DataArray named 'density', dims (time, z, y, x) (and channel for colour),
+    coordinates x, y, z (m, voxel centres), time (s), timestep (index in the file) and channel (names);
+    attrs: units, sigma_t, description and provenance (JSON text)."""
     import xarray as xr
 
     d = load_density(path, timesteps)
-    attrs = {k: v for k, v in d.attrs.items() if k != "provenance"}
+    attrs = {k: v for k, v in d.attrs.items() if k not in ("provenance", "channels")}
     attrs["provenance"] = json.dumps(d.attrs["provenance"], sort_keys=True)
     coords = {
         "time": ("time", d.time, {"units": "s"}),
@@ -119,4 +120,7 @@ def open_density(path, timesteps: slice | None = None):
         "y": ("y", d.y, {"units": "m"}),
         "x": ("x", d.x, {"units": "m"}),
     }
-    return xr.DataArray(d.density, dims=("time", "z", "y", "x"), coords=coords, name="density", attrs=attrs)
+    dims: tuple[str, ...] = ("time", "z", "y", "x")
+    if d.density.ndim == 5:
+        dims, coords["channel"] = dims + ("channel",), ("channel", list(d.channels))
+    return xr.DataArray(d.density, dims=dims, coords=coords, name="density", attrs=attrs)

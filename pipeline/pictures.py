@@ -71,7 +71,12 @@ def annotated_frame(
     dpi, top, right = 100, 34, 92
     fig = plt.figure(figsize=((W + right) / dpi, (H + top) / dpi), dpi=dpi)
     ax = fig.add_axes((0, 0, W / (W + right), H / (H + top)))
-    art = ax.imshow(image, cmap=cmap, vmin=vmin, vmax=vmax, interpolation="nearest")
+    if np.ndim(image) == 3:  # colour: the channels scaled together; the bar gives the scale of each
+        ax.imshow(np.clip((np.asarray(image) - vmin) / (vmax - vmin), 0, 1), interpolation="nearest")
+        art = plt.cm.ScalarMappable(plt.Normalize(vmin, vmax), "gray")
+        label = "intensity per channel (DN)" if label == DN_LABEL else label
+    else:
+        art = ax.imshow(image, cmap=cmap, vmin=vmin, vmax=vmax, interpolation="nearest")
     for e in edges or ():
         ax.plot(e[:, 0], e[:, 1], color="#4fc3f7", lw=0.8, alpha=0.9)
     ax.set_xlim(-0.5, W - 0.5)
@@ -79,7 +84,7 @@ def annotated_frame(
     ax.axis("off")
     cax = fig.add_axes(((W + 8) / (W + right), 0.06 * H / (H + top), 12 / (W + right), 0.88 * H / (H + top)))
     bar = fig.colorbar(art, cax=cax)
-    bar.set_label("intensity (DN)" if label == DN_LABEL else label, fontsize=8)
+    bar.set_label("intensity (DN)" if label == DN_LABEL else label, fontsize=8)  # colour: per channel
     bar.ax.tick_params(labelsize=7)
     fig.text(0.01, 1 - 4 / (H + top), caption, va="top", ha="left", fontsize=8, family="monospace")
     return _figure_to_rgb(fig)

@@ -28,16 +28,17 @@ import warnings
 import numpy as np
 from tqdm import tqdm
 
+from calib.formats import load_camera_models
+from capture.recording import Take
 from capture.safeio import check_log, check_output, replacing
 from recon import presets
-from recon.errors import OptionError, OutputError
+from recon.errors import InputError, OptionError, OutputError
 from recon.options import ReconOptions
 
 from .blas import one_thread_env
-from .density import DensityWriter, open_h5, read_figures, sha256
+from .density import GREY, RGB, DensityWriter, open_h5, read_figures, sha256
 from .recon_options import check_memory, check_options, parse_set
 from .reconstruct import Task, check_models, run_task, scene_parameters, take_estimates
-from .take import InputError, Take, load_camera_models
 from .timesteps import parse_timesteps as _timesteps
 
 RUN_DEFAULTS = {
@@ -87,12 +88,13 @@ def plan(take_path, cameras_dir, timesteps=None, preset="spacetime", options=Non
         sizes = [tuple(int(v) for v in models[n].imagersize()) for n in inputs]
         check_memory(params, sizes, float(np.prod(np.subtract(volume.hi[:2], volume.lo[:2]))), workers)
         times = (take.frameset_ts[list(ts)] - take.frameset_ts[0]) * 1e-9
+        take_id, channels = take.take_id, take.channels()
         used = inputs + [h for h in take.holdout_cameras() if h in models]
         backgrounds = [n for n in used if take.background(n) is not None]
         if backgrounds and set(backgrounds) >= set(used):
             params.pop("background", None)  # every camera uses its empty-scene frames: the scalar is unused
         background_used = {
-            n: f"mean of /background/{n} ({take.f['background/' + n].shape[0]} frames)"
+            n: f"mean of /background/{n} ({take.background_frames(n)} frames)"
             if n in backgrounds
             else params.get("background", 0.0)
             for n in used
@@ -102,6 +104,8 @@ def plan(take_path, cameras_dir, timesteps=None, preset="spacetime", options=Non
     provenance = {
         "take": take_path,
         "take_sha256": sha256(take_path),
+        "take_id": take_id,
+        "channels": RGB if channels == 3 else GREY,
         "cameras_dir": cameras_dir,
         "cameras": inputs,
         "camera_sha256": {n: sha256(f"{cameras_dir}/{n}.cameramodel") for n in used},

@@ -13,11 +13,13 @@ import numpy as np
 
 import recon
 import recon.spacetime
+from calib.formats import load_camera_models
+from capture.recording import Take
+from recon.errors import InputError
 from recon.geometry import Volume
 from recon.metrics import nrmse, relative_rmse
 
 from .density import reconstruction_blobs
-from .take import InputError, Take, load_camera_models
 
 
 def scene_parameters(take: Take) -> dict:
@@ -39,7 +41,7 @@ def check_models(take: Take, models: dict, folder) -> list[str]:
             f"{', '.join(missing)} ({', '.join(f'{n}.cameramodel' for n in missing)})"
         )
     for n in inputs + [h for h in take.holdout_cameras() if h in models]:
-        H, W = take.f[f"cameras/{n}/frames"].shape[1:3]
+        H, W = take.frame_shape(n)[:2]
         w, h = (int(v) for v in models[n].imagersize())
         if (w, h) != (W, H):
             raise InputError(f"{folder}/{n}.cameramodel is {w}x{h}, the take's {n} frames are {W}x{H}")

@@ -6,20 +6,19 @@ Simulated rigs also store /truth: the flame's density of every frameset and the 
 from __future__ import annotations
 
 import contextlib
-import io
 import math
 import os
 import sys
 import threading
 
-import hdf5plugin
 import numpy as np
 
 from capture.backends import open_camera, settings_from_spec
 from capture.recorder import Recorder, RecordSummary, SyncConfig
-from capture.recording import MAIN_PART, RecordingWriter
+from capture.recording import MAIN_PART, RecordingWriter, append_truth, create_truth, has_part
 from capture.rig import load_rig
 from capture.safeio import check_output, file_kind
+from capture.sim import COLOUR_FORMATS
 from recon.errors import OptionError, OutputError
 
 LOCKED_PTP = ("master", "slave")
@@ -77,9 +76,9 @@ def record(
         check_output(preview, [rig_path, out], "PNG image", force, option="--preview")
     if os.path.exists(out) and file_kind(out) not in (None, "take", "chessboard take", "HDF5 file"):
         os.unlink(out)  # force: a file of another kind (check_output refused it without)
-    elif os.path.exists(out) and force and _holds_part(out, part):
+    elif os.path.exists(out) and force and has_part(out, part):
         os.unlink(out)
-    elif os.path.exists(out) and _holds_part(out, part):
+    elif os.path.exists(out) and has_part(out, part):
         raise OutputError(
             f"-o {out}: already holds part {part!r}; write it to another file, or pass --force to start a new one"
         )
@@ -125,13 +124,6 @@ def record(
     return summary
 
 
-def _holds_part(path, part: str) -> bool:
-    from capture.h5io import open_h5
-
-    with open_h5(path, "take") as f:
-        return part in f or f"parts/{part}" in f
-
-
 class _SimTruth:
     """/truth for simulated rigs: the scene's density per frameset, and the true camera models.
 
@@ -155,43 +147,19 @@ class _SimTruth:
 
     def create(self, f):
         sc = self.scene
-        g = f.create_group("truth")
-        g.attrs.update(sigma_t=sc.sigma_t, I_inf=sc.I_inf, background=sc.background, preset=sc.preset, seed=sc.seed)
-        g.create_dataset(
-            "density",
-            shape=(0, *sc.volume.shape),
-            maxshape=(None, *sc.volume.shape),
-            dtype=np.float32,
-            chunks=(1, *sc.volume.shape),
-            compression="gzip",
-            compression_opts=1,
-        )
-        g.create_dataset(
-            "velocity",
-            shape=(0, *sc.volume.shape, 3),
-            maxshape=(None, *sc.volume.shape, 3),
-            dtype=np.float32,
-            chunks=(1, *sc.volume.shape, 3),
-            **hdf5plugin.Blosc(cname="lz4", clevel=1, shuffle=hdf5plugin.Blosc.SHUFFLE),  # fast: beside the frames
-        ).attrs.update(units="m/s", components=["x", "y", "z"])
-        for c in self.cams:
-            buf = io.StringIO()
-            c.model.write(buf)
-            g.create_dataset(f"cameras/{c.name}", data=buf.getvalue())
+        attrs = {"sigma_t": sc.sigma_t, "I_inf": sc.I_inf, "background": sc.background, "preset": sc.preset}
+        attrs["seed"] = sc.seed
+        if any(c.pixel_format in COLOUR_FORMATS for c in self.cams):
+            attrs["colour"] = list(sc.colour)
+        create_truth(f, sc.volume.shape, attrs, {c.name: c.model for c in self.cams})
 
     def write(self, writer, fs):
         """Store the density of frameset fs: the simulator's frame of its cameras' device timestamps (the
         key is the trigger index in software trigger but a timestamp in free-run)."""
-        ds = writer.f["truth/density"]
-        i = writer.n_framesets - 1
         names = {c.name for c in self.cams}
         stamp = next(v for n, v in fs.device_ns.items() if n in names and v > 0)
         t = self.cams[0].frame_index(stamp)
-        ds.resize(i + 1, axis=0)
-        ds[i] = self.scene.density(t)
-        vs = writer.f["truth/velocity"]
-        vs.resize(i + 1, axis=0)
-        vs[i] = self.kept_velocity[t]
+        append_truth(writer.f, writer.n_framesets - 1, self.scene.density(t), self.kept_velocity[t])
         with self.lock:
             for old in [k for k in self.kept if k <= t]:
                 del self.kept[old]

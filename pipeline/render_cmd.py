@@ -10,7 +10,6 @@ in DN (the recording's scale), the timestep, its time, the camera or angle and t
 from __future__ import annotations
 
 import dataclasses
-import json
 import os
 import pathlib
 import shutil
@@ -20,15 +19,15 @@ from typing import TYPE_CHECKING
 import mrcal
 import numpy as np
 
-from capture.safeio import check_output, replacing
+from capture.recording import Take
+from capture.safeio import check_output, check_replaced, replacing
 from capture.simrig import look_at_rt_cam_ref
-from recon.errors import OptionError, ResourceError
+from recon.errors import InputError, OptionError, ResourceError
 from recon.render import render_image
 
-from .density import is_density, open_h5, volume_of
+from .density import DensityFile, check_identity
 from .pictures import annotated_frame, box_edges_px, check_cmap, grey_frame
 from .reconstruct import backgrounds_used
-from .take import InputError, Take
 from .timesteps import parse_timesteps as _timesteps
 
 if TYPE_CHECKING:
@@ -68,9 +67,12 @@ def turntable_cameras(
 
 
 def to_rgb(image, I_inf: float, cmap: str = "inferno") -> np.ndarray:
-    """(H, W) intensity -> (H, W, 3) uint8 through a colour map (0 black .. I_inf white-hot for inferno)."""
+    """(H, W) intensity -> (H, W, 3) uint8 through a colour map (0 black .. I_inf white-hot for inferno);
+    an (H, W, 3) colour image is scaled (0 .. I_inf -> 0 .. 255) instead."""
     from matplotlib import colormaps
 
+    if np.ndim(image) == 3:
+        return (np.clip(np.asarray(image) / I_inf, 0, 1) * 255).astype(np.uint8)
     return (colormaps[cmap](np.clip(image / I_inf, 0, 1))[..., :3] * 255).astype(np.uint8)
 
 
@@ -155,16 +157,24 @@ def _background(prov: dict, name: str, scalar: float, model):
     return scalar
 
 
-def take_renderer(f, t: int, take_path=None, cameras_dir=None) -> ImageBasedRenderer:
-    """recon.ibr renderer of stored timestep t of the open density file f: it warps the reconstruction's own
+def check_channel_method(d: DensityFile, channel, method: str) -> None:
+    """Refuse the image-based methods on a colour density (recon.ibr warps grey views only)."""
+    if method != "ray" and d.colour:
+        raise OptionError(
+            f"--method {method}: {d.path} is a colour density; recon.ibr warps grey views (use --method ray)"
+        )
+    d.channel_index(channel)
+
+
+def take_renderer(d: DensityFile, t: int, take_path=None, cameras_dir=None) -> ImageBasedRenderer:
+    """recon.ibr renderer of stored timestep t of the open density file d: it warps the reconstruction's own
     inputs, frameset timesteps[0] + t of the take (the provenance's, or take_path) seen by the provenance's
     input cameras, with their models from cameras_dir (default the provenance's) and the take's backgrounds."""
+    from calib.formats import load_camera_models
+    from capture.recording import Take
     from recon.ibr import ImageBasedRenderer, InputViews
 
-    from .take import Take, load_camera_models
-
-    prov = json.loads(f.attrs["provenance"])
-    params = prov["parameters"]
+    prov, params = d.provenance, d.parameters
     models = load_camera_models(cameras_dir or prov["cameras_dir"])
     missing = [n for n in prov["cameras"] if n not in models]
     if missing:
@@ -174,7 +184,7 @@ def take_renderer(f, t: int, take_path=None, cameras_dir=None) -> ImageBasedRend
         bgs = {n: take.background(n) for n in images}
     bg = {n: params.get("background", 0.0) if b is None else b for n, b in bgs.items()}
     views = InputViews(images, {n: models[n] for n in images}, bg, params.get("I_inf"), params.get("eps"))
-    return ImageBasedRenderer(f["density"][t], volume_of(f), params.get("sigma_t", 1.0), views)
+    return ImageBasedRenderer(d.density(t), d.volume, params.get("sigma_t", 1.0), views)
 
 
 def render(
@@ -194,11 +204,16 @@ def render(
     take=None,
     cameras=None,
     raw: bool = False,
+    channel: str | None = None,
+    force: bool = False,
 ) -> int:
     """Render and write `out`; returns the number of frames. Intensities are DN of the recording (Eq. 5.5
     with the reconstruction's I_inf, sigma_t and background), so a frame compares with a recorded image.
     method: ray tracing, or recon.ibr's 'mlvr' / 'ldi' (`layers`) warping the take's input images.
-    raw: `out` is a folder that gets one 32-bit float TIFF per timestep (pixel = DN, the camera's size)."""
+    raw: `out` is a folder that gets one 32-bit float TIFF per timestep (pixel = DN, the camera's size).
+    A colour density renders colour images ((H, W, 3) DN); `channel` names one channel to render alone.
+    mlvr/ldi warp the take's images: the take and models must be the density's own (check_identity; force:
+    a warning instead)."""
     from recon.ibr import check_method
 
     check_method(method, layers)
@@ -210,33 +225,34 @@ def render(
         raise OptionError(f"--zoom must be > 0, got {zoom}")
     if look.vmax is not None and look.vmax <= 0:
         raise OptionError(f"--vmax must be > 0 DN, got {look.vmax}")
-    with open_h5(density_path) as f:
-        if not is_density(f):
-            raise InputError(f"{density_path}: not a firerig density file")
-        prov = json.loads(f.attrs["provenance"])
-        params = prov["parameters"]
-        volume = volume_of(f)
-        times = f["time"][()]
-        stored = np.flatnonzero(f["done"][()])[timesteps or slice(None)]
+    with DensityFile(density_path) as d:
+        check_channel_method(d, channel, method)
+        if method != "ray":
+            check_identity(d, take or d.provenance["take"], cameras or d.provenance["cameras_dir"], force)
+        prov, params, volume, times = d.provenance, d.parameters, d.volume, d.times
+        stored = d.stored[timesteps or slice(None)]
         if len(stored) == 0:
             raise InputError(f"{density_path}: no stored timesteps in the requested range")
+        c = d.channel_index(channel)
         sigma_t, I_inf = params.get("sigma_t", 1.0), params.get("I_inf", 256.0)
+        I_inf = I_inf if c is None or np.ndim(I_inf) == 0 else I_inf[c]
         background = params.get("background", 0.0)
         first_only = str(out).lower().endswith(".png") and not raw
         if camera is not None:
             shots, background = _camera_shots(camera, prov, background, stored, first_only)
+            background = background[..., c] if c is not None and np.ndim(background) == 3 else background
         else:
             shots = _turntable_shots(volume, stored, turntable_frames, size, elevation_deg, zoom, first_only)
-        full_scale = I_inf - 1.0  # the recording's I_max = I_inf - eps (eps = 1 DN, thesis section 5.1)
+        full_scale = float(np.max(I_inf)) - 1.0  # the recording's I_max = I_inf - eps (eps = 1 DN, section 5.1)
         frames = []
         warp: dict[int, ImageBasedRenderer] = {}  # timestep -> its recon.ibr renderer, built once
 
         def draw(m, t):
             if method == "ray":
-                return render_image(f["density"][t], volume, m, sigma_t, I_inf, background)
+                return render_image(d.density(t, channel), volume, m, sigma_t, I_inf, background)
             if t not in warp:
                 warp.clear()
-                warp[t] = take_renderer(f, t, take, cameras)
+                warp[t] = take_renderer(d, t, take, cameras)
             return warp[t].render(m, method, layers, background)
 
         for m, t, where in shots:
@@ -244,9 +260,10 @@ def render(
             if raw:
                 frames.append(np.asarray(image, np.float32))
                 continue
+            what = f"  channel {channel}" if channel else ("  colour" if d.colour else "")
             caption = (
                 f"{pathlib.Path(density_path).name}  timestep {t}  t = {times[t]:.3f} s"
-                f"{'' if method == 'ray' else f'  ({method})'}\n{where}"
+                f"{'' if method == 'ray' else f'  ({method})'}{what}\n{where}"
             )
             frames.append(_frame(image, m, volume, look, full_scale, caption))
     if raw:
@@ -270,9 +287,7 @@ def _render_raw(args) -> int:
     out = args.output.rstrip(os.sep) or os.sep
     if os.path.exists(out) and os.listdir(out) and not args.force:
         raise OptionError(f"{out}: the folder is not empty; rerun with --force to replace it")
-    for p in (args.density, args.camera, args.take):
-        if p and os.path.exists(p) and os.path.realpath(p).startswith(os.path.realpath(out) + os.sep):
-            raise OptionError(f"{out}: holds the input {p}; choose another folder")
+    check_replaced(out, [args.density, args.camera, args.take, args.cameras])  # capture.safeio
     tmp = out + ".partial"
     shutil.rmtree(tmp, ignore_errors=True)
     try:
@@ -287,6 +302,8 @@ def _render_raw(args) -> int:
             take=args.take,
             cameras=args.cameras,
             raw=True,
+            channel=args.channel,
+            force=args.force,
         )
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
@@ -366,6 +383,8 @@ def cmd_render(args) -> int:
             layers=args.layers,
             take=args.take,
             cameras=args.cameras,
+            channel=args.channel,
+            force=args.force,
         )
     print(f"render: wrote {n} frame{'s' * (n > 1)} to {args.output}")
     return 0
@@ -397,6 +416,7 @@ def register(sub) -> None:
     p.add_argument("--elevation", type=float, default=15.0, help="turntable: degrees above the box's centre")
     p.add_argument("--zoom", type=float, default=1.0, help="turntable: > 1 closer, < 1 wider (1: the box fills it)")
     p.add_argument("--fps", type=float, default=10.0)
+    p.add_argument("--channel", help="a colour density's channel to render alone (default: colour images)")
     add_look_arguments(p)
     add_method_arguments(p)
     p.add_argument(

@@ -410,12 +410,27 @@ def render_image(
     background=0.0,
     step: float | None = None,
 ) -> np.ndarray:
-    """Noise-free image (H, W) float64 in intensity units (Eq. 5.5) of `density` seen by `model`.
+    """Noise-free image (H, W) float64 in intensity units (Eq. 5.5) of `density` (Z, Y, X) seen by `model`;
+    (H, W, C) for a colour density (Z, Y, X, C), channel by channel (thesis section 5.3.7), with I_inf
+    scalar or (C,) and background scalar, (H, W) or (H, W, C).
 
     Any image size: the line integrals are ray_operator's matrix-free kernels (its chords cached per
     camera), equal to ray_line_integrals' to float rounding."""
     rho = np.asarray(density, dtype=np.float32)
+    if rho.ndim == 4 and rho.shape[:3] == volume.shape:
+        n = rho.shape[3]
+        I_c = np.broadcast_to(np.asarray(I_inf, float), (n,))
+        bg = np.asarray(background, float)
+        return np.stack(
+            [
+                render_image(
+                    rho[..., c], volume, model, sigma_t, float(I_c[c]), bg[..., c] if bg.ndim == 3 else bg, step
+                )
+                for c in range(n)
+            ],
+            axis=-1,
+        )
     if rho.shape != volume.shape:
         raise ValueError(f"density shape {rho.shape} does not match the volume's {volume.shape}")
     L = sigma_t * ray_operator(volume, model, step, max_matrix_bytes=0).image(rho)
-    return forward(L, I_inf, background)
+    return forward(L, float(np.mean(I_inf)) if np.ndim(I_inf) else I_inf, background)

@@ -42,9 +42,9 @@ __all__ = ["VoxelResult", "fit_frame", "estimate_velocity", "advect", "reconstru
 
 @dataclasses.dataclass
 class VoxelResult:
-    """One timestep: rho (Z, Y, X) float32 (1/(sigma_t m)), velocity (Z, Y, X, 3) m/s (x, y, z components;
-    None for a one-frame sequence), gains name -> float, figures (input_rmse DN, seconds, hull_voxels,
-    pose_shift_px)."""
+    """One timestep: rho (Z, Y, X) float32 (1/(sigma_t m)), or (Z, Y, X, C) for colour, velocity (Z, Y, X, 3)
+    m/s (x, y, z components; None for a one-frame sequence), gains name -> float, figures (input_rmse DN,
+    seconds, hull_voxels, pose_shift_px)."""
 
     rho: np.ndarray
     velocity: np.ndarray | None
@@ -52,7 +52,7 @@ class VoxelResult:
     figures: dict
     volume: Volume | None = None
     sigma_t: float = 1.0
-    I_inf: float = 256.0
+    I_inf: float | np.ndarray = 256.0
     background: float = 0.0
     seconds: float = 0.0
     options: dict = dataclasses.field(default_factory=dict)
@@ -66,7 +66,7 @@ class VoxelResult:
         """rho (Z, Y, X) float32 on the volume's grid, or trilinearly resampled onto `shape`."""
         if shape is None or tuple(shape) == self.rho.shape:
             return self.rho
-        factors = [a / b for a, b in zip(shape, self.rho.shape)]
+        factors = [a / b for a, b in zip(shape, self.rho.shape)] + [1.0] * (self.rho.ndim - 3)
         return np.clip(scipy.ndimage.zoom(self.rho, factors, order=1), 0, None).astype(np.float32)
 
     def render(self, model: mrcal.cameramodel, background=None) -> np.ndarray:
@@ -330,6 +330,7 @@ def refine_poses(
 
     scene: fit_frame's I_inf, sigma_t, background. Returns (cameras, name -> total shift (dx, dy) in
     pixels of the given images)."""
+    frames, scene = [luminance(f) for f in frames], luminance_scene(scene)
     seen = {n for images in frames for n in images}
     cams = {n: m for n, m in cameras.items() if n in seen}  # the cameras with images: never a held-out one
     total = {n: np.zeros(2) for n in cams}
@@ -400,7 +401,25 @@ def reconstruct_sequence(
 
 
 def solve_window(frames, cameras, volume, opts: ReconOptions, times, scene: dict, shifts=None) -> list[VoxelResult]:
-    """reconstruct_sequence's forward pass over `frames` with the cameras as given (poses already refined)."""
+    """reconstruct_sequence's forward pass over `frames` with the cameras as given (poses already refined).
+    Colour frames ((H, W, C) images) are solved channel by channel (thesis section 5.3.7, separate
+    channels) and merged by merge_channels: one velocity, from the channels' summed density."""
+    n_channels = max(np.ndim(im) for im in frames[0].values()) if frames and frames[0] else 2
+    if n_channels == 3:
+        C = next(im.shape[2] for im in frames[0].values())
+        parts = [
+            solve_window(
+                [{n: im[..., c] for n, im in fr.items()} for fr in frames],
+                cameras,
+                volume,
+                opts,
+                times,
+                channel_scene(scene, c, C),
+                shifts,
+            )
+            for c in range(C)
+        ]
+        return merge_channels(parts, volume, times)
     out: list[VoxelResult] = []
     velocity = None
     for t, images in enumerate(frames):
@@ -428,6 +447,59 @@ def solve_window(frames, cameras, volume, opts: ReconOptions, times, scene: dict
     return out
 
 
+# ------------------------------------------------------------------------------------------- colour
+def luminance(images: dict) -> dict:
+    """name -> (H, W) image: colour images' channel mean, grey ones as they are (for poses and selection)."""
+    return {n: np.asarray(im, float).mean(axis=2) if np.ndim(im) == 3 else im for n, im in images.items()}
+
+
+def luminance_scene(scene: dict) -> dict:
+    """scene with I_inf and the backgrounds averaged over channels (luminance's scene)."""
+    bg = scene.get("background", 0.0)
+
+    def mean(b):
+        return np.asarray(b, float).mean(axis=2) if np.ndim(b) == 3 else b
+
+    return {
+        **scene,
+        "I_inf": float(np.mean(scene["I_inf"])),
+        "background": {n: mean(b) for n, b in bg.items()} if isinstance(bg, dict) else float(np.mean(bg)),
+    }
+
+
+def channel_scene(scene: dict, c: int, n: int) -> dict:
+    """scene of colour channel c of n: its I_inf (scalar or (n,)) and background (scalar, (H, W) or (H, W, n))."""
+
+    def pick(b):
+        return np.asarray(b, float)[..., c] if np.ndim(b) == 3 else b
+
+    bg = scene.get("background", 0.0)
+    return {
+        **scene,
+        "I_inf": float(np.broadcast_to(np.asarray(scene["I_inf"], float), (n,))[c]),
+        "background": {k: pick(b) for k, b in bg.items()} if isinstance(bg, dict) else pick(bg),
+    }
+
+
+def merge_channels(parts: list[list[VoxelResult]], volume: Volume, times) -> list[VoxelResult]:
+    """Per-channel sequences (C lists of T results) as one: rho (Z, Y, X, C), velocity of the summed density
+    (estimate_velocity), gains the channels' geometric mean per view, input_rmse their RMS."""
+    out = []
+    for t, per in enumerate(zip(*parts)):
+        rho = np.stack([r.rho for r in per], axis=-1)
+        gains = {n: float(np.exp(np.mean([np.log(max(r.gains[n], 1e-12)) for r in per]))) for n in per[0].gains}
+        figures = {**per[0].figures, "input_rmse": float(np.sqrt(np.mean([r.figures["input_rmse"] ** 2 for r in per])))}
+        res = dataclasses.replace(per[0], rho=rho, gains=gains, figures=figures, velocity=None)
+        res.I_inf = np.array([r.I_inf for r in per])
+        res.seconds = float(sum(r.seconds for r in per))
+        if t > 0 and times[t] > times[t - 1]:
+            res.velocity = estimate_velocity(out[-1].rho.sum(-1), rho.sum(-1), volume, float(times[t] - times[t - 1]))
+        out.append(res)
+    if len(out) > 1:
+        out[0].velocity = out[1].velocity
+    return out
+
+
 # ------------------------------------------------------------------------------------- model economy
 SMOOTHNESS_CHOICES = (1e-5, 1e-4, 1e-3)
 SELECTION_TOLERANCE = 0.005  # ties: the strongest smoothing within 0.5 % of the best CV error
@@ -443,6 +515,7 @@ def select_model(frames: list[dict], cameras: dict, volume: Volume, options: Rec
 
     Returns (options with the chosen smoothness, table: list of {'smoothness', 'cv_rel_rmse'})."""
     table = []
+    frames, scene = [luminance(f) for f in frames], luminance_scene(scene)
     bg = scene.get("background", 0.0)
     for s in SMOOTHNESS_CHOICES:
         opts = options.replace(smoothness=s, voxel_iterations=max(options.voxel_iterations // 2, 3))

@@ -13,8 +13,9 @@ import numpy as np
 import pytest
 
 import recon
+from calib.formats import load_camera_models
+from capture.recording import Take
 from pipeline.cli import main
-from pipeline.take import Take, load_camera_models
 from recon.metrics import relative_rmse
 
 HELDOUT_BOUND = 0.2

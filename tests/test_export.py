@@ -22,6 +22,12 @@ SPACING = (0.04, 0.04, 0.04)
 ORIGIN = (-0.14, -0.10, 0.02)  # the first voxel centres
 
 
+def filters(ds) -> list[int]:
+    """The HDF5 filter ids of a dataset (Fletcher-32 is built into HDF5: every reader decodes it)."""
+    plist = ds.id.get_create_plist()
+    return [plist.get_filter(i)[0] for i in range(plist.get_nfilters())]
+
+
 def write_density(path, T=3, compress=True):
     """A density file from the real writer holding distinct, known values: rho[t, k, j, i] = t + i/10 + j/100 +
     k/1000 (every voxel's position and timestep recoverable from its value)."""
@@ -93,20 +99,20 @@ def test_ome_tiff_reads_back_with_tifffile(density, tmp_path):
     import tifffile
 
     path, rho = density
-    export(path, "tiff", tmp_path / "t", "--timesteps", "1")
+    export(path, "tiff", tmp_path / "t", "--timesteps", "1:3")
     (f,) = (tmp_path / "t").glob("*.ome.tif")
     with tifffile.TiffFile(f) as tif:
-        assert tif.is_ome and tif.series[0].axes == "ZYX"
-        assert np.array_equal(tif.asarray(), rho[1])
+        assert tif.is_ome and tif.series[0].axes == "TZYX"  # one file, a time axis
+        assert np.array_equal(tif.asarray(), rho[1:3])
         ome = ET.fromstring(tif.ome_metadata)
     ns = {"o": ome.tag.split("}")[0][1:]}
     pixels = ome.find("o:Image/o:Pixels", ns)
     assert [float(pixels.get(f"PhysicalSize{a}")) for a in "XYZ"] == pytest.approx(SPACING)
     assert {pixels.get(f"PhysicalSize{a}Unit") for a in "XYZ"} == {"m"}
-    planes = pixels.findall("o:Plane", ns)
-    assert len(planes) == 12
-    assert [float(planes[0].get(f"Position{a}")) for a in "XYZ"] == pytest.approx(ORIGIN)
-    assert float(planes[5].get("PositionZ")) == pytest.approx(ORIGIN[2] + 5 * 0.04)
+    assert float(pixels.get("TimeIncrement")) == pytest.approx(0.01) and pixels.get("TimeIncrementUnit") == "s"
+    assert int(pixels.get("SizeT")) == 2 and int(pixels.get("SizeZ")) == 12
+    name = ome.find("o:Image", ns).get("Name")
+    assert '"sigma_t": 12.0' in name and '"box_min_m"' in name  # units, sigma_t and the box travel with it
 
 
 def test_zarr_reads_back_with_zarr_and_xarray(density, tmp_path):
@@ -135,8 +141,8 @@ def test_zarr_reads_back_with_zarr_and_xarray(density, tmp_path):
 def test_bad_requests_fail_in_one_line(density, tmp_path, capsys):
     path, _ = density
     cases = [
-        (["--format", "vdb", "-o", str(tmp_path / "v")], "no OpenVDB Python binding"),
-        (["--format", "vti", "-o", str(path)], "the output is the input"),
+        (["--format", "vdb", "-o", str(tmp_path / "v")], "no OpenVDB binding"),
+        (["--format", "vti", "-o", str(path)], "is the input"),
         (["--format", "nrrd", "-o", str(tmp_path), "--timesteps", "7:9"], "exists"),
         (["--format", "nrrd", "-o", str(tmp_path / "x"), "--timesteps", "7:9"], "no stored timesteps"),
     ]
@@ -171,7 +177,7 @@ def test_uncompressed_density_opens_without_hdf5plugin(tmp_path):
     done = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True, text=True, check=True)
     assert float(done.stdout) == pytest.approx(float(rho[0, 5, 3, 2]))
     with h5py.File(path) as f:
-        assert f["density"].id.get_create_plist().get_nfilters() == 0
+        assert filters(f["density"]) == [h5py.h5z.FILTER_FLETCHER32]
 
 
 def test_docs_snippet_runs(sim_take, tmp_path):

@@ -218,8 +218,8 @@ def test_cli_render_and_evaluate_by_method(sim_take, tmp_path, capsys):
     """`firerig render` / `evaluate --method ldi|mlvr` warp the take's own input images of that frameset."""
     from PIL import Image
 
+    from capture.recording import Take
     from pipeline.cli import main
-    from pipeline.take import Take
 
     take, cams = sim_take
     dens = tmp_path / "d.h5"

@@ -8,8 +8,9 @@ import cv2
 import numpy as np
 import pytest
 
+from calib.formats import load_camera_models
+from capture.recording import Take
 from pipeline.cli import main
-from pipeline.take import Take, load_camera_models
 from recon.geometry import project
 from tests.test_formats import look_c2w, nerf_project
 

@@ -10,11 +10,12 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from calib.formats import load_camera_models
+from capture.recording import Take
 from pipeline.cli import main
 from pipeline.density import DensityWriter, sha256, volume_of
 from pipeline.pictures import annotated_frame, box_edges_px
 from pipeline.render_cmd import turntable_cameras
-from pipeline.take import Take, load_camera_models
 from recon.geometry import project
 from recon.render import render_image
 

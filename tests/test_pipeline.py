@@ -15,10 +15,10 @@ import numpy as np
 import pytest
 from PIL import Image
 
+from capture.recording import Take
 from pipeline.cli import main
 from pipeline.density import sha256
 from pipeline.render_cmd import turntable_cameras
-from pipeline.take import Take
 from recon.geometry import Volume, project
 from recon.presets import PRESETS
 
@@ -191,7 +191,7 @@ def test_inspect_prints_structure_and_figures(runs, sim_take, tmp_path, capsys):
     assert main(["inspect", str(runs["w1"]), "--plot", str(png)]) == 0
     out = capsys.readouterr().out
     assert "2/2 timesteps stored, complete" in out and "held-out relative RMSE" in out and "preset fast" in out
-    assert re.search(r"density +\(2, 96, 64, 64\) +float32 chunks \(1, 96, 64, 64\) \[blosc\]", out)
+    assert re.search(r"density +\(2, 96, 64, 64\) +float32 chunks \(1, 96, 64, 64\) \[blosc\+fletcher32\]", out)
     assert png.stat().st_size > 10_000
 
 

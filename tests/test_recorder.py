@@ -149,7 +149,7 @@ def test_background_part_added_to_a_take(sims, tmp_path, capsys):
     assert record(tmp_path, sims, "--frames", "4")[0] == 0
     rc, out = record(tmp_path, sims, "--frames", "3", "--part", "background")
     assert rc == 0, capsys.readouterr().err
-    from pipeline.take import Take
+    from capture.recording import Take
 
     with Take(out) as take:
         assert take.n_framesets == 4 and take.complete

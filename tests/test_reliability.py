@@ -162,7 +162,7 @@ def test_structure_of_takes_density_files_and_models(tiny, tmp_path, capsys):
         tiny["density"], tmp_path / "d.h5", lambda f: fx.replace_dataset(f, "density", np.zeros((2, 6, 6), np.float32))
     )
     assert main(["inspect", str(dens)]) == 2
-    one_error(capsys, "/density must be float32 [T, Z, Y, X]")
+    one_error(capsys, "/density must be float32 [T, Z, Y, X(, C)]")
     cams = fx.model_folder(tiny["cameras"], tmp_path / "c", drop=["cam1"])
     assert main(["process", str(tiny["take"]), "--cameras", str(cams), "-o", str(tmp_path / "o.h5")]) == 2
     one_error(capsys, "no model for the take's input camera cam1")

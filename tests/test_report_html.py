@@ -61,6 +61,12 @@ def with_background(sim_take, tmp_path_factory):
     return bg_take, cams, out
 
 
+def filters(ds) -> list[int]:
+    """The HDF5 filter ids of a dataset (Fletcher-32 is built into HDF5: every reader decodes it)."""
+    plist = ds.id.get_create_plist()
+    return [plist.get_filter(i)[0] for i in range(plist.get_nfilters())]
+
+
 def test_process_and_evaluate_report_the_same_heldout_error(with_background, tmp_path, capsys):
     take, cams, density = with_background
     capsys.readouterr()
@@ -73,7 +79,7 @@ def test_process_and_evaluate_report_the_same_heldout_error(with_background, tmp
         stored = float(f["quality/heldout_rel_rmse"][0])
         prov = json.loads(f.attrs["provenance"])
         units = f["density"].attrs["units"]
-        assert f["density"].id.get_create_plist().get_nfilters() == 0  # --no-compress: plain HDF5
+        assert filters(f["density"]) == [h5py.h5z.FILTER_FLETCHER32]  # --no-compress: plain HDF5
     assert printed == pytest.approx(stored, abs=5e-5)  # the same function: equal to the printed 4 decimals
     assert "background" not in prov["parameters"]  # every camera used its images: no scalar beside them
     assert prov["background_used"]["val0"] == "mean of /background/val0 (2 frames)"
@@ -155,7 +161,7 @@ def test_report_bad_inputs_fail_in_one_line(with_background, tmp_path, capsys):
     for argv, needle in (
         ([str(tmp_path / "none.h5")], "no such file"),
         ([str(take), str(take)], "not a firerig density file"),
-        ([str(take), str(density), "-o", str(density)], "the output is an input"),
+        ([str(take), str(density), "-o", str(density)], "is the input"),
         ([str(take), "-o", str(tmp_path / "no" / "r.html")], "does not exist"),
     ):
         argv = argv if "-o" in argv else argv + ["-o", str(tmp_path / "r.html")]
