@@ -34,7 +34,7 @@ def rig_variant(base: str, old: str, new: str) -> str:
 
 
 def build_cases(d: pathlib.Path, inp: dict) -> list[tuple[str, str, list[str], str]]:
-    """(class, name, argv, expect 'error' | 'ok' | 'either')."""
+    """(class, name, argv, expect 'error' | 'ok' | 'either' | 'damage')."""
     rig, take, cams, dens = (str(inp[k]) for k in ("rig", "take", "cameras", "density"))
     out = d / "out"
     out.mkdir(exist_ok=True)
@@ -264,7 +264,60 @@ def build_cases(d: pathlib.Path, inp: dict) -> list[tuple[str, str, list[str], s
     ):
         add("options", f"process {name}", ["process", take, "--cameras", cams, "-o", o(f"st{len(cases)}.h5"), *extra])
     add("options", "unknown command", ["frobnicate"])
+    layout_cases(d, take, cams, dens, o, add)
     return cases
+
+
+def layout_cases(d: pathlib.Path, take: str, cams: str, dens: str, o, add) -> None:
+    """Issue 20's inputs: newer layouts, a damaged chunk, a take that is not the density's, an RGB take."""
+    import shutil
+
+    import h5py
+
+    for name, src, value in (("take-v9.h5", take, 9), ("density-v9.h5", dens, 9)):
+        shutil.copy(src, d / name)
+        with h5py.File(d / name, "r+") as f:
+            f.attrs["layout_version"] = value
+    add("layouts", "inspect a take of a newer layout", ["inspect", d / "take-v9.h5"])
+    add("layouts", "process a take of a newer layout", ["process", d / "take-v9.h5", "--cameras", cams, "-o", o("v9")])
+    add(
+        "layouts",
+        "export a density of a newer layout",
+        ["export", d / "density-v9.h5", "--format", "vti", "-o", o("e")],
+    )
+    shutil.copy(take, d / "damaged.h5")
+    with h5py.File(d / "damaged.h5") as f:
+        offset = f["cameras/cam0/frames"].id.get_chunk_info(0).byte_offset
+    with open(d / "damaged.h5", "r+b") as fh:
+        fh.seek(offset + 100)
+        byte = fh.read(1)[0]
+        fh.seek(offset + 100)
+        fh.write(bytes([byte ^ 0xFF]))
+    add("layouts", "verify a damaged chunk", ["verify", d / "damaged.h5"], "damage")
+    add("layouts", "process a damaged chunk", ["process", d / "damaged.h5", "--cameras", cams, "-o", o("dmg.h5")])
+    shutil.copy(take, d / "other-take.h5")
+    with h5py.File(d / "other-take.h5", "r+") as f:
+        f.attrs["take_id"] = "another take"
+    add(
+        "layouts",
+        "evaluate another take",
+        ["evaluate", dens, "--take", d / "other-take.h5", "--cameras", cams, "--png", o("m.png")],
+    )
+    add("layouts", "report another take", ["report", d / "other-take.h5", dens, "-o", o("m.html")])
+    shutil.copy(take, d / "rgb-take.h5")
+    with h5py.File(d / "rgb-take.h5", "r+") as f:  # the same take in RGB (channels equal)
+        for name in f["framesets"].attrs["cameras"]:
+            key = f"cameras/{name}/frames"
+            grey = f[key][()]
+            del f[key]
+            f.create_dataset(key, data=np.repeat(grey[..., None], 3, axis=-1), chunks=(1, *grey.shape[1:], 3))
+    argv = ["evaluate", dens, "--take", d / "rgb-take.h5", "--cameras", cams, "--png", o("rgb.png"), "--force"]
+    add("layouts", "evaluate a grey density with an RGB take --force", argv)
+    add(
+        "layouts",
+        "render a channel of a grey density",
+        ["render", dens, "--turntable", "--channel", "red", "-o", o("c.gif")],
+    )
 
 
 class Runner:
@@ -307,6 +360,8 @@ def verdict(expect: str, rc, err: str, changed: list[str]) -> str:
         return "pass"
     if expect == "either" and rc == 2 and len(lines) == 1:
         return "pass"
+    if expect == "damage":  # firerig verify: exit 1 and a report, no error line
+        return "pass" if rc == 1 and not lines else f"EXIT {rc}, {len(lines)} error lines"
     return "pass" if rc == 0 else f"REFUSED (exit {rc})"
 
 
