@@ -53,6 +53,20 @@ def detect(image: np.ndarray, board: BoardSpec) -> np.ndarray | None:
     return canonical_order(image, c.reshape(board.ny, board.nx, 2).astype(np.float64))
 
 
+def detect_stack(images, n: int, board: BoardSpec) -> np.ndarray:
+    """Corners (n, ny, nx, 2) px of n grey images (H, W) from an iterable; NaN where the board is not found.
+
+    Images other than uint8 (16-bit sensors) are scaled to 8 bits for the detector."""
+    c = np.full((n, board.ny, board.nx, 2), np.nan)
+    for i, img in enumerate(images):
+        if img.dtype != np.uint8:
+            img = cv2.normalize(img, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
+        d = detect(img, board)
+        if d is not None:
+            c[i] = d
+    return c
+
+
 @dataclasses.dataclass
 class Corners:
     """Detections of one take. corners: {camera: (N, ny, nx, 2) px, NaN where the board was not found}."""
@@ -101,15 +115,13 @@ def detect_take(
         frames = frames_of(n)
         if frames.ndim != 3:
             raise CalibError(f"/calibration/{n}/frames: expected (N, H, W) grey frames, got shape {frames.shape}")
-        c = np.full((len(frames), board.ny, board.nx, 2), np.nan)
-        for i in range(len(frames)):
-            img = frames[i]
-            if img.dtype != np.uint8:  # 16-bit sensors: scale to 8 bits for the detector
-                img = cv2.normalize(img, None, 0, 255, cv2.NORM_MINMAX).astype(np.uint8)
-            d = detect(img, board)
-            if d is not None:
-                c[i] = d
-        out[n], sizes[n] = c, (frames.shape[2], frames.shape[1])
+        out[n], sizes[n] = (
+            detect_stack((frames[i] for i in range(len(frames))), len(frames), board),
+            (
+                frames.shape[2],
+                frames.shape[1],
+            ),
+        )
     if cache is not None:
         cache.parent.mkdir(parents=True, exist_ok=True)
         arrays: dict[str, Any] = {f"corners_{n}": out[n] for n in names} | {f"size_{n}": sizes[n] for n in names}

@@ -127,13 +127,20 @@ def plot_camera(q: CameraQuality, d: dict, path: pathlib.Path) -> None:
     fig.savefig(path, dpi=90)
 
 
+def _source(man: dict) -> str:
+    """The manifest's input: a take's path, or the image folders/videos per camera."""
+    if "source_take" in man:
+        return str(man["source_take"]["path"])
+    return ", ".join(f"{n}={p}" for n, p in man.get("source_images", {}).items()) or "(unknown)"
+
+
 def quality_report(directory, png: bool = True) -> tuple[str, list[CameraQuality]]:
     """Text summary of a calibration directory (also written to report.txt) and report_<camera>.png files."""
     d = pathlib.Path(directory)
     man, models = load_manifest(d), load_models(d)
     volume = (man["volume"]["min"], man["volume"]["max"])
     lines = [
-        f"calibration of rig {man['rig']} ({man['lensmodel']}) from {man['source_take']['path']}",
+        f"calibration of rig {man['rig']} ({man['lensmodel']}) from {_source(man)}",
         f"world frame: {man['world_frame']['description']}; reference seen by "
         f"{', '.join(man['world_frame']['reference_seen_by'])}",
         f"volume: min {volume[0].tolist()} max {volume[1].tolist()} m; overall RMS {man['rms_px']:.3f} px",
@@ -151,8 +158,9 @@ def quality_report(directory, png: bool = True) -> tuple[str, list[CameraQuality
         )
         warnings += [f"warning: {name}: {w}" for w in q.warnings]
         if q.views_not_found:
-            lines_nf = q.views_not_found if len(q.views_not_found) <= 12 else q.views_not_found[:12] + ["..."]
-            warnings.append(f"note: {name}: board not found in views {', '.join(map(str, lines_nf))}")
+            nf = man["cameras"][name].get("images_not_found") or q.views_not_found  # file names when from images
+            nf = nf if len(nf) <= 12 else nf[:12] + ["..."]
+            warnings.append(f"note: {name}: board not found in views {', '.join(map(str, nf))}")
         if png:
             plot_camera(q, data, d / f"report_{name}.png")
     if len(man["world_frame"]["reference_seen_by"]) < 2:

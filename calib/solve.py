@@ -280,11 +280,19 @@ def calibrate_take(
         corners = detect_take(f, board, sha, out / "corners.npz" if use_cache else None, names)
     focal = [float(rig.camera(n).options.get("focal_px", corners.imagersizes[n][0])) for n in names]
     sol = solve(corners, names, cfg, lensmodel, cfg.focal_estimate_px or focal)
-    return write_solution(sol, out, rig, board, cfg, source=(path, sha))
+    vol = (rig.volume_min.tolist(), rig.volume_max.tolist())
+    roles = {c.name: c.role for c in rig.cameras}
+    source = {"source_take": {"path": str(path.resolve()), "sha256": sha}}
+    return write_solution(sol, out, board, cfg, rig_name=rig.name, volume=vol, roles=roles, source=source)
 
 
-def write_solution(sol: Solution, out: pathlib.Path, rig: Rig, board: BoardSpec, cfg: CalibConfig, source) -> dict:
-    """Write the models and manifest.json into `out`; returns the manifest."""
+def write_solution(
+    sol: Solution, out: pathlib.Path, board: BoardSpec, cfg: CalibConfig, *, rig_name: str, volume, roles, source
+) -> dict:
+    """Write the models and manifest.json into `out`; returns the manifest.
+
+    volume: (min, max) 3-vectors (m); roles: camera -> role; source: manifest entries naming the input
+    ({"source_take": {path, sha256}} or {"source_images": {camera: path}})."""
     out.mkdir(parents=True, exist_ok=True)
     ref = f"the reference board (view {cfg.reference_view:d})"
     world = (
@@ -292,10 +300,10 @@ def write_solution(sol: Solution, out: pathlib.Path, rig: Rig, board: BoardSpec,
         if cfg.Rt_world_board is not None
         else f"{ref}'s frame turned z up: origin at its corner 0, x along its rows, z = -y"
     )
-    vol = {"min": rig.volume_min.tolist(), "max": rig.volume_max.tolist()}
+    vol = {"min": list(volume[0]), "max": list(volume[1])}
     manifest = {
         "format": "firerig-cameras/1",
-        "rig": rig.name,
+        "rig": rig_name,
         "lensmodel": next(iter(sol.models.values())).intrinsics()[0],
         "board": board.as_dict(),
         "volume": vol,
@@ -305,16 +313,16 @@ def write_solution(sol: Solution, out: pathlib.Path, rig: Rig, board: BoardSpec,
             "reference_seen_by": sol.reference_seen_by,
             "Rt_world_ref": sol.Rt_world_ref.tolist(),
         },
-        "source_take": {"path": str(pathlib.Path(source[0]).resolve()), "sha256": source[1]},
+        **source,
         "rms_px": sol.rms_px,
         "calobject_warp_m": sol.calobject_warp.tolist(),
         "solve_seconds": sol.seconds,
-        "cameras": {n: {"file": f"{n}.cameramodel", "role": rig.camera(n).role, **sol.stats[n]} for n in sol.models},
+        "cameras": {n: {"file": f"{n}.cameramodel", "role": roles[n], **sol.stats[n]} for n in sol.models},
     }
     for n, m in sol.models.items():
         m.write(
             str(out / f"{n}.cameramodel"),
-            note=f"firerig calib: {n} of rig {rig.name}, world frame metres z up; "
+            note=f"firerig calib: {n} of rig {rig_name}, world frame metres z up; "
             f"volume min {vol['min']} max {vol['max']}",
         )
     (out / MANIFEST).write_text(json.dumps(manifest, indent=1))

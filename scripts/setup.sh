@@ -59,5 +59,19 @@ fi
 "$VENV/bin/python" -m pip install -q --no-deps "mrcal==2.5.2.post1"
 PYTHONWARNINGS=ignore "$VENV/bin/python" -m pip install -q --no-deps --no-build-isolation -e .
 "$VENV/bin/python" -c "import mrcal, h5py, cv2, scipy; import gi; gi.require_version('Aravis', '0.8'); from gi.repository import Aravis"
+
+# 4. Test data: OpenCV's real stereo chessboard images (left01..14.jpg, right01..14.jpg; 9x6 inner corners)
+#    from Debian's opencv-doc, unpacked (not installed) into $VENV/share/opencv-examples. Optional: the
+#    calibration test says it skips when they are absent.
+OCV="$VENV/share/opencv-examples"
+if [[ ! -f "$OCV/left01.jpg" ]]; then
+  tmp=$(mktemp -d)
+  if (cd "$tmp" && apt-get download -qq opencv-doc 2>/dev/null && dpkg -x opencv-doc_*.deb x); then
+    mkdir -p "$OCV" && cp "$tmp"/x/usr/share/doc/opencv-doc/examples/data/{left,right}[0-9][0-9].jpg "$OCV"/
+  else
+    echo "firerig setup: note: could not fetch opencv-doc (real chessboard images); test_calib_images will skip" >&2
+  fi
+  rm -rf "$tmp"
+fi
 echo "$want" > "$STAMP"
 echo "firerig setup: done"

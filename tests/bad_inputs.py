@@ -264,6 +264,29 @@ def build_cases(d: pathlib.Path, inp: dict) -> list[tuple[str, str, list[str], s
     ):
         add("options", f"process {name}", ["process", take, "--cameras", cams, "-o", o(f"st{len(cases)}.h5"), *extra])
     add("options", "unknown command", ["frobnicate"])
+    # 6. calibration from image folders
+    imgs = d / "board-images"
+    imgs.mkdir(exist_ok=True)
+    (imgs / "a.jpg").write_text("not a jpeg\n")
+    CI = ["calibrate", "-o", o("ci")]
+    add("calib-images", "--images without --board", [*CI, "--images", f"a={imgs}", "--square", "0.02"])
+    add("calib-images", "--board 9by6", [*CI, "--images", f"a={imgs}", "--board", "9by6", "--square", "0.02"])
+    add("calib-images", "--square 0", [*CI, "--images", f"a={imgs}", "--board", "9x6", "--square", "0"])
+    add(
+        "calib-images",
+        "--images missing folder",
+        [*CI, "--images", f"a={d / 'nope'}", "--board", "9x6", "--square", "1"],
+    )
+    add("calib-images", "--images NAME= only", [*CI, "--images", "a=", "--board", "9x6", "--square", "1"])
+    add("calib-images", "--images unreadable jpg", [*CI, "--images", f"a={imgs}", "--board", "9x6", "--square", "1"])
+    add("calib-images", "--images and TAKE.h5", [*CI, take, "--images", f"a={imgs}", "--board", "9x6", "--square", "1"])
+    add(
+        "calib-images",
+        "--images -o = the folder",
+        ["calibrate", "-o", imgs, "--images", f"a={imgs}", "--board", "9x6", "--square", "1"],
+    )
+    add("calib-images", "--board without --images", ["calibrate", take, "-o", o("cb"), "--board", "9x6"])
+    add("calib-images", "--every 0", [*CI, "--images", f"a={imgs}", "--board", "9x6", "--square", "1", "--every", "0"])
     return cases
 
 
