@@ -12,6 +12,9 @@
 - A camera that delivers nothing for ``lost_after_s`` (while it should) is lost: the others keep recording,
   its framesets are marked -1 and the summary says so.
 - Disk full (``recording.DiskFull`` before the disk runs out, or ENOSPC): the take stops cleanly.
+- Live view (``live``, a capture.live.LiveState): the writer thread publishes a small snapshot (counters,
+  each camera's latest frame strided down) every ``live.interval_s``; readers never touch the recorder.
+  ``request_stop(reason)`` ends the take as its target would (the file complete).
 """
 
 from __future__ import annotations
@@ -29,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from .base import Camera, CaptureError, CaptureTimeout, Frame
+from .live import thumbnail
 from .recording import RecordingWriter, is_disk_full
 from .rig import RigError
 from .sync import DropCounts, DropDetector, FramesetAssembler
@@ -188,6 +192,8 @@ class Recorder:
         A PNG refreshed every second with a downscaled grid of the cameras.
     first_frame_timeout_s, grab_timeout_s : float
         How long to wait for each camera's first frame, and per grab.
+    live : capture.live.LiveState, optional
+        Receives a snapshot every live.interval_s (the dashboard's view of the take).
 
     Raises
     ------
@@ -209,6 +215,7 @@ class Recorder:
         preview=None,
         first_frame_timeout_s: float = 5.0,
         grab_timeout_s: float = 0.2,
+        live=None,
     ):
         if (frames is None) == (seconds is None):
             raise ValueError("give either frames or seconds")
@@ -230,6 +237,14 @@ class Recorder:
         self.writer: RecordingWriter | None = None
         self._warned_queue = 0.0
         self._line_open = False  # a live progress line without its newline yet
+        self.live = live
+        self._stop_reason: str | None = None
+
+    def request_stop(self, reason: str = "requested") -> None:
+        """End the take from another thread as its target would: frames already grabbed are written, the
+        framesets finished, the file closed complete; the summary's `stopped` is `reason`."""
+        self._stop_reason = reason
+        self.stop.set()
 
     # -- grab side -------------------------------------------------------------------------------------
     def _fire(self):
@@ -350,6 +365,8 @@ class Recorder:
         self.writer_done = False
         threads: list[threading.Thread] = []
         summary = None
+        if self.live is not None:
+            self.live.attach(self)
         try:
             for cs in self.cams:
                 cs.cam.start()
@@ -383,7 +400,10 @@ class Recorder:
                 t.join(timeout=5)
             self._pool.shutdown(wait=False)
             self._stop_cameras()
-        return self._finish(summary)
+        summary = self._finish(summary)
+        if self.live is not None:
+            self.live.publish(self._live_snapshot(self._last_stats, time.monotonic(), summary))
+        return summary
 
     def _first_frames(self) -> dict:
         """Each camera's first frame (software: of trigger 0), which sizes the datasets."""
@@ -422,7 +442,8 @@ class Recorder:
         open_ = set(names)
         stopped = "done"
         fs_stats: dict[str, Any] = {"framesets": 0, "incomplete": 0, "missing": 0, "host": [], "device": []}
-        last_tick = time.monotonic()
+        last_tick = last_live = time.monotonic()
+        self._last_stats = fs_stats
         ticks = [(last_tick, dict.fromkeys(names, 0), 0)]
         rr = 0
         try:
@@ -447,6 +468,9 @@ class Recorder:
                 if self._target_reached(fs_stats):
                     self.stop.set()
                 w.maybe_flush()
+                if self.live is not None and now - last_live >= self.live.interval_s:
+                    last_live = now
+                    self.live.publish(self._live_snapshot(fs_stats, now))
                 if now - last_tick >= 1.0:
                     last_tick = now
                     ticks = ticks[-4:] + [(now, dict(w.n), w.bytes_written)]
@@ -467,6 +491,8 @@ class Recorder:
             self._close_writer("error")
             raise
         self.stop.set()
+        if self._stop_reason is not None and stopped == "done":
+            stopped = self._stop_reason
         elapsed = time.monotonic() - self.t0
         self._close_writer(stopped)
         if self.preview:
@@ -537,6 +563,36 @@ class Recorder:
                 self.on_frameset(self.writer, fs)
 
     # -- live output -----------------------------------------------------------------------------------
+    def _live_snapshot(self, st, now: float, summary: RecordSummary | None = None) -> dict:
+        """The dashboard's view: counters and each camera's latest frame strided down (capture.live)."""
+        w = self.writer
+        cams = {}
+        for cs in self.cams:
+            img = cs.latest
+            cams[cs.name] = dict(
+                written=w.n[cs.name] if w else 0,
+                counts=dataclasses.asdict(cs.detector.counts),
+                lost=cs.lost,
+                queue=cs.q.qsize() if cs.q is not None else 0,
+                image=None if img is None else thumbnail(img, self.live.thumb_px),
+                full_scale=None if img is None else float(np.iinfo(img.dtype).max if img.dtype.kind in "ui" else 1),
+                size=None if img is None else list(img.shape[:2]),
+            )
+        return dict(
+            state="done" if summary is not None else "recording",
+            t=now - self.t0,
+            framesets=st["framesets"],
+            incomplete=st["incomplete"],
+            missing=st["missing"],
+            bytes=w.bytes_written if w else 0,
+            saved=sum(w.flushed.values()) if w else 0,
+            target=dict(frames=self.frames, seconds=self.seconds),
+            cameras=cams,
+            stopped=None if summary is None else summary.stopped,
+            summary=None if summary is None else summary.lines(),
+            message=None if summary is None else summary.message,
+        )
+
     def _say(self, text: str):
         if self.progress is not None:
             print("\r" + text, file=self.progress, flush=True)

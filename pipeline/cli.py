@@ -35,17 +35,27 @@ def cmd_record(args) -> int:
     """Exit 0, or 1 when a camera was lost, the disk filled up, or frames were dropped (unless --allow-drops)."""
     from .record import record
 
-    summary = record(
-        args.rig,
-        args.output,
-        args.frames,
-        args.seconds,
-        part=args.part,
-        compress=args.compress,
-        preview=args.preview,
-        queue_mb=args.queue_mb,
-        force=args.force,
-    )
+    dash = live = None
+    if args.serve is not None:
+        from .serve_cmd import start_record_dashboard
+
+        dash, live = start_record_dashboard(args, args.rig, args.output)
+    try:
+        summary = record(
+            args.rig,
+            args.output,
+            args.frames,
+            args.seconds,
+            part=args.part,
+            compress=args.compress,
+            preview=args.preview,
+            queue_mb=args.queue_mb,
+            force=args.force,
+            live=live,
+        )
+    finally:
+        if dash is not None:
+            dash.close()
     if summary.stopped == "interrupted":
         raise KeyboardInterrupt
     if summary.failed(args.allow_drops):
@@ -173,6 +183,17 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--preview", metavar="PNG", help="refresh a downscaled grid of the cameras every second")
     r.add_argument("--queue-mb", type=float, default=128, help="bound of each camera's queue (default 128)")
     r.add_argument("--allow-drops", action="store_true", help="exit 0 even when frames were dropped")
+    r.add_argument(
+        "--serve",
+        nargs="?",
+        const="127.0.0.1:8470",
+        metavar="[HOST:]PORT",
+        help="show the take on a web dashboard (default 127.0.0.1:8470; its Stop button ends the take)",
+    )
+    r.add_argument("--token", help="with --serve: the token every request must carry (needed off loopback)")
+    from .serve_cmd import add_live_arguments
+
+    add_live_arguments(r)
     r.set_defaults(func=cmd_record)
 
     s = sub.add_parser("sim-models", help="write a simulated rig's true camera models")
@@ -209,6 +230,7 @@ def build_parser() -> argparse.ArgumentParser:
         "pipeline.export",
         "pipeline.html_report",
         "pipeline.import_cmd",
+        "pipeline.serve_cmd",
     ):
         try:
             importlib.import_module(module).register(sub)

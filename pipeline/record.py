@@ -59,11 +59,13 @@ def record(
     queue_mb: float = 128,
     quiet: bool = False,
     force: bool = False,
+    live=None,
 ) -> RecordSummary:
     """Record a take (or `part` of one) into `out`; returns the summary (also printed on stderr unless quiet).
 
     `out` may exist as a take that lacks `part` (the part is added); any other existing file is replaced
-    only with force (never the rig file: capture.safeio)."""
+    only with force (never the rig file: capture.safeio). live: a capture.live.LiveState the recorder
+    publishes its snapshots into (the dashboard); its meta gets the rig, the sync mode and PTP states."""
     progress = None if quiet else sys.stderr
     rig = load_rig(rig_path)  # validated (capture.rigschema) before any camera opens
     if frames is not None and frames < 1:
@@ -86,6 +88,9 @@ def record(
     with contextlib.ExitStack() as stack:
         cams, device_ok = open_rig_cameras(rig, stack, progress)
         sync = SyncConfig.from_rig(rig.sync, device_ok)
+        if live is not None:
+            ptp = {c.name: str(c.ptp_status()) for c in cams if hasattr(c, "ptp_status") and getattr(c, "ptp", False)}
+            live.meta.update(rig=rig.name, take=str(out), sync=f"{sync.mode} at {sync.frame_rate_hz:g} Hz", ptp=ptp)
         sim = [c for c in cams if c.backend == "sim"]
         truth = _SimTruth(sim) if sim and part == MAIN_PART else None
         for c in sim:  # simulated background captures see the empty scene
@@ -113,6 +118,7 @@ def record(
             on_frameset=truth.write if truth else None,
             progress=progress,
             preview=preview,
+            live=live,
         )
         stack.pop_all()  # from here on the recorder stops and closes the cameras
         summary = rec.run()

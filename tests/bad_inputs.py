@@ -287,6 +287,13 @@ def build_cases(d: pathlib.Path, inp: dict) -> list[tuple[str, str, list[str], s
     )
     add("calib-images", "--board without --images", ["calibrate", take, "-o", o("cb"), "--board", "9x6"])
     add("calib-images", "--every 0", [*CI, "--images", f"a={imgs}", "--board", "9x6", "--square", "1", "--every", "0"])
+    # 7. the dashboard (only inputs refused before serving: a valid one serves until Ctrl-C)
+    add("dashboard", "serve --folder /sys (unwritable)", ["serve", rig, "--folder", "/sys", "--port", "18471"])
+    add("dashboard", "serve --folder missing", ["serve", rig, "--folder", d / "nope", "--port", "18471"])
+    add("dashboard", "serve --port 0", ["serve", rig, "--folder", out, "--port", "0"])
+    add("dashboard", "serve --token short", ["serve", rig, "--folder", out, "--port", "18471", "--token", "abc"])
+    add("dashboard", "serve --saturation-warn 2", ["serve", rig, "--folder", out, "--saturation-warn", "2"])
+    add("dashboard", "record --serve host:abc", ["record", rig, "--frames", "1", "-o", o("sv.h5"), "--serve", "h:abc"])
     return cases
 
 
