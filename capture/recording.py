@@ -18,7 +18,7 @@ checksums on every frame chunk and column, which `firerig verify` reads). Reader
 refuse newer ones in one line.
 
 Further parts of a take (``part="background"``, ``"calibration"``...) may be added to a new or an existing
-file, each by its own writer: frames at /<part>/<name> [N, H, W] (what pipeline.take reads as the
+file, each by its own writer: frames at /<part>/<name> [N, H, W] (what Take reads as the
 background), their per-frame columns at /parts/<part>/cameras/<name>/<column> and their framesets at
 /parts/<part>/framesets/...; /parts/<part> carries the part's rig, started_at, complete and stopped attrs.
 

@@ -315,7 +315,7 @@ class DensityWriter:
             signal="density",
             axes=["time", "z", "y", "x"] + (["channel"] if len(channels) > 1 else []),
         )  # NeXus: root is the plot
-        blosc = hdf5plugin.Blosc(cname="lz4", clevel=5, shuffle=hdf5plugin.Blosc.SHUFFLE) if self.compress else {}
+        blosc: dict = hdf5plugin.Blosc(cname="lz4", clevel=5, shuffle=hdf5plugin.Blosc.SHUFFLE) if self.compress else {}
         space = (nz, ny, nx) + ((len(channels),) if len(channels) > 1 else ())
         d = f.create_dataset(
             "density", shape=(T, *space), dtype=np.float32, chunks=(1, *space), fillvalue=np.nan, **blosc, **CHECKSUM

@@ -28,6 +28,7 @@ import pathlib
 import shutil
 import warnings
 import xml.etree.ElementTree as ET
+from typing import Any
 
 import numpy as np
 
@@ -253,7 +254,7 @@ def write_tiff(d: Density, out: pathlib.Path) -> None:
     if colour:
         data = np.ascontiguousarray(np.moveaxis(data, 4, 2))  # (T, Z, C, Y, X)
     dt = float(np.median(np.diff(d.time))) if len(d.time) > 1 else 0.0
-    meta = {
+    meta: dict[str, Any] = {
         "axes": "TZCYX" if colour else "TZYX",
         "Name": "firerig density rho (dimensionless); "
         + json.dumps({k: v for k, v in metadata(d).items() if k != "provenance"}),
@@ -352,12 +353,9 @@ def write_zarr(d: Density, out: pathlib.Path) -> None:
         {"name": n, "type": "space", "unit": "meter"} for n in "zyx"
     ]
     axes += [{"name": "c", "type": "channel"}] * colour
-    root.attrs.update(
-        {
-            "ome": {"version": "0.5", "multiscales": [{"name": "density", "axes": axes, "datasets": datasets}]},
-            **{k: v for k, v in metadata(d).items()},
-        }
-    )
+    attrs: dict[str, Any] = {"ome": {"version": "0.5", "multiscales": [{"name": "density", "axes": axes}]}}
+    attrs["ome"]["multiscales"][0]["datasets"] = datasets
+    root.attrs.update({**attrs, **metadata(d)})
     with warnings.catch_warnings():  # zarr: "consolidated metadata is not part of the v3 spec" (xarray reads it)
         warnings.filterwarnings("ignore", "Consolidated metadata", UserWarning)
         zarr.consolidate_metadata(str(out))

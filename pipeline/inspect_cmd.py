@@ -79,7 +79,9 @@ def calibration_lines(d: DensityFile) -> list[str]:
         t = int(d.stored[-1])
         rho = d.density(t)
         rho = rho.sum(axis=-1) if rho.ndim == 4 else rho
-        speed = np.linalg.norm(d.velocity(t), axis=-1)[rho > 0.1 * max(float(rho.max()), 1e-30)]
+        v = d.velocity(t)
+        assert v is not None  # has_velocity
+        speed = np.linalg.norm(v, axis=-1)[rho > 0.1 * max(float(rho.max()), 1e-30)]
         if np.isfinite(speed).any():
             lines.append(
                 f"  velocity (m/s) at timestep {t} where the density is above 10 % of its peak: median "

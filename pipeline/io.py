@@ -113,7 +113,7 @@ def open_density(path, timesteps: slice | None = None):
     d = load_density(path, timesteps)
     attrs = {k: v for k, v in d.attrs.items() if k not in ("provenance", "channels")}
     attrs["provenance"] = json.dumps(d.attrs["provenance"], sort_keys=True)
-    coords = {
+    coords: dict[str, tuple] = {
         "time": ("time", d.time, {"units": "s"}),
         "timestep": ("time", d.timesteps),
         "z": ("z", d.z, {"units": "m"}),

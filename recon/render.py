@@ -406,7 +406,7 @@ def render_image(
     volume: Volume,
     model: mrcal.cameramodel,
     sigma_t: float,
-    I_inf: float,
+    I_inf: float | np.ndarray,
     background=0.0,
     step: float | None = None,
 ) -> np.ndarray:
@@ -433,4 +433,4 @@ def render_image(
     if rho.shape != volume.shape:
         raise ValueError(f"density shape {rho.shape} does not match the volume's {volume.shape}")
     L = sigma_t * ray_operator(volume, model, step, max_matrix_bytes=0).image(rho)
-    return forward(L, float(np.mean(I_inf)) if np.ndim(I_inf) else I_inf, background)
+    return forward(L, float(np.mean(I_inf)), background)

@@ -484,7 +484,7 @@ def channel_scene(scene: dict, c: int, n: int) -> dict:
 def merge_channels(parts: list[list[VoxelResult]], volume: Volume, times) -> list[VoxelResult]:
     """Per-channel sequences (C lists of T results) as one: rho (Z, Y, X, C), velocity of the summed density
     (estimate_velocity), gains the channels' geometric mean per view, input_rmse their RMS."""
-    out = []
+    out: list[VoxelResult] = []
     for t, per in enumerate(zip(*parts)):
         rho = np.stack([r.rho for r in per], axis=-1)
         gains = {n: float(np.exp(np.mean([np.log(max(r.gains[n], 1e-12)) for r in per]))) for n in per[0].gains}

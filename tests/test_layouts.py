@@ -41,7 +41,8 @@ def colour(tmp_path_factory):
 
 
 def one_error(capsys, needle: str) -> str:
-    err = capsys.readouterr().err.strip().splitlines()
+    """The one error line on stderr (progress bars of the command aside), holding `needle`."""
+    err = [ln for ln in capsys.readouterr().err.strip().splitlines() if "timestep/s]" not in ln]
     assert len(err) == 1 and err[0].startswith("firerig: error:") and needle in err[0], err
     return err[0]
 
@@ -199,6 +200,7 @@ def test_layout_versions_old_files_read_newer_refused(sim_take, tmp_path, capsys
     with h5py.File(density, "r+") as f:
         f.attrs["layout_version"] = 3
     before = sha(density)
+    capsys.readouterr()
     assert main(["inspect", str(density)]) == 2
     one_error(capsys, "firerig-density layout version 3 is newer than this firerig reads (1..2)")
     assert sha(density) == before
@@ -214,9 +216,9 @@ def test_evaluate_refuses_another_take_unless_forced(colour, sim_take, tmp_path,
     one_error(capsys, f"{grey_take} is not the take {density} was made from")
     assert not png.exists()
     argv = ["evaluate", str(density), "--take", str(grey_take), "--cameras", str(cams), "--png", str(png), "--force"]
-    assert main(argv) == 2  # forced past the identity, the channels still differ: one line, not a traceback
-    captured = capsys.readouterr().err
-    assert "firerig: warning: --force:" in captured and "records grey images but" in captured
+    with pytest.warns(UserWarning, match="--force: .* is not the take .* used anyway"):
+        assert main(argv) == 2  # forced past the identity, the channels still differ: one line, not a traceback
+    one_error(capsys, "records grey images but")
     other = tmp_path / "cams"
     shutil.copytree(cams, other)
     with open(other / "val0.cameramodel", "a") as fh:
