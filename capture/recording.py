@@ -152,7 +152,8 @@ class RecordingWriter:
             raise OptionError(f"part name {part!r} must be a word (letters, digits, _ -), not framesets/parts/truth")
         self.path, self.part, self.names = str(path), part, list(cameras)
         exists = os.path.exists(self.path)
-        self.f = f = h5py.File(self.path, "a" if exists else "w", libver="latest")
+        # rdcc_nbytes=0: each frame goes to disk when appended (no chunk cache between it and the free-space guard)
+        self.f = f = h5py.File(self.path, "a" if exists else "w", libver="latest", rdcc_nbytes=0)
         try:
             main = part == MAIN_PART
             if (f"{part}" in f) or (f"parts/{part}" in f):
