@@ -43,6 +43,7 @@ class LiveState:
         self._recorder = None
         self.version = 0
         self.preview: dict | None = None  # the latest reconstruction preview (pipeline.livepreview)
+        self.preview_tiles: list[np.ndarray] = []  # its pictures (uint8), added to the recorder's --preview PNG
 
     # -- recorder side ---------------------------------------------------------------------------------
     def attach(self, recorder) -> None:

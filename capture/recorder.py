@@ -193,7 +193,11 @@ class Recorder:
     first_frame_timeout_s, grab_timeout_s : float
         How long to wait for each camera's first frame, and per grab.
     live : capture.live.LiveState, optional
-        Receives a snapshot every live.interval_s (the dashboard's view of the take).
+        Receives a snapshot every live.interval_s (the dashboard's view of the take); its preview_tiles
+        are added to the preview PNG.
+    on_frame : callable, optional
+        on_frame(camera, index, Frame), called by the writer thread after each frame is appended (it must
+        only keep a reference: the live preview's tap).
 
     Raises
     ------
@@ -216,6 +220,7 @@ class Recorder:
         first_frame_timeout_s: float = 5.0,
         grab_timeout_s: float = 0.2,
         live=None,
+        on_frame=None,
     ):
         if (frames is None) == (seconds is None):
             raise ValueError("give either frames or seconds")
@@ -237,7 +242,7 @@ class Recorder:
         self.writer: RecordingWriter | None = None
         self._warned_queue = 0.0
         self._line_open = False  # a live progress line without its newline yet
-        self.live = live
+        self.live, self.on_frame = live, on_frame
         self._stop_reason: str | None = None
 
     def request_stop(self, reason: str = "requested") -> None:
@@ -463,6 +468,8 @@ class Recorder:
                         seq, frame = payload
                         by_name[name].latest = frame.image
                         index = w.append(name, frame)
+                        if self.on_frame is not None:
+                            self.on_frame(name, index, frame)
                         key = seq if self.sync.match == "index" else self._clock_ns(frame)
                         self._framesets(asm.add(name, key, index, frame), fs_stats)
                 if self._target_reached(fs_stats):
@@ -630,6 +637,8 @@ class Recorder:
             step = max(1, -(-img.shape[1] // 320))
             tile = img[::step, ::step]
             tiles.append((tile >> 8 if tile.dtype == np.uint16 else tile).astype(np.uint8))
+        if self.live is not None:
+            tiles += self.live.preview_tiles  # the live reconstruction preview's pictures
         if not tiles:
             return
         cols = int(np.ceil(np.sqrt(len(tiles))))

@@ -52,6 +52,8 @@ def cmd_record(args) -> int:
             queue_mb=args.queue_mb,
             force=args.force,
             live=live,
+            live_recon=args.live_recon,
+            live_every=args.live_every,
         )
     finally:
         if dash is not None:

@@ -60,12 +60,16 @@ def record(
     quiet: bool = False,
     force: bool = False,
     live=None,
+    live_recon=None,
+    live_every: int = 10,
 ) -> RecordSummary:
     """Record a take (or `part` of one) into `out`; returns the summary (also printed on stderr unless quiet).
 
     `out` may exist as a take that lacks `part` (the part is added); any other existing file is replaced
     only with force (never the rig file: capture.safeio). live: a capture.live.LiveState the recorder
-    publishes its snapshots into (the dashboard); its meta gets the rig, the sync mode and PTP states."""
+    publishes its snapshots into (the dashboard); its meta gets the rig, the sync mode and PTP states.
+    live_recon: a camera-model folder: every live_every-th frameset is reconstructed in a process of its own
+    (pipeline.livepreview) and shown on the dashboard and in the preview PNG."""
     progress = None if quiet else sys.stderr
     rig = load_rig(rig_path)  # validated (capture.rigschema) before any camera opens
     if frames is not None and frames < 1:
@@ -85,6 +89,15 @@ def record(
         raise OutputError(
             f"-o {out}: already holds part {part!r}; write it to another file, or pass --force to start a new one"
         )
+    if live_recon is not None:
+        from capture.live import LiveState
+
+        from .livepreview import check_models
+
+        check_models(live_recon, rig)
+        if live_every < 1:
+            raise OptionError(f"--live-every {live_every}: must be at least 1")
+        live = live if live is not None else LiveState(meta={"take": str(out)})
     with contextlib.ExitStack() as stack:
         cams, device_ok = open_rig_cameras(rig, stack, progress)
         sync = SyncConfig.from_rig(rig.sync, device_ok)
@@ -108,6 +121,13 @@ def record(
                 clock=sync.clock,
             )
 
+        live_preview = None
+        if live_recon is not None:
+            from .livepreview import LivePreview
+
+            live_preview = LivePreview(rig, live_recon, live, every=live_every).start()
+            stack.callback(live_preview.close)
+        hooks = [h for h in (truth.write if truth else None, getattr(live_preview, "on_frameset", None)) if h]
         rec = Recorder(
             cams,
             open_writer,
@@ -115,19 +135,25 @@ def record(
             frames=frames,
             seconds=seconds,
             queue_mb=queue_mb,
-            on_frameset=truth.write if truth else None,
+            on_frameset=(lambda w, fs: [h(w, fs) for h in hooks]) if hooks else None,
             progress=progress,
             preview=preview,
             live=live,
+            on_frame=live_preview.tap if live_preview else None,
         )
         stack.pop_all()  # from here on the recorder stops and closes the cameras
-        summary = rec.run()
+        try:
+            summary = rec.run()
+        finally:
+            preview_line = live_preview.close() if live_preview else None
     if progress is not None:
         print(file=progress)
         print(
             f"record: {rig.name} ({sync.mode}, framesets by {sync.match}, {sync.clock} clock) -> {out}", file=progress
         )
         print("\n".join(summary.lines()), file=progress)
+        if preview_line:
+            print("  " + preview_line, file=progress)
     return summary
 
 

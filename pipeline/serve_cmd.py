@@ -61,6 +61,13 @@ def add_live_arguments(p) -> None:
         metavar="F",
         help="warn when more than this fraction of a camera's pixels is saturated (default 0.01)",
     )
+    p.add_argument(
+        "--live-recon",
+        metavar="CAMERAS",
+        help="reconstruct every Nth frameset (preset preview) in a process of its own with the models in "
+        "CAMERAS/ and show it on the dashboard and in the --preview PNG",
+    )
+    p.add_argument("--live-every", type=int, default=10, metavar="N", help="with --live-recon: N (default 10)")
 
 
 def _check_saturation(f: float) -> None:
@@ -79,7 +86,13 @@ def cmd_serve(args) -> int:
     if args.frames is not None and args.frames < 1 or args.seconds is not None and not 0 < args.seconds <= 1e7:
         raise OptionError("--frames must be >= 1 and --seconds > 0")
     length = {"frames": args.frames} if args.frames is not None else {"seconds": args.seconds or 3600.0}
-    starter = TakeStarter(args.rig, folder, **length)
+    if args.live_recon is not None:
+        from .livepreview import check_models
+
+        check_models(args.live_recon, rig)
+    if args.live_every < 1:
+        raise OptionError(f"--live-every {args.live_every}: must be at least 1")
+    starter = TakeStarter(args.rig, folder, **length, live_recon=args.live_recon, live_every=args.live_every)
     dash = Dashboard(
         rig.name,
         args.host,

@@ -294,6 +294,21 @@ def build_cases(d: pathlib.Path, inp: dict) -> list[tuple[str, str, list[str], s
     add("dashboard", "serve --token short", ["serve", rig, "--folder", out, "--port", "18471", "--token", "abc"])
     add("dashboard", "serve --saturation-warn 2", ["serve", rig, "--folder", out, "--saturation-warn", "2"])
     add("dashboard", "record --serve host:abc", ["record", rig, "--frames", "1", "-o", o("sv.h5"), "--serve", "h:abc"])
+    add(
+        "dashboard",
+        "record --live-recon missing",
+        ["record", rig, "--frames", "1", "-o", o("lr.h5"), "--live-recon", d / "nope"],
+    )
+    add(
+        "dashboard",
+        "record --live-recon take.h5",
+        ["record", rig, "--frames", "1", "-o", o("lr.h5"), "--live-recon", take],
+    )
+    add(
+        "dashboard",
+        "record --live-every 0",
+        ["record", rig, "--frames", "1", "-o", o("lr.h5"), "--live-recon", cams, "--live-every", "0"],
+    )
     return cases
 
 

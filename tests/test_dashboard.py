@@ -293,13 +293,15 @@ def start_cli(argv, ready: str):
 @needs_chromium
 def test_serve_starts_and_stops_takes(tmp_path, browser):
     """`firerig serve`: Start on the page records a take of the simulated rig into the folder, Stop ends it
-    complete, the take and its report page are listed; Ctrl-C ends the server."""
+    complete, the take and its report page are listed, the live preview shows; Ctrl-C ends the server."""
     import signal
 
     folder = tmp_path / "takes"
     folder.mkdir()
     port = free_port()
-    proc, lines = start_cli(["serve", SMALL, "--folder", folder, "--port", port], "dashboard of rig sim-small")
+    assert main(["sim-models", SMALL, "-o", str(tmp_path / "models")]) == 0
+    argv = ["serve", SMALL, "--folder", folder, "--port", port, "--live-recon", tmp_path / "models", "--live-every", 5]
+    proc, lines = start_cli(argv, "dashboard of rig sim-small")
     try:
         page = browser.new_page()
         errors = watch(page)
@@ -312,6 +314,9 @@ def test_serve_starts_and_stops_takes(tmp_path, browser):
         )
         page.wait_for_function("+document.querySelector('#framesets').textContent.split(' ')[1] >= 10", timeout=30000)
         assert "sync software at 20 Hz" in page.inner_text("#sync")
+        page.wait_for_selector("#pvmax:not([hidden])", timeout=60000)  # the live reconstruction preview
+        page.wait_for_selector("#pvrender:not([hidden])", timeout=10000)
+        assert "1 frameset in 5" in page.inner_text("#pvinfo")
         page.click("#stop")
         page.wait_for_function(
             "document.querySelector('#messages').textContent.includes('stopped: stopped')", timeout=30000

@@ -38,6 +38,7 @@ from recon.errors import OptionError, ResourceError
 PAGE = pathlib.Path(__file__).with_name("page.html")
 PUSH_S = 0.25
 HIST_BINS = 64
+FPS_WINDOW_S = 2.0
 SATURATION_WARN = 0.01  # fraction of saturated pixels that turns the camera's warning on
 
 
@@ -86,18 +87,16 @@ class StateBuilder:
 
     def __init__(self, saturation_warn: float = SATURATION_WARN):
         self.saturation_warn = saturation_warn
-        self._prev: dict[str, tuple[float, int]] = {}
-        self._fps: dict[str, float] = {}
+        self._history: dict[str, list[tuple[float, int]]] = {}
         self._cache: tuple | None = None
 
     def camera(self, name: str, c: dict, t: float) -> dict:
-        """One camera's entry: counters, fps (frames per second since the last snapshot), histogram."""
-        prev = self._prev.get(name)
-        if prev is not None and t > prev[0]:
-            self._fps[name] = (c["written"] - prev[1]) / (t - prev[0])
-        self._prev[name] = (t, c["written"])
+        """One camera's entry: counters, fps (frames written over the last FPS_WINDOW_S), histogram (log
+        counts, normalized), saturated fraction."""
+        h = [(t0, n0) for t0, n0 in self._history.get(name, []) if t - t0 <= FPS_WINDOW_S and t0 < t]
+        self._history[name] = h + [(t, c["written"])]
         out = {k: c[k] for k in ("written", "counts", "lost", "queue", "size")}
-        out["fps"] = self._fps.get(name, 0.0)
+        out["fps"] = (c["written"] - h[0][1]) / (t - h[0][0]) if h else 0.0
         out["dropped"] = sum(c["counts"][k] for k in ("lost", "incomplete", "timestamp_gaps", "queue_drops"))
         img = c.get("image")
         if img is not None:
@@ -105,7 +104,7 @@ class StateBuilder:
             hist, _ = np.histogram(img, bins=HIST_BINS, range=(0, fs + 1))
             sat = float(np.mean(img >= fs))
             out.update(
-                histogram=(hist / max(hist.max(), 1)).round(3).tolist(),
+                histogram=(np.log1p(hist) / max(np.log1p(hist.max()), 1e-9)).round(3).tolist(),
                 saturated=sat,
                 saturation_warning=sat > self.saturation_warn,
                 image=image_data_url(img, fs),
