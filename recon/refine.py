@@ -16,7 +16,7 @@ trilinear rows, as a sparse matrix for cameras of matched size, recomputed ray b
 memory stays bounded; the operator that renders a reconstruction), E the blob-to-voxel operator of
 Reconstruction.density (each slice's 2D Gaussians on its voxel plane, linear between slice planes), b every
 pixel's optical depth (Eqs. 5.4 / 5.6, the same saturation rule as the slices) and w all blobs' weights
-(sigma_t * rho units). Solved by L-BFGS-B (scipy.optimize) warm-started from the slice weights, for a fixed
+(sigma_t * rho units). Solved by L-BFGS-B (recon.lbfgsb: scipy's) warm-started from the slice weights, for a fixed
 number of iterations: each costs about one projection and one back-projection of every camera.
 """
 
@@ -24,11 +24,11 @@ from __future__ import annotations
 
 import numba
 import numpy as np
-import scipy.optimize
 import scipy.sparse
 
 from . import blobs, render
 from .geometry import Volume
+from .lbfgsb import minimize_nonneg
 
 
 def blob_voxel_matrix(slices, volume: Volume) -> scipy.sparse.csr_matrix:
@@ -266,15 +266,8 @@ def refine_weights(
         w0 = np.maximum(W0[:, c], 0.0)
         before.append(np.sqrt(2 * cost(w0)[0] / n_seen))
         if iterations > 0 and len(w0):
-            out = scipy.optimize.minimize(
-                cost,
-                w0,
-                jac=True,
-                method="L-BFGS-B",
-                bounds=scipy.optimize.Bounds(0.0, np.inf),
-                options=dict(maxiter=int(iterations)),
-            )
-            W0[:, c] = np.maximum(out.x, 0.0)
+            x, _ = minimize_nonneg(cost, w0, int(iterations))
+            W0[:, c] = np.maximum(x, 0.0)
         after.append(np.sqrt(2 * cost(W0[:, c])[0] / n_seen))
     for s, a, b in zip(slices, sizes[:-1], sizes[1:]):
         s.weights = W0[a:b].copy()

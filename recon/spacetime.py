@@ -22,13 +22,13 @@ import time
 import mrcal
 import numpy as np
 import scipy.ndimage
-import scipy.optimize
 import scipy.sparse
 
 from . import resolution
 from .errors import InputError
 from .geometry import Volume
 from .hull import VisualHull
+from .lbfgsb import minimize_nonneg
 from .options import ReconOptions
 from .render import ray_operator, render_image
 
@@ -217,15 +217,7 @@ def fit_frame(
     rounds = 3 if estimate else 1
     for _ in range(rounds):
         f = _objective(problem, g, pairs, options.smoothness, p, transport)
-        res = scipy.optimize.minimize(
-            f,
-            x,
-            jac=True,
-            method="L-BFGS-B",
-            bounds=scipy.optimize.Bounds(0.0, np.inf),
-            options={"maxiter": max(options.voxel_iterations // rounds, 1), "maxcor": 10},
-        )
-        x = res.x
+        x, _ = minimize_nonneg(f, x, max(options.voxel_iterations // rounds, 1), maxcor=10)
         if estimate:
             g = estimate_gains(problem, x)
     residual = np.concatenate([g[n] * problem.predict(x, n)[0] - problem.b[n] for n in problem.names])

@@ -193,3 +193,28 @@ def test_solve_many_shares_the_gram_matrix_of_proportional_slices(rig_systems):
         solve.objective(A, b, x) == pytest.approx(solve.objective(A, b, y), rel=1e-9)
         for A, b, x, y in zip(As, bs, cold, warm)
     )
+
+
+@pytest.mark.parametrize("n, m, iterations", [(40, 200, 500), (3000, 2000, 15)])
+def test_minimize_nonneg_matches_scipy_lbfgsb_bit_for_bit(n, m, iterations):
+    """recon.lbfgsb's driver (vectorised bounds) returns exactly scipy.optimize.minimize's L-BFGS-B iterate
+    with Bounds(0, inf), both when it converges and when maxiter stops it, and never leaves x >= 0."""
+    import scipy.optimize
+
+    from recon.lbfgsb import minimize_nonneg
+
+    A = scipy.sparse.random(m, n, density=0.05, random_state=1, format="csr")
+    b = np.random.default_rng(0).random(m) - 0.3  # some components want to go negative
+
+    def f(x):
+        r = A @ x - b
+        return float(r @ r), 2 * (A.T @ r)
+
+    x0 = np.full(n, 0.1)
+    ref = scipy.optimize.minimize(
+        f, x0, jac=True, method="L-BFGS-B", bounds=scipy.optimize.Bounds(0.0, np.inf), options={"maxiter": iterations}
+    )
+    x, info = minimize_nonneg(f, x0, iterations)
+    assert np.array_equal(x, ref.x)
+    assert (info["nit"], info["nfev"], info["status"]) == (ref.nit, ref.nfev, ref.status)
+    assert x.min() >= 0 and (x == 0).any()
