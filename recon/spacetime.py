@@ -200,7 +200,11 @@ def fit_frame(
     if missing:
         raise InputError(f"no camera model for {', '.join(missing)}")
     cameras = {n: cameras[n] for n in images}
-    bgs = background if isinstance(background, dict) else {n: background for n in images}
+    bgs = (
+        {n: b for n, b in background.items() if n in images}
+        if isinstance(background, dict)
+        else {n: background for n in images}
+    )
     ims, mods, bgs, _ = resolution.match(images, cameras, volume, options.binning, dict(bgs))
     inside = hull_mask(ims, mods, volume, HULL_DN, HULL_DILATE_PX, bgs)
     rho = np.zeros(volume.shape, np.float32)

@@ -9,7 +9,22 @@ VENV=.venv
 STAMP="$VENV/.setup-stamp"
 want=$(cat requirements.txt scripts/setup.sh pyproject.toml | sha256sum | cut -d' ' -f1)
 
+# numba's kernels, compiled into their on-disk caches (recon/__pycache__) so that no run waits for them;
+# redone when a kernel module changes or the cache (with its stamp) is gone.
+KSTAMP=recon/__pycache__/.firerig-kernels-stamp
+kernels_want() { cat $(grep -l '^import numba' recon/*.py) pipeline/precompile.py requirements.txt | sha256sum | cut -d' ' -f1; }
+compile_kernels() {
+  local k; k=$(kernels_want)
+  if [[ -f "$KSTAMP" && "$(cat "$KSTAMP")" == "$k" ]]; then
+    return 0
+  fi
+  echo "firerig setup: compiling the numba kernels (about a minute, once)"
+  PYTHONPATH="$PWD" "$VENV/bin/python" -m pipeline.precompile
+  echo "$k" > "$KSTAMP"
+}
+
 if [[ -f "$STAMP" && "$(cat "$STAMP")" == "$want" ]]; then
+  compile_kernels
   exit 0
 fi
 
@@ -60,4 +75,5 @@ fi
 PYTHONWARNINGS=ignore "$VENV/bin/python" -m pip install -q --no-deps --no-build-isolation -e .
 "$VENV/bin/python" -c "import mrcal, h5py, cv2, scipy; import gi; gi.require_version('Aravis', '0.8'); from gi.repository import Aravis"
 echo "$want" > "$STAMP"
+compile_kernels
 echo "firerig setup: done"
