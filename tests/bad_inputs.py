@@ -264,6 +264,36 @@ def build_cases(d: pathlib.Path, inp: dict) -> list[tuple[str, str, list[str], s
     ):
         add("options", f"process {name}", ["process", take, "--cameras", cams, "-o", o(f"st{len(cases)}.h5"), *extra])
     add("options", "unknown command", ["frobnicate"])
+    # 6. calibration from image folders
+    imgs = d / "board-images"
+    imgs.mkdir(exist_ok=True)
+    (imgs / "a.jpg").write_text("not a jpeg\n")
+    CI = ["calibrate", "-o", o("ci")]
+    add("calib-images", "--images without --board", [*CI, "--images", f"a={imgs}", "--square", "0.02"])
+    add("calib-images", "--board 9by6", [*CI, "--images", f"a={imgs}", "--board", "9by6", "--square", "0.02"])
+    add("calib-images", "--square 0", [*CI, "--images", f"a={imgs}", "--board", "9x6", "--square", "0"])
+    add(
+        "calib-images",
+        "--images missing folder",
+        [*CI, "--images", f"a={d / 'nope'}", "--board", "9x6", "--square", "1"],
+    )
+    add("calib-images", "--images NAME= only", [*CI, "--images", "a=", "--board", "9x6", "--square", "1"])
+    add("calib-images", "--images unreadable jpg", [*CI, "--images", f"a={imgs}", "--board", "9x6", "--square", "1"])
+    add("calib-images", "--images and TAKE.h5", [*CI, take, "--images", f"a={imgs}", "--board", "9x6", "--square", "1"])
+    add(
+        "calib-images",
+        "--images -o = the folder",
+        ["calibrate", "-o", imgs, "--images", f"a={imgs}", "--board", "9x6", "--square", "1"],
+    )
+    add("calib-images", "--board without --images", ["calibrate", take, "-o", o("cb"), "--board", "9x6"])
+    add("calib-images", "--every 0", [*CI, "--images", f"a={imgs}", "--board", "9x6", "--square", "1", "--every", "0"])
+    # 7. the dashboard (only inputs refused before serving: a valid one serves until Ctrl-C)
+    add("dashboard", "serve --folder /sys (unwritable)", ["serve", rig, "--folder", "/sys", "--port", "18471"])
+    add("dashboard", "serve --folder missing", ["serve", rig, "--folder", d / "nope", "--port", "18471"])
+    add("dashboard", "serve --port 0", ["serve", rig, "--folder", out, "--port", "0"])
+    add("dashboard", "serve --token short", ["serve", rig, "--folder", out, "--port", "18471", "--token", "abc"])
+    add("dashboard", "serve --saturation-warn 2", ["serve", rig, "--folder", out, "--saturation-warn", "2"])
+    add("dashboard", "record --serve host:abc", ["record", rig, "--frames", "1", "-o", o("sv.h5"), "--serve", "h:abc"])
     return cases
 
 
