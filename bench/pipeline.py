@@ -13,6 +13,7 @@ import csv
 import pathlib
 
 import h5py
+import hdf5plugin  # noqa: F401  (takes' frames may be Blosc-compressed)
 import numpy as np
 
 from pipeline.process import run as process
@@ -56,12 +57,11 @@ def grow_take(src, dst, reps: int) -> None:
                 elif name == "framesets/index":
                     frames = np.array([a[f"cameras/{c}/frames"].shape[0] for c in a["framesets"].attrs["cameras"]])
                     data = np.where(data >= 0, data + k * frames, -1)
-            ds = b.create_dataset(
+            ds = b.create_dataset(  # the source's creation properties: its chunks and filters (e.g. Blosc)
                 name,
                 data=data,
-                chunks=obj.chunks,
-                compression=obj.compression,
                 maxshape=(None, *data.shape[1:]) if obj.chunks else None,
+                dcpl=obj.id.get_create_plist(),
             )
             ds.attrs.update(obj.attrs)
 

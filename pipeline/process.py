@@ -144,11 +144,17 @@ def voxel_windows(tasks: list, ts: range, params: dict, provenance: dict, take_p
 
 
 def _ready() -> int:
+    """A worker's start-up: the reconstruction's imports (recon, numba, scipy, mrcal), paid before its first
+    task so that they count as start-up, not as the first timestep. Returns the worker's pid."""
+    from . import reconstruct  # noqa: F401
+
     return os.getpid()
 
 
 def _exit_with(parent: int) -> None:
-    """Worker initializer: leave when the parent dies (a killed parent never closes the task queue)."""
+    """Worker initializer: leave when the parent dies (a killed parent never closes the task queue); import
+    what a task needs (_ready)."""
+    _ready()
 
     def watch():
         while os.getppid() == parent:
