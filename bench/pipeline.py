@@ -1,10 +1,20 @@
 """Pipeline throughput: timesteps/s on 1 and 2 local workers and on Dask (2 workers); cost as the take grows.
 
-Every figure comes from the same run on the same machine. "rate" counts timesteps per second once the
-workers are up (wall time less their start-up); "end to end" includes the start-up. Each configuration
-runs --repeat times, interleaved, and the table keeps the fastest (the cores are shared: the others are
-slowed by someone else) beside the median. Takes longer than the recorded one repeat its framesets
-(grow_take), so their files really grow.
+`firerig bench pipeline [--timesteps 8 --preset fast] [--realistic 32] [--real 16] [--repeat 3]`
+
+Every figure comes from the same run on the same machine; the peer is one local worker. Three kinds of run:
+  short      --timesteps of --preset (fast) on a take grown from 2 recorded framesets (today's quick check),
+             and the growth runs (2 workers, --lengths);
+  realistic  --realistic timesteps of the default preset (spacetime: windows of 8 as tasks) on a recorded
+             take of that many framesets (rigs/sim-5cam.toml, recorded once and kept in --out);
+  real       --real timesteps of the default preset on the ScalarFlow capture (four views at 270 x 480,
+             bench.real's import; skipped with a line when the data is absent).
+Start-up is reported apart from the steady rate: "plan_s" is the parent's own work before any task (checks,
+hashes; for spacetime the pose refinement and model selection once per take), "startup_s" starting the
+workers (processes, imports); "rate" counts timesteps per second once the workers are up (wall time less
+start-up, plan excluded); "end to end" includes all three. Each configuration runs --repeat times,
+interleaved, and the table keeps the fastest (the cores are shared) beside the median. Takes longer than the
+recorded one repeat its framesets (grow_take), so their files really grow.
 """
 
 from __future__ import annotations
@@ -19,6 +29,7 @@ import numpy as np
 from pipeline.process import run as process
 from recon.errors import OptionError, ResourceError
 
+from .harness import SCALARFLOW_DATA as SCALARFLOW
 from .harness import SIM_RIG
 from .plots import pipeline_plot
 
@@ -27,9 +38,11 @@ MODES = (("1 local worker", 1, None), ("2 local workers", 2, None), ("Dask, 2 wo
 
 def add_arguments(p) -> None:
     p.add_argument("--out", default="out/bench-pipeline", help="folder for takes, outputs, bench.csv, bench.png")
-    p.add_argument("--timesteps", type=int, default=8, help="timesteps per scaling run (a multiple of 2)")
-    p.add_argument("--lengths", default="4,8,16", help="take lengths, in framesets, for the growth runs")
-    p.add_argument("--preset", default="fast")
+    p.add_argument("--timesteps", type=int, default=8, help="timesteps per short run (a multiple of 2; 0: none)")
+    p.add_argument("--lengths", default="4,8,16", help="take lengths, in framesets, for the growth runs ('': none)")
+    p.add_argument("--preset", default="fast", help="the short runs' preset")
+    p.add_argument("--realistic", type=int, default=32, help="timesteps of the default preset (0: skip)")
+    p.add_argument("--real", type=int, default=0, help="timesteps of the default preset on ScalarFlow (0: skip)")
     p.add_argument("--repeat", type=int, default=3, help="runs of each configuration (fastest and median kept)")
 
 
@@ -78,13 +91,50 @@ def _row(kind, label, take, n, runs: list[dict]) -> dict:
         "take_mb": round(pathlib.Path(take).stat().st_size / 1e6, 1),
         "timesteps": best["computed"],
         "runs": len(runs),
+        "plan_s": round(best["plan_s"], 2),
         "startup_s": round(best["startup_s"], 2),
         "wall_s": round(best["wall_s"], 2),
-        "rate_per_s": round(max(rates), 3),
-        "median_rate_per_s": round(float(np.median(rates)), 3),
-        "end_to_end_per_s": round(best["computed"] / best["wall_s"], 3),
+        "rate_per_s": round(max(rates), 4),
+        "median_rate_per_s": round(float(np.median(rates)), 4),
+        "end_to_end_per_s": round(best["computed"] / (best["plan_s"] + best["wall_s"]), 4),
         "s_per_timestep": round(1 / max(rates), 3),
     }
+
+
+def _takes(args, out: pathlib.Path, main) -> tuple[dict, pathlib.Path, list[tuple]]:
+    """kind -> (take path, cameras, preset, timesteps) of each kind asked for, and the growth lengths' takes."""
+    base, cams = out / "take2.h5", out / "cameras"
+    steps = [] if base.exists() else [["record", str(SIM_RIG), "--frames", "2", "-o", str(base)]]
+    if args.realistic:
+        long = out / f"recorded{args.realistic}.h5"
+        if not long.exists():
+            steps.append(["record", str(SIM_RIG), "--frames", str(args.realistic), "-o", str(long)])
+    for argv in steps + [["sim-models", str(SIM_RIG), "-o", str(cams)]]:
+        if main(argv):
+            raise ResourceError(f"firerig {' '.join(argv)} failed")
+    kinds: dict = {}
+    lengths = sorted({*([args.timesteps] if args.timesteps else []), *(int(v) for v in args.lengths.split(",") if v)})
+    grown = {}
+    for n in lengths:
+        if n % 2:
+            raise OptionError(f"take lengths must be multiples of the recorded 2 framesets, got {n}")
+        grown[n] = base if n == 2 else out / f"take{n}.h5"
+        if n > 2:
+            grow_take(base, grown[n], n // 2)
+    if args.timesteps:
+        kinds["short"] = (grown[args.timesteps], cams, args.preset, args.timesteps)
+    if args.realistic:
+        kinds["realistic"] = (out / f"recorded{args.realistic}.h5", cams, "spacetime", args.realistic)
+    if args.real:
+        from .real import import_capture
+
+        if not (SCALARFLOW / "info.json").exists():
+            print(f"bench pipeline: no ScalarFlow data at {SCALARFLOW}: the real take's rows are skipped")
+        else:
+            take, real_cams, _ = import_capture(SCALARFLOW, out, range(args.real), 4, log=lambda m: None)
+            kinds["real"] = (take, real_cams, "spacetime", args.real)
+    growth = [("growth", "2 local workers", n, 2, None, grown[n], cams) for n in lengths]
+    return kinds, cams, growth
 
 
 def run(args) -> int:
@@ -92,41 +142,37 @@ def run(args) -> int:
 
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    base, cams = out / "take2.h5", out / "cameras"
-    for argv in ([] if base.exists() else [["record", str(SIM_RIG), "--frames", "2", "-o", str(base)]]) + [
-        ["sim-models", str(SIM_RIG), "-o", str(cams)]
-    ]:
-        if main(argv):
-            raise ResourceError(f"firerig {' '.join(argv)} failed")
-    lengths = sorted({args.timesteps, *(int(v) for v in args.lengths.split(","))})
-    takes = {}
-    for n in lengths:
-        if n % 2:
-            raise OptionError(f"take lengths must be multiples of the recorded 2 framesets, got {n}")
-        takes[n] = out / f"take{n}.h5"
-        grow_take(base, takes[n], n // 2)
-    configs = [("scaling", label, args.timesteps, workers, scheduler) for label, workers, scheduler in MODES]
-    configs += [("growth", "2 local workers", n, 2, None) for n in lengths]
+    kinds, _, growth = _takes(args, out, main)
+    configs = [
+        (kind, label, n, workers, scheduler, take, cams, preset)
+        for kind, (take, cams, preset, n) in kinds.items()
+        for label, workers, scheduler in MODES
+    ]
+    configs += [(*g, args.preset) for g in growth]
     runs: dict[tuple, list[dict]] = {c: [] for c in configs}
     for _ in range(args.repeat):
         for c in configs:
-            kind, _, n, workers, scheduler = c
+            kind, _, n, workers, scheduler, take, cams, preset = c
             runs[c].append(
                 process(
-                    takes[n],
+                    take,
                     cams,
-                    out / f"{kind}{n}.h5",
-                    preset=args.preset,
+                    out / f"{kind}{n}-{workers or 'dask'}.h5",
+                    timesteps=slice(0, n),
+                    preset=preset,
                     workers=workers,
                     scheduler=scheduler,
                     force=True,
                     progress=False,
                 )
             )
-    rows = [_row(kind, label, takes[n], n, runs[(kind, label, n, w, s)]) for kind, label, n, w, s in configs]
-    base_rate = rows[0]["rate_per_s"]
+    rows = []
+    for c in configs:
+        kind, label, n, _, _, take, _, preset = c
+        rows.append({**_row(kind, label, take, n, runs[c]), "preset": preset})
+    peers = {r["kind"]: r["rate_per_s"] for r in rows if r["mode"] == MODES[0][0] and r["kind"] != "growth"}
     for r in rows:
-        r["speedup"] = round(r["rate_per_s"] / base_rate, 2) if r["kind"] == "scaling" else ""
+        r["speedup"] = round(r["rate_per_s"] / peers[r["kind"]], 2) if r["kind"] in peers else ""
     with open(out / "bench.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
@@ -135,5 +181,5 @@ def run(args) -> int:
     for r in [dict(zip(width, width))] + rows:
         print("  ".join(f"{str(r[c]):>{width[c]}}" for c in width))
     pipeline_plot(rows, out / "bench.png")
-    print(f"bench pipeline: preset {args.preset}; wrote {out / 'bench.csv'} and {out / 'bench.png'}")
+    print(f"bench pipeline: wrote {out / 'bench.csv'} and {out / 'bench.png'}")
     return 0

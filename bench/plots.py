@@ -143,13 +143,20 @@ def pipeline_plot(rows, png) -> None:
     """bench.pipeline's rows: timesteps/s per mode, and seconds per timestep as the take grows."""
     plt = _pyplot()
 
-    scaling = [r for r in rows if r["kind"] == "scaling"]
+    scaling = [r for r in rows if r["kind"] != "growth"]
     growth = [r for r in rows if r["kind"] == "growth"]
     fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
-    a.bar([r["mode"] for r in scaling], [r["rate_per_s"] for r in scaling], color="tab:orange", label="workers up")
-    a.bar([r["mode"] for r in scaling], [r["end_to_end_per_s"] for r in scaling], color="tab:blue", label="end to end")
-    a.set_ylabel("timesteps per second")
-    a.legend()
+    labels = [f"{r['kind']}\n{r['mode']}" for r in scaling]
+    a.bar(labels, [r["speedup"] for r in scaling], color="tab:orange", label="steady rate (workers up)")
+    a.bar(
+        labels,
+        [r["speedup"] * r["end_to_end_per_s"] / r["rate_per_s"] for r in scaling],
+        color="tab:blue",
+        label="end to end (plan and start-up included)",
+    )
+    a.set_ylabel("timesteps per second / one local worker's")
+    a.tick_params(axis="x", labelsize=7)
+    a.legend(fontsize=8)
     b.plot([r["take_framesets"] for r in growth], [r["s_per_timestep"] for r in growth], "o-")
     b.set_xlabel("take length, framesets")
     b.set_ylabel("seconds per timestep (2 workers)")

@@ -315,8 +315,9 @@ def run(
     Returns
     -------
     dict
-        log (path), computed and resumed (timesteps), startup_s, wall_s, workers, complete, figures (the file's
-        per-timestep quality figures) and plot (the summary PNG's path).
+        log (path), computed and resumed (timesteps), plan_s (checks, hashes, poses and model selection before
+        any task), startup_s (starting the workers), wall_s (after plan_s: start-up, tasks, writing), workers,
+        complete, figures (the file's per-timestep quality figures) and plot (the summary PNG's path).
 
     Raises
     ------
@@ -333,7 +334,9 @@ def run(
         if scheduler and scheduler.startswith("local-dask:")
         else len(os.sched_getaffinity(0))
     )
+    t_plan = time.perf_counter()
     tasks, volume, times, provenance = plan(take, cameras, timesteps, preset, options, n_workers)
+    plan_s = time.perf_counter() - t_plan  # the parent's own start-up (for voxels: poses, model selection)
     inputs = [
         provenance["take"],
         provenance["cameras_dir"],
@@ -349,7 +352,7 @@ def run(
     check_output(plot_path, inputs + [out, log_path], "PNG image", force)
     logger = _logger(log_path)
     handler = logger.handlers[-1]
-    stats = {"log": log_path, "computed": 0, "startup_s": 0.0, "workers": "none"}
+    stats = {"log": log_path, "computed": 0, "plan_s": plan_s, "startup_s": 0.0, "workers": "none"}
     t_start = time.perf_counter()
     try:
         writer = DensityWriter(out, volume, times, provenance, force, compress)
@@ -362,6 +365,9 @@ def run(
             writer.resumed,
             preset,
             json.dumps(provenance["parameters"]),
+        )
+        logger.info(
+            "planned in %.1f s (inputs checked and hashed%s)", plan_s, ", poses and model" * ("poses" in provenance)
         )
         try:
             if writer.todo:

@@ -106,7 +106,7 @@ class _Problem:
     def __init__(self, images: dict, cameras: dict, volume: Volume, inside: np.ndarray, I_inf: float, background):
         self.names = list(images)
         self.cols = np.flatnonzero(inside.ravel())
-        self.P, self.b, self.A = {}, {}, {}
+        self.P, self.PT, self.b, self.A = {}, {}, {}, {}
         for n in self.names:
             op = ray_operator(volume, cameras[n], max_matrix_bytes=MATRIX_ALWAYS)  # only hull columns are kept
             M = op.matrix
@@ -114,6 +114,7 @@ class _Problem:
             Ph = M[:, self.cols].tocsr()
             rows = np.flatnonzero(np.diff(Ph.indptr))
             self.P[n] = Ph[rows]
+            self.PT[n] = self.P[n].T.tocsr()  # P^T as rows: the gradient's product ~2x faster than CSC's, same sums
             pix = op.rays[rows]
             bg = np.broadcast_to(np.asarray(background.get(n, 0.0), float), images[n].shape).ravel()[pix]
             self.b[n] = images[n].ravel()[pix].astype(float) - bg  # Eq. 5.5 less the background
@@ -151,7 +152,7 @@ def _objective(problem: _Problem, gains: dict, pairs, smoothness: float, prior, 
             F, dF = problem.predict(x, n)
             r = gains[n] * F - problem.b[n]
             val += float(r @ r) / problem.npix
-            grad += problem.P[n].T @ (2.0 / problem.npix * gains[n] * r * dF)
+            grad += problem.PT[n] @ (2.0 / problem.npix * gains[n] * r * dF)
         d = x[b] - x[a]
         val += smoothness * float(d @ d)
         gd = np.bincount(b, d, len(x)) - np.bincount(a, d, len(x))
