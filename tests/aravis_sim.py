@@ -13,18 +13,33 @@ import shutil
 import pytest
 
 from bench.capture import FAKE_GV_CAMERA, fake_gige_cameras, fake_rig_text, port_free  # noqa: F401
+from capture.aravis import AravisCamera, _aravis, gige_frame_gap  # noqa: F401 (imports without Aravis too)
 from capture.base import CameraSettings, CaptureError
 
-try:
-    from capture.aravis import AravisCamera, _aravis, gige_frame_gap  # noqa: F401
 
-    _aravis()
-except CaptureError as e:  # pragma: no cover - machines without Aravis
-    pytest.skip(str(e), allow_module_level=True)
-if shutil.which(FAKE_GV_CAMERA) is None or shutil.which("ip") is None or os.geteuid() != 0:  # pragma: no cover
-    pytest.skip("needs arv-fake-gv-camera-0.8, iproute2 and root (loopback addresses)", allow_module_level=True)
+def _missing() -> str | None:
+    """Why the simulators cannot run here, or None."""
+    try:
+        _aravis()
+    except CaptureError as e:  # pragma: no cover - machines without Aravis
+        return str(e)
+    if shutil.which(FAKE_GV_CAMERA) is None or shutil.which("ip") is None or os.geteuid() != 0:  # pragma: no cover
+        return "needs arv-fake-gv-camera-0.8, iproute2 and root (loopback addresses)"
+    return None
 
-simulators = fake_gige_cameras
+
+MISSING = _missing()
+# tests that need the simulators skip, saying why; the pure-logic tests of the same modules run everywhere
+needs_sims = pytest.mark.skipif(MISSING is not None, reason=MISSING or "")
+
+
+@contextlib.contextmanager
+def simulators(n: int, *args, **kwargs):
+    """n running simulators (bench.capture.fake_gige_cameras); skips the calling test where they cannot run."""
+    if MISSING is not None:
+        pytest.skip(MISSING)
+    with fake_gige_cameras(n, *args, **kwargs) as sims:
+        yield sims
 
 
 @pytest.fixture(scope="module")

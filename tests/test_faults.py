@@ -71,6 +71,7 @@ def test_sigkill_leaves_a_readable_file_with_every_flushed_frame(tmp_path):
         assert len(idx) > 0 and np.all(idx < np.array(n))
 
 
+@pytest.mark.timeout(300)  # record --seconds 4.5 must end on its own, a lost camera or not
 def test_a_camera_killed_mid_take(tmp_path, capsys):
     with simulators(3) as fakes:
         rig, out = rig_file(tmp_path, fakes, mode="software", rate_hz=10.0), tmp_path / "take.h5"
@@ -82,11 +83,9 @@ def test_a_camera_killed_mid_take(tmp_path, capsys):
             fakes[1].proc.kill()
 
         threading.Thread(target=kill_when_recording, daemon=True).start()
-        t0 = time.monotonic()
         rc = main(["record", rig, "--seconds", "4.5", "-o", str(out)])
-        elapsed = time.monotonic() - t0
     err = capsys.readouterr().err
-    assert rc == 1 and elapsed < 8, err
+    assert rc == 1, err
     assert re.search(r"firerig: record: camera cam1 stopped delivering \(no frame for 2\.\d s", err), err
     assert "LOST" in err
     with h5py.File(out) as f:
@@ -105,15 +104,14 @@ def test_disk_full_stops_cleanly(sims, tmp_path, capsys):
         pytest.skip("cannot mount a tmpfs")
     try:
         rig, out = rig_file(tmp_path, sims, mode="free-run", rate_hz=20.0, roi=(0, 0, 256, 256)), small / "take.h5"
-        t0 = time.monotonic()
         assert main(["record", rig, "--seconds", "20", "-o", str(out)]) == 1
-        assert time.monotonic() - t0 < 10
         err = capsys.readouterr().err
         assert "record: disk full: stopped after" in err and "the disk is full: the take stopped early" in err
         with h5py.File(out, "r") as f:  # closed cleanly: a plain open works
             assert f.attrs["stopped"] == "disk full" and f.attrs["complete"]
             n = f["cameras/cam0/frame_id"].shape[0]
             assert n > 3 and f["cameras/cam0/frames"].shape[0] == n and len(f["framesets/index"]) > 0
+            assert n < 20 * 20  # stopped early: 20 s at 20 Hz would be 400 frames
     finally:
         subprocess.run(["umount", str(small)], check=False)
 

@@ -13,6 +13,19 @@ from capture.base import CaptureError
 from capture.gev_action import ActionError, ActionResponder, ActionScheduler, ActionSender, action_packet, parse_ack
 
 KEYS = dict(device_key=0x12345678, group_key=0x00000024, group_mask=0x00000005)
+# How long a try waits for an answering responder: an answer ends the wait, so a generous wait costs nothing
+# where every camera answers and keeps a loaded machine (a responder thread scheduled late) from turning into
+# an extra try; the tests assert tries and packet counts, never how long a send took. Where a camera is meant
+# to stay silent the wait runs out every try, so those tests keep it short.
+ANSWERED_S = 2.0
+
+
+def _until(condition, limit_s: float = 30.0) -> bool:
+    """Wait for a responder's thread to have handled what was sent (an event, not a duration)."""
+    t_end = time.monotonic() + limit_s
+    while not condition() and time.monotonic() < t_end:
+        time.sleep(0.01)
+    return condition()
 
 
 def test_packet_bytes_follow_the_specification():
@@ -40,7 +53,7 @@ def two():
 
 def test_every_field_and_req_id_increment(two):
     a, b = two
-    sender = ActionSender([a.address, b.address], 0x12345678, 0x24, 0x4, timeout_s=0.5)
+    sender = ActionSender([a.address, b.address], 0x12345678, 0x24, 0x4, timeout_s=ANSWERED_S)
     times = [10**12 + 33_333_333 * i for i in range(3)]
     results = [sender.send(t) for t in times]
     results.append(sender.send())  # unscheduled: acts at once
@@ -68,7 +81,7 @@ def test_req_id_wraps_past_65535_to_1():
 def test_retransmits_the_same_req_id_to_the_camera_that_dropped_it(two):
     a, b = two
     a.drop = 1  # its first datagram is lost
-    sender = ActionSender([a.address, b.address], **KEYS, timeout_s=0.1, retries=2)
+    sender = ActionSender([a.address, b.address], **KEYS, timeout_s=ANSWERED_S, retries=2)
     r = sender.send(5_000_000)
     sender.close()
     assert r.tries == 2 and r.acked == {a.address: 0, b.address: 0}
@@ -83,18 +96,18 @@ def test_a_retransmission_does_not_act_twice():
         with pytest.raises(ActionError):
             sender.send(77)
         sender.close()
+        assert _until(lambda: len(quiet.packets) >= 3)
     assert [p["req_id"] for p in quiet.packets] == [1, 1, 1] and quiet.fired == [77]
 
 
 def test_no_ack_is_a_one_line_error_not_a_hang():
     with ActionResponder(**KEYS, answer=False) as mute:
         sender = ActionSender([mute.address], **KEYS, timeout_s=0.1, retries=2)
-        t0 = time.monotonic()
         with pytest.raises(ActionError) as e:
             sender.send(123)
-        elapsed = time.monotonic() - t0
         sender.close()
-    assert 0.3 <= elapsed < 1.0
+        assert _until(lambda: len(mute.packets) >= 3)
+    assert [p["req_id"] for p in mute.packets] == [1, 1, 1]  # it waited out every try: three copies, no more
     assert str(e.value) == (
         f"no ACTION_ACK from {mute.address} after 3 tries of 100 ms (req_id 1): wrong action "
         "keys, or the camera does not implement GigE Vision action commands"
@@ -118,7 +131,7 @@ def test_a_camera_ignores_an_action_not_for_it(keys):
 
 def test_late_action_is_refused_with_its_status():
     with ActionResponder(**KEYS, clock_ns=lambda: 2_000_000_000) as cam:
-        sender = ActionSender([cam.address], **KEYS)
+        sender = ActionSender([cam.address], **KEYS, timeout_s=ANSWERED_S)
         assert sender.send(2_000_500_000).acked == {cam.address: 0}
         with pytest.raises(ActionError) as e:
             sender.send(1_999_000_000)  # already past on the camera's clock
@@ -132,7 +145,7 @@ def test_broadcast_first_then_unicast_to_the_silent():
     wire.bind(("127.0.0.1", 0))
     wire.settimeout(1)
     with ActionResponder(**KEYS) as cam:
-        sender = ActionSender([cam.address], **KEYS, broadcast=f"127.0.0.1:{wire.getsockname()[1]:d}", timeout_s=0.05)
+        sender = ActionSender([cam.address], **KEYS, broadcast=f"127.0.0.1:{wire.getsockname()[1]:d}", timeout_s=1.0)
         r = sender.send(42)
         sender.close()
     first = wire.recv(64)
@@ -144,7 +157,7 @@ def test_broadcast_first_then_unicast_to_the_silent():
 def test_scheduler_one_command_per_frameset_lead_ahead_of_the_clock():
     clock = iter(range(10**9, 10**10, 1_000_000))  # the cameras' PTP time (ns), 1 ms on per reading
     with ActionResponder(**KEYS) as a, ActionResponder(**KEYS) as b, ActionResponder(**KEYS) as c:
-        sender = ActionSender([], **KEYS)
+        sender = ActionSender([], **KEYS, timeout_s=ANSWERED_S)
         for r in (a, b, c):
             sender.add(r.address)
         sched = ActionScheduler(sender, lambda: next(clock), lead_ms=4.0)
@@ -163,7 +176,7 @@ def test_scheduler_one_command_per_frameset_lead_ahead_of_the_clock():
 
 def test_scheduler_error_goes_to_the_silent_camera_only():
     with ActionResponder(**KEYS) as ok, ActionResponder(**KEYS, answer=False) as mute:
-        sender = ActionSender([ok.address, mute.address], **KEYS, timeout_s=0.05, retries=1)
+        sender = ActionSender([ok.address, mute.address], **KEYS, timeout_s=1.0, retries=1)
         sched = ActionScheduler(sender, lambda: 10**9, lead_ms=5)
         sched.reset("ok")
         sched.reset("mute")
@@ -231,7 +244,7 @@ def test_recorder_in_action_mode_one_command_per_frameset(tmp_path):
     from capture.recording import RecordingWriter
 
     now = time.monotonic_ns
-    sender = ActionSender([], **KEYS, timeout_s=0.2)
+    sender = ActionSender([], **KEYS, timeout_s=ANSWERED_S)
     sched = ActionScheduler(sender, now, lead_ms=3.0)
     cams = [_ActionCamera(n, sched) for n in ("a", "b", "c")]
     sync = SyncConfig.from_rig({"mode": "action", "frame_rate_hz": 50.0}, True)

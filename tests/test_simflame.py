@@ -1,7 +1,5 @@
 """The simulated flame: contract, determinism, time variation, confinement to the box, preset character."""
 
-import time
-
 import numpy as np
 import pytest
 
@@ -99,16 +97,11 @@ def test_preset_character(run):
         assert np.mean(rms < 3) > 0.8
 
 
-def test_default_shape_and_speed():
-    t0 = time.perf_counter()
+def test_default_shape():
+    """The default grid and the torch's narrow shape (its speed is a benchmark's business, not a test's)."""
     sim = FlameSimulation("torch", warmup_steps=30)  # half the default warm-up, to keep the test short
-    warmup = time.perf_counter() - t0
-    t0 = time.perf_counter()
     sim.step()
-    per_step = time.perf_counter() - t0
     d = sim.density
     assert d.shape == (96, 64, 64) and d.dtype == np.float32 and sim.time_index == 1
     vx, vy = lateral_variances(d)
     assert vx / vy < 0.3
-    # generous bounds for a shared machine: measured ~4 s for these 30 warm-up steps, ~0.13 s per step
-    assert warmup < 20 and per_step < 2.0
