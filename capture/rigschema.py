@@ -81,6 +81,19 @@ def either(*checks, what):
     return check
 
 
+def lensmodel(v):
+    """An mrcal lens model name (mrcal's own refusal is a long line naming its C source)."""
+    if (err := string()(v)) is not None:
+        return err
+    import mrcal
+
+    try:
+        mrcal.lensmodel_num_params(v)
+    except (RuntimeError, TypeError):
+        return f"must be an mrcal lens model (e.g. LENSMODEL_PINHOLE, LENSMODEL_OPENCV4, LENSMODEL_OPENCV8), got {v!r}"
+    return None
+
+
 def image_size(v):
     if (err := vector(2, number(1, MAX_SIDE, integer=True))(v)) is not None:
         return f"[width, height] {err}"
@@ -167,7 +180,7 @@ BACKEND_OPTIONS = {
         "height_m": FINITE,
         "look_at": VEC3,
         "focal_px": POSITIVE,
-        "lensmodel": string(),
+        "lensmodel": lensmodel,
         "distortion": vector(None, FINITE),
         "full_well_e": POSITIVE,
         "read_noise_dn": number(0),
@@ -240,7 +253,10 @@ def validate(doc: dict, path: str) -> None:
         backend = merged.get("backend")
         if backend not in BACKENDS:
             raise RigError(f"{path}: {where} backend: must be one of {', '.join(BACKENDS)}, got {backend!r}")
-        _check(merged, {**CAMERA, **BACKEND_OPTIONS[backend]}, where, path)
+        schema = {**CAMERA, **BACKEND_OPTIONS[backend]}
+        # a key or value this camera takes from [camera_defaults] is reported there, where it is written
+        _check({k: v for k, v in defaults.items() if k not in cam}, schema, f"[camera_defaults] (for {where})", path)
+        _check(merged, schema, where, path)
         if backend == "sim":
             if "scene" not in doc:
                 raise RigError(f"{path}: {where}: simulated cameras need a [scene] table")

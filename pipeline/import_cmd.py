@@ -15,6 +15,7 @@ complete, so a failed import leaves no file that looks finished.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import pathlib
@@ -76,6 +77,21 @@ def _bin(img: np.ndarray, factor: int) -> np.ndarray:
     return np.rint(m).astype(img.dtype)
 
 
+@contextlib.contextmanager
+def quiet_decoder():
+    """Drop what OpenCV, FFmpeg and libpng write to file descriptor 2 themselves inside (e.g. "moov atom not
+    found", "Unexpected list type" for a damaged video): the one error line that follows stands alone."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+
+
 def read_frames(source: pathlib.Path, first: int, stop: int | None, factor: int):
     """Yield (source frame number, image) for frames first..stop-1 of a video or image folder."""
     import cv2
@@ -85,18 +101,21 @@ def read_frames(source: pathlib.Path, first: int, stop: int | None, factor: int)
         if not files:
             raise ImportInputError(f"{source}: holds no images ({' '.join(IMAGE_SUFFIXES)})")
         for i, p in enumerate(files[first:stop], start=first):
-            img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+            with quiet_decoder():
+                img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
             if img is None:
                 raise ImportInputError(f"{p}: not a readable image")
             yield i, _bin(_grey(img, p), factor)
         return
-    cap = cv2.VideoCapture(str(source))
+    with quiet_decoder():
+        cap = cv2.VideoCapture(str(source))
     if not cap.isOpened():
         raise ImportInputError(f"{source}: not a video OpenCV can decode")
     try:
         i = 0
         while stop is None or i < stop:
-            ok, img = cap.read()
+            with quiet_decoder():
+                ok, img = cap.read()
             if not ok:
                 if i == 0:
                     raise ImportInputError(f"{source}: not a video OpenCV can decode (no frames)")
@@ -220,6 +239,11 @@ def _write_take(out: pathlib.Path, text: str, names, sources, scaled, first, sto
                     k += 1
                 counts[n] = k
             T = max(counts.values())
+            if stop is not None and first + T < stop:  # refused before the take is renamed into place
+                raise ImportInputError(
+                    f"--frames {first}:{stop}: the longest source ends at frame {first + T - 1} "
+                    f"({first + T} frames); give --frames {first}:{first + T} or leave --frames out"
+                )
             for t in range(T):
                 writer.add_frameset({n: t for n in names if t < counts[n]}, int(round(t * period_ns)), 0)
         os.replace(tmp, out)

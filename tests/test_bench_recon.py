@@ -108,9 +108,21 @@ def test_smallest_bench_path_writes_every_study(tiny_scene, tmp_path):
         assert tuple(next(csv.DictReader(f))) == B.SOLVER_COLUMNS
     verdicts, _ = B.summarize(rows, solver_rows, lines.append)
     assert any("solver" in v for v in verdicts) and all(v.startswith(("target PASS", "target FAIL")) for v in verdicts)
-    if any(r["label"] == "astra_sart" for r in rows):
+    # the solver verdict's speed-up is a timing (the bench's business); its objective gap is asserted above
+    by = {(r["study"], r["label"]): r for r in rows}
+    # the scores at this size are deterministic: balanced 0.0765 held-out (fast 0.170; an empty reconstruction
+    # scores about 1, the rendered truth 0.041, the noise floor); 3D 0.231 (zero density: 1.0)
+    assert by["presets", "balanced"]["heldout_rel_rmse"] < 0.11 and by["presets", "balanced"]["nrmse_3d"] < 0.33
+    assert by["presets", "accurate"]["heldout_rel_rmse"] < by["presets", "balanced"]["heldout_rel_rmse"]
+    assert by["presets", "balanced"]["heldout_rel_rmse"] < by["presets", "fast"]["heldout_rel_rmse"]
+    if ("peers", "astra_sart") in by:
         assert any("ratio [plume] balanced / non-negative SART" in line for line in lines)
-        assert any("plume, 5 cameras: balanced held-out" in v for v in verdicts)
+        # the verdict follows from the scores: balanced / SART = 0.0765 / 0.0619 = 1.24 at this size (the
+        # target, <= 0.8x, is met only at full size), so it must say FAIL here; a verdict that ignored the
+        # ratio, or inverted it, would say PASS
+        ratio = by["presets", "balanced"]["heldout_rel_rmse"] / by["peers", "astra_sart"]["heldout_rel_rmse"]
+        (verdict,) = [v for v in verdicts if "plume, 5 cameras: balanced held-out" in v]
+        assert ratio > 0.8 and verdict.startswith("target FAIL") and f"{ratio:.3f} x" in verdict, verdict
     pngs = plots.recon_plots(rows, solver_rows, tmp_path)
     assert {p.name for p in pngs} == {
         "table51.png",
@@ -149,7 +161,10 @@ def test_twoview_study_scores_every_two_view_solution(tiny_scene):
     scene, proj = tiny_scene
     rows = B.twoview_study(scene, proj, [].append)
     assert [r["method"] for r in rows] == ["sheet-a", "sheet-b", "multiplication", "blobs", "blobs"]
-    assert all(np.isfinite(r["clean_rel_rmse"]) and 0 < r["clean_rel_rmse"] < 2 for r in rows)
+    # measured on a noise-free held-out view: sheet-a 0.130, sheet-b 0.344, multiplication 0.092, blobs 0.182
+    # and 0.216; an empty reconstruction scores 1.0, so each bound sits between the two
+    bounds = {"sheet-a": 0.2, "sheet-b": 0.5, "multiplication": 0.15, "blobs": 0.3}
+    assert all(0 < r["clean_rel_rmse"] < bounds[r["method"]] for r in rows), [r["clean_rel_rmse"] for r in rows]
     assert {r["heldout"] for r in rows} == {scenes.cam_name(B.TWOVIEW_HELDOUT)}
 
 

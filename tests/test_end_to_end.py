@@ -34,7 +34,9 @@ def test_record_reconstruct_recovers_known_scene(sim_take, tmp_path, capsys):
         assert offsets[-1] == len(f["blobs/weight"]) and np.all(f["blobs/weight"][()] >= 0)
     assert np.all(np.isfinite(rho)) and rho.min() >= 0
     assert np.all(q["heldout_rel_rmse"] < HELDOUT_BOUND)
-    assert np.all(q["density_nrmse"] < 0.6)  # zero density scores 1.0
+    # measured 0.247 / 0.255 (the default, space-time preset); the truth at half its value scores 0.50, a
+    # density without height (each column its mean) 0.89, zero 1.0
+    assert np.all(q["density_nrmse"] < 0.35)
     png = tmp_path / "heldout.png"
     assert main(["evaluate", str(out), "--take", str(take), "--cameras", str(cams), "--png", str(png)]) == 0
     assert png.stat().st_size > 10_000

@@ -124,6 +124,7 @@ def test_import_bad_input_one_line(tmp_path, capsys):
         (["--holdout", "nope"], "--holdout nope: not a camera"),
         (["--box", "1,2,3"], "--box must be 6 comma-separated numbers"),
         (["--frames", "50:60"], "has no frame 50"),
+        (["--frames", f"0:{N + 100}"], f"the longest source ends at frame {N - 1} ({N} frames); give --frames 0:{N}"),
     ]
     for extra, msg in cases:
         rc = main(
@@ -140,6 +141,25 @@ def test_import_bad_input_one_line(tmp_path, capsys):
     cal.write_text('{"frames": [}')
     rc = main(["import", str(src), "--calibration", str(cal), "-o", str(out), "--cameras-out", str(tmp_path / "c")])
     assert rc == 2 and "not valid JSON" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("header", [b"RIFF\x00\x10\x00\x00AVI LIST", b"\x00\x00\x00\x18ftypmp42"])
+def test_corrupt_video_gives_the_error_line_alone(tmp_path, header):
+    """A damaged video (an AVI or MP4 header, then garbage): OpenCV's and FFmpeg's own complaints (written by
+    C code to stderr: "Unexpected list type", "moov atom not found") are dropped; the one error line stays.
+    In a fresh process, as a user runs it (cv2 and FFmpeg set themselves up when first used)."""
+    import subprocess
+    import sys
+
+    src, cal = make_capture(tmp_path)
+    (src / "cam0.avi").unlink()
+    (src / ("cam0.avi" if b"AVI" in header else "cam0.mp4")).write_bytes(header + np.random.default_rng(0).bytes(3000))
+    args = ["import", str(src), "--calibration", str(cal), "-o", str(tmp_path / "t.h5"), "--cameras-out", "c"]
+    done = subprocess.run(
+        [sys.executable, "-m", "pipeline.cli", *args], cwd=ROOT, capture_output=True, text=True, timeout=300
+    )
+    assert done.returncode == 2 and done.stderr.startswith("firerig: error: "), done.stderr
+    assert len(done.stderr.strip().splitlines()) == 1 and "not a video OpenCV can decode" in done.stderr, done.stderr
 
 
 @pytest.mark.skipif(

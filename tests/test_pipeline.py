@@ -84,7 +84,8 @@ def test_workers_and_dask_write_identical_complete_files(runs, sim_take):
     assert prov["take_sha256"] == sha256(take) and prov["preset"] == "fast"
     assert prov["camera_sha256"]["val0"] == sha256(cams / "val0.cameramodel")
     assert prov["parameters"] == {"I_inf": 240.0, "sigma_t": 12.0, "background": 0.0, **PRESETS["fast"]}
-    assert np.all(q["heldout_rel_rmse"] < 0.2) and np.all(q["density_nrmse"] < 0.6)  # zero density: 1.0
+    # 3D: measured 0.383 / 0.391 (fast); the truth at half its value scores 0.50, without height 0.89, zero 1.0
+    assert np.all(q["heldout_rel_rmse"] < 0.2) and np.all(q["density_nrmse"] < 0.45)
     assert np.all(q["task_seconds"] >= q["seconds"]) and np.all(q["seconds"] > 0)
     log = pathlib.Path(f"{runs['w2']}.log").read_text()
     assert "timestep 0 (frameset 0)" in log and "timestep 1 (frameset 1)" in log and "done: 2 computed" in log

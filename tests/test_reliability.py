@@ -81,7 +81,14 @@ def test_replacing_leaves_the_old_file_when_the_writer_fails(tmp_path):
 @pytest.mark.parametrize(
     "old,new,needles",
     [
-        ("size = [48, 36]", "size = [0, 36]", ("'cam0' size", "[width, height]")),
+        ("size = [48, 36]", "size = [0, 36]", ("[camera_defaults] (for [[cameras]] 'cam0') size", "[width, height]")),
+        (
+            "focal_px = 69.0",
+            "focal_pxx = 69.0",
+            ("[camera_defaults] (for [[cameras]] 'cam0'): unknown key 'focal_pxx'",),
+        ),  # noqa: E501
+        ('name = "cam1"', 'name = "cam1"\nfocal_pxx = 3', ("[[cameras]] 'cam1': unknown key 'focal_pxx'",)),
+        ('"LENSMODEL_PINHOLE"', '"LENSMODEL_FOO"', ("lensmodel: must be an mrcal lens model", "'LENSMODEL_FOO'")),
         ("size = [48, 36]", "size = [200000, 200000]", ("size",)),
         ("frame_rate_hz = 100.0", "frame_rate_hz = 0", ("[sync] frame_rate_hz", "> 0")),
         ("frame_rate_hz = 100.0", 'frame_rate_hz = "fast"', ("[sync] frame_rate_hz", "'fast' (str)")),
