@@ -25,6 +25,7 @@ from capture.safeio import check_output, write_text
 from recon.errors import InputError
 
 from .density import DensityFile, check_identity
+from .progress import progress
 
 STYLE = """body{font-family:sans-serif;max-width:1100px;margin:1em auto;color:#222}
 h1{font-size:1.4em}h2{font-size:1.15em;border-bottom:1px solid #ccc;margin-top:1.6em}
@@ -145,9 +146,14 @@ def build_report(
             check_identity(d, take_path, cameras_dir, force)
             cameras_dir = cameras_dir or d.provenance.get("cameras_dir")
     title = f"firerig take report: {pathlib.Path(take_path).name}"
-    sections = [_take_section(take_path, cameras_dir, title), _calibration_section(cameras_dir)]
+    parts = [lambda: _take_section(take_path, cameras_dir, title), lambda: _calibration_section(cameras_dir)]
     if density_path is not None:
-        sections.append(_density_section(density_path, take_path, cameras_dir, turntable_frames, force))
+        parts.append(lambda: _density_section(density_path, take_path, cameras_dir, turntable_frames, force))
+    with progress(desc="report", unit="section", total=len(parts)) as bar:
+        sections = []
+        for part in parts:
+            sections.append(part())
+            bar.update()
     return (
         f"<!DOCTYPE html><html lang='en'><head><meta charset='utf-8'><title>{html.escape(title)}</title>"
         f"<style>{STYLE}</style></head><body>{''.join(sections)}</body></html>\n"

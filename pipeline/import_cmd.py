@@ -29,6 +29,8 @@ from capture.recording import RecordingWriter
 from capture.safeio import check_output
 from recon.errors import InputError
 
+from .progress import progress
+
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v")
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".pgm", ".ppm")
 GREY_TOLERANCE_DN = 2
@@ -227,7 +229,7 @@ def _write_take(out: pathlib.Path, text: str, names, sources, scaled, first, sto
         writer = RecordingWriter(
             tmp, text, {n: (firsts[n][0][1].shape, firsts[n][0][1].dtype) for n in names}, clock="device"
         )
-        with writer:
+        with writer, progress(desc="import", unit="frame") as bar:
             for n in names:
                 (i0, img0), rest = firsts[n]
                 k = 0
@@ -237,6 +239,7 @@ def _write_take(out: pathlib.Path, text: str, names, sources, scaled, first, sto
                     ts = int(round((i - first) * period_ns))
                     writer.append(n, Frame(img, ts, ts, i))
                     k += 1
+                    bar.update()
                 counts[n] = k
             T = max(counts.values())
             if stop is not None and first + T < stop:  # refused before the take is renamed into place

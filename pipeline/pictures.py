@@ -2,7 +2,9 @@
 
 - annotated_frame: a rendered view (H, W) in DN beside a colour bar in DN (the recording's scale), with the
   box's outline and a caption (timestep, time, camera or angle); grey_frame: the bare image, pixel = DN.
-- box_edges_px: the reconstruction box's 12 edges projected through an mrcal model (lens distortion kept).
+- box_edges_px: the reconstruction box's 12 edges projected through an mrcal model (lens distortion kept);
+  axis_triad_px and scale_bar: the world's x, y, z axes from the box's corner and a bar in metres at the box
+  centre, drawn on annotated frames.
 - slices_figure: orthogonal slices and maximum projections of a density (Z, Y, X) with metre axes, beside
   the simulator's truth where there is one.
 
@@ -54,6 +56,41 @@ def box_edges_px(model, volume: Volume, samples: int = 16) -> list[np.ndarray]:
     return edges
 
 
+def axis_triad_px(model, volume: Volume, frac: float = 0.3) -> dict[str, np.ndarray]:
+    """'x', 'y', 'z' -> (2, 2) pixels: from the box's lower corner (x0, y0, z0) along that world axis, `frac`
+    of the box's shortest side long, projected through `model`."""
+    lo, hi = np.asarray(volume.lo, float), np.asarray(volume.hi, float)
+    length = frac * float(np.min(hi - lo))
+    return {a: project(model, np.array([lo, lo + length * np.eye(3)[i]])) for i, a in enumerate("xyz")}
+
+
+def scale_bar(model, volume: Volume, width_px: float) -> tuple[float, float]:
+    """(length m, length px) of a bar at the box centre, across the view: a 1-2-5 length near a fifth of
+    `width_px` (the image's width)."""
+    import mrcal
+
+    centre = (np.asarray(volume.lo, float) + np.asarray(volume.hi, float)) / 2
+    right = mrcal.R_from_r(model.extrinsics_rt_fromref()[:3])[0]  # the camera's x axis in the world frame
+    step = 0.01 * float(np.min(np.asarray(volume.hi) - np.asarray(volume.lo)))
+    p0, p1 = project(model, np.array([centre, centre + step * right]))
+    px_per_m = float(np.linalg.norm(p1 - p0)) / step
+    want = width_px / 5 / px_per_m
+    exp = 10 ** np.floor(np.log10(want))
+    length = max(m * exp for m in (1, 2, 5) if m * exp <= want)
+    return float(length), float(length * px_per_m)
+
+
+def _draw_view_scale(ax, model, volume: Volume, W: int, H: int) -> None:
+    """The axis triad (x red, y green, z blue) and the scale bar (bottom left) onto an image's axes."""
+    for (name, seg), colour in zip(axis_triad_px(model, volume).items(), ("#ef5350", "#66bb6a", "#42a5f5")):
+        ax.annotate("", xy=seg[1], xytext=seg[0], arrowprops=dict(arrowstyle="->", color=colour, lw=1.2))
+        ax.text(*seg[1], name, color=colour, fontsize=7, ha="center", va="center")
+    metres, px = scale_bar(model, volume, W)
+    x0, y0 = 6.0, H - 6.0
+    ax.plot([x0, x0 + px], [y0, y0], color="white", lw=2, solid_capstyle="butt")
+    ax.text(x0, y0 - 3, f"{metres:g} m", color="white", fontsize=7, ha="left", va="bottom")
+
+
 def _figure_to_rgb(fig) -> np.ndarray:
     fig.canvas.draw()
     rgb = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
@@ -62,10 +99,18 @@ def _figure_to_rgb(fig) -> np.ndarray:
 
 
 def annotated_frame(
-    image, vmax: float, cmap: str = "inferno", caption: str = "", edges=None, vmin: float = 0.0, label: str = DN_LABEL
+    image,
+    vmax: float,
+    cmap: str = "inferno",
+    caption: str = "",
+    edges=None,
+    vmin: float = 0.0,
+    label: str = DN_LABEL,
+    view: tuple | None = None,
 ) -> np.ndarray:
     """(H, W) image in DN -> RGB uint8 frame: the image at its own pixel size, the box outline, a caption
-    above and a colour bar (vmin..vmax DN) to the right. The frame is larger than the image."""
+    above and a colour bar (vmin..vmax DN) to the right. The frame is larger than the image.
+    view: (mrcal model, Volume) of the image: the world's axes and a scale bar in metres drawn on it."""
     plt = _plt()
     H, W = image.shape[:2]
     dpi, top, right = 100, 34, 92
@@ -79,6 +124,8 @@ def annotated_frame(
         art = ax.imshow(image, cmap=cmap, vmin=vmin, vmax=vmax, interpolation="nearest")
     for e in edges or ():
         ax.plot(e[:, 0], e[:, 1], color="#4fc3f7", lw=0.8, alpha=0.9)
+    if view is not None:
+        _draw_view_scale(ax, view[0], view[1], W, H)
     ax.set_xlim(-0.5, W - 0.5)
     ax.set_ylim(H - 0.5, -0.5)
     ax.axis("off")

@@ -14,6 +14,7 @@ import os
 import pathlib
 import shutil
 import subprocess
+import tomllib
 from typing import TYPE_CHECKING
 
 import mrcal
@@ -27,6 +28,7 @@ from recon.render import render_image
 
 from .density import DensityFile, check_identity
 from .pictures import annotated_frame, box_edges_px, check_cmap, grey_frame
+from .progress import progress
 from .reconstruct import backgrounds_used
 from .timesteps import parse_timesteps as _timesteps
 
@@ -142,7 +144,29 @@ def _frame(image, model, volume, look: Look, full_scale: float, caption: str) ->
     vmax = look.vmax or full_scale
     if not look.annotate:
         return to_rgb(image, vmax, look.cmap)
-    return annotated_frame(image, vmax, look.cmap, caption, box_edges_px(model, volume) if look.box else None)
+    edges = box_edges_px(model, volume) if look.box else None
+    return annotated_frame(image, vmax, look.cmap, caption, edges, view=(model, volume))
+
+
+def frameset_text(prov: dict, t: int, offset: int | None) -> str:
+    """'frameset F' of stored timestep t (the take's frameset timesteps[0] + t) and, for an imported take
+    (offset: source_offset), ', source frame S' (the frame of the videos or image folders it came from)."""
+    f = int(prov["timesteps"][0]) + int(t)
+    return f"frameset {f}" + ("" if offset is None else f", source frame {offset + f}")
+
+
+def source_offset(prov: dict) -> int | None:
+    """The source frame of frameset 0 of the provenance's take when it was imported (its rig's [import]
+    first_frame) and is still there; None otherwise (a recorded take: its framesets are the frames)."""
+    take = prov.get("take")
+    if not take or not os.path.exists(take):
+        return None
+    try:
+        with Take(take) as t:
+            first = tomllib.loads(t.rig.text).get("import", {}).get("first_frame")
+    except (InputError, tomllib.TOMLDecodeError):
+        return None
+    return first if isinstance(first, int) and not isinstance(first, bool) else None
 
 
 def _background(prov: dict, name: str, scalar: float, model):
@@ -255,14 +279,16 @@ def render(
                 warp[t] = take_renderer(d, t, take, cameras)
             return warp[t].render(m, method, layers, background)
 
-        for m, t, where in shots:
+        offset = None if raw else source_offset(prov)
+        for m, t, where in progress(shots, "render", "frame"):
             image = draw(m, t)
             if raw:
                 frames.append(np.asarray(image, np.float32))
                 continue
             what = f"  channel {channel}" if channel else ("  colour" if d.colour else "")
             caption = (
-                f"{pathlib.Path(density_path).name}  timestep {t}  t = {times[t]:.3f} s"
+                f"{pathlib.Path(density_path).name}  timestep {t} ({frameset_text(prov, t, offset)})"
+                f"  t = {times[t]:.3f} s"
                 f"{'' if method == 'ray' else f'  ({method})'}{what}\n{where}"
             )
             frames.append(_frame(image, m, volume, look, full_scale, caption))

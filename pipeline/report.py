@@ -45,7 +45,7 @@ def compare_heldout(
     """
     from recon.ibr import check_method
 
-    from .render_cmd import take_renderer
+    from .render_cmd import frameset_text, source_offset, take_renderer
 
     check_method(method, layers)
     models = load_camera_models(cameras_dir)
@@ -78,7 +78,8 @@ def compare_heldout(
         )
         velocity_lines = velocity_score_lines(d, take, t, frameset)
     title = (
-        f"{pathlib.Path(density_path).name}: timestep {t} (frameset {frameset}); recorded and rendered "
+        f"{pathlib.Path(density_path).name}: timestep {t} "
+        f"({frameset_text(prov, t, source_offset({**prov, 'take': str(take_path)}))}); recorded and rendered "
         "on the same scale, DN"
     )
     lines = _heldout_figure(renders, imgs, frameset, method, layers, png, title)

@@ -23,7 +23,7 @@ def _writer(path: str, conn) -> None:
     from pipeline.density import DensityWriter
     from recon.geometry import Volume
 
-    prov = {"take": "take.h5", "take_sha256": "0" * 64, "cameras_dir": "cameras", "cameras": ["cam0"]}
+    prov: dict = {"take": "take.h5", "take_sha256": "0" * 64, "cameras_dir": "cameras", "cameras": ["cam0"]}
     prov |= {"parameters": {"sigma_t": 12.0}, "background_images": []}
     prov |= {"preset": "fast", "timesteps": [0, T], "shape": list(SHAPE)}
     w = DensityWriter(path, Volume((0, 0, 0), (0.4, 0.5, 0.6), SHAPE), np.arange(T) * 0.01, prov)
