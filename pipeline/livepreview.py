@@ -38,7 +38,7 @@ def _worker(requests, results, cameras_dir: str, volume: tuple, scene: dict, nam
     """The preview process: reconstruct each (frameset, images) it is given until None."""
     os.nice(10)
     import recon
-    from pipeline.take import load_camera_models
+    from calib.formats import load_camera_models
     from recon.geometry import Volume
     from recon.presets import PREVIEW
 
@@ -75,7 +75,7 @@ def check_models(cameras_dir, rig) -> None:
     """The model folder has a model for every camera the preview uses (InputError, one line, if not)."""
     from recon.errors import InputError
 
-    from .take import load_camera_models
+    from calib.formats import load_camera_models
 
     models = load_camera_models(cameras_dir)
     if missing := [c.name for c in rig.cameras if c.name not in models]:
