@@ -74,9 +74,9 @@ def variant_list(specs: list[str]) -> list[tuple[str, str, dict]]:
 
 def run_protocol(args, log) -> int:
     from capture.recording import Take
-    from pipeline.import_cmd import import_take
+    from pipeline.importing import import_take
     from pipeline.process import run as process
-    from pipeline.render_cmd import render
+    from pipeline.rendering import render
 
     data, out = pathlib.Path(args.data), pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -3,7 +3,7 @@
 `firerig bench real [--data DIR] [--frames 20,35,50] [--downscale 4] [--variant NAME:K=V,...] [--quick] [--out DIR]`
 
 The captures (ScalarFlow, Eckert et al. 2019; default ../shared/data/scalarflow beside the repository, see
-its README) are imported by `firerig import` (pipeline.import_cmd: NeRF y-up world -> z up, the
+its README) are imported by `firerig import` (pipeline.importing: NeRF y-up world -> z up, the
 voxel_matrix box, a 96 x 64 x 64 grid) at 1080 x 1920 / downscale (default 4: 270 x 480). Per frame and
 method: held-out relative RMSE of the reconstruction's render (recon.render) in train02 against its
 recorded image, MSE (input) over the four input views, seconds, and two banding figures:
@@ -78,7 +78,7 @@ def banding_3d(rho) -> float:
 
 def import_capture(data: pathlib.Path, out: pathlib.Path, frames, downscale: int, log=print):
     """The take and models of frames min..max of `data` at `downscale` (reused when already imported)."""
-    from pipeline.import_cmd import import_take
+    from pipeline.importing import import_take
 
     first, stop = min(frames), max(frames) + 1
     tag = f"f{first}-{stop}-d{downscale}"

@@ -305,9 +305,9 @@ def save_pictures(scene: RenderScene, pictures: dict, rows: list[dict], path) ->
 
 
 def turntable(scene: RenderScene, rec, path, frames: int, log=print) -> float:
-    """A ring of cameras (pipeline.render_cmd.turntable_cameras) at the inputs' mean elevation seen from
+    """A ring of cameras (pipeline.rendering.turntable_cameras) at the inputs' mean elevation seen from
     the box's centre, rendered by LDI(10) to a GIF; returns seconds per frame."""
-    from pipeline.render_cmd import to_rgb, turntable_cameras, write_frames
+    from pipeline.rendering import to_rgb, turntable_cameras, write_frames
     from recon.ibr import view_directions
 
     el = float(np.degrees(np.mean(np.arcsin(view_directions(list(scene.models.values()), scene.volume)[:, 2]))))

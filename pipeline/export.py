@@ -386,30 +386,3 @@ def export(density_path, fmt: str, out, timesteps: slice | None = None, force: b
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return sorted(str(p) for p in out.rglob("*") if p.is_file() and fmt != "zarr") or [str(out)]
-
-
-def cmd_export(args) -> int:
-    files = export(args.density, args.format, args.output, args.timesteps, args.force)
-    what = "one Zarr store" if args.format == "zarr" else f"{len(files)} file{'s' * (len(files) > 1)}"
-    print(f"export: wrote {args.format} to {args.output} ({what})")
-    return 0
-
-
-def register(sub) -> None:
-    from .cli import _timesteps
-
-    p = sub.add_parser("export", help="export a density file to VTK (.vti/.pvd), XDMF, NRRD, OME-TIFF or OME-Zarr")
-    p.add_argument("density")
-    p.add_argument(
-        "--format",
-        required=True,
-        choices=FORMATS,
-        help="vti (ParaView), xdmf (ParaView, VisIt), nrrd (3D Slicer), tiff (OME-TIFF: Fiji, napari), "
-        "zarr (OME-Zarr: napari, xarray); vdb (Blender, Houdini) needs an OpenVDB binding, absent here",
-    )
-    p.add_argument(
-        "-o", "--output", required=True, help="folder of the files (vti, xdmf, nrrd, tiff) or the .zarr store"
-    )
-    p.add_argument("--timesteps", type=_timesteps, default=None, help="A:B or N, of the stored timesteps")
-    p.add_argument("--force", action="store_true", help="replace an existing output")
-    p.set_defaults(func=cmd_export)

@@ -129,7 +129,7 @@ def camera_rows(take: Take) -> list[list]:
 
 def take_estimate_lines(density_path) -> list[str]:
     """inspect's gains / poses / model / velocity lines of a density file (empty for the blob method)."""
-    from .inspect_cmd import calibration_lines
+    from .inspection import calibration_lines
 
     with DensityFile(density_path) as d:
         return calibration_lines(d)
@@ -169,7 +169,7 @@ CAMERA_COLUMNS = [
 
 def _take_section(take_path, cameras_dir, title: str) -> str:
     """The take's summary, the rig drawing and the per-camera table."""
-    from .inspect_cmd import take_lines
+    from .inspection import take_lines
 
     with Take(take_path) as take:
         models, source = _models(take, cameras_dir)
@@ -208,8 +208,8 @@ def _calibration_section(cameras_dir) -> str:
 
 def _density_section(density_path, take_path, cameras_dir, turntable_frames: int, force: bool) -> str:
     """Figures, estimates, held-out comparison, slices, turntable, quality plot and provenance."""
-    from .inspect_cmd import plot_slices, plot_summary
-    from .render_cmd import render
+    from .inspection import plot_slices, plot_summary
+    from .rendering import render
     from .report import compare_heldout, summary_lines
 
     with DensityFile(density_path) as d:
@@ -274,24 +274,3 @@ def write_report(
     text = build_report(take_path, density_path, cameras_dir, turntable_frames, force)
     write_text(out, text)
     return len(text)
-
-
-def cmd_report(args) -> int:
-    n = write_report(args.take, args.output, args.density, args.cameras, args.turntable_frames, args.force)
-    print(f"report: wrote {args.output} ({n / 1e6:.1f} MB, self-contained)")
-    return 0
-
-
-def register(sub) -> None:
-    p = sub.add_parser("report", help="one self-contained HTML page about a take and its reconstruction")
-    p.add_argument("take")
-    p.add_argument("density", nargs="?", help="a density file made from the take (optional)")
-    p.add_argument("-o", "--output", required=True, help="report.html")
-    p.add_argument("--cameras", help="camera-model folder (default: the density's, else the take's true models)")
-    p.add_argument("--turntable-frames", type=int, default=12, help="frames of the turntable (default 12)")
-    p.add_argument(
-        "--force",
-        action="store_true",
-        help="report a density file with a take or models it was not made from (the skipped check is printed)",
-    )
-    p.set_defaults(func=cmd_report)

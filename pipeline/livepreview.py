@@ -73,9 +73,8 @@ def _worker(requests, results, cameras_dir: str, volume: tuple, scene: dict, nam
 
 def check_models(cameras_dir, rig) -> None:
     """The model folder has a model for every camera the preview uses (InputError, one line, if not)."""
-    from recon.errors import InputError
-
     from calib.formats import load_camera_models
+    from recon.errors import InputError
 
     models = load_camera_models(cameras_dir)
     if missing := [c.name for c in rig.cameras if c.name not in models]:

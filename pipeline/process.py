@@ -39,7 +39,6 @@ from .blas import one_thread_env
 from .density import GREY, RGB, DensityWriter, open_h5, read_figures, sha256
 from .recon_options import check_memory, check_options, parse_set
 from .reconstruct import Task, check_models, run_task, scene_parameters, take_estimates
-from .timesteps import parse_timesteps as _timesteps
 
 RUN_DEFAULTS = {
     "preset": "spacetime",
@@ -369,7 +368,7 @@ def run(
         stats["wall_s"] = time.perf_counter() - t_start
         with open_h5(out) as f:
             stats["figures"] = read_figures(f)
-        from .inspect_cmd import plot_summary
+        from .inspection import plot_summary
 
         with replacing(plot_path) as tmp:
             plot_summary(out, tmp)
@@ -382,66 +381,3 @@ def run(
         logger.removeHandler(handler)
         handler.close()
     return stats
-
-
-def cmd_process(args, **fixed) -> int:
-    a = {**RUN_DEFAULTS, **vars(args), **fixed}
-    stats = run(
-        a["take"],
-        a["cameras"],
-        a["output"],
-        a["timesteps"],
-        a["preset"],
-        parse_options(a["options"]),
-        a["workers"],
-        a["scheduler"],
-        a["force"],
-        a["log"],
-        compress=a["compress"],
-    )
-    from .report import summary_lines
-
-    for line in summary_lines(stats["figures"]):
-        print(line)
-    how = (
-        f"{stats['computed']} computed on {stats['workers']}, {stats['resumed']} stored before"
-        if stats["computed"]
-        else "all stored before"
-    )
-    print(
-        f"{args.command}: {len(stats['figures'])} timesteps in {a['output']} ({how}); log {stats['log']}; "
-        f"plot {stats['plot']}"
-    )
-    return 0
-
-
-def register(sub) -> None:
-    p = sub.add_parser("process", help="reconstruct every timestep of a take into a density sequence")
-    p.add_argument("take")
-    p.add_argument("--cameras", required=True, help="folder of <name>.cameramodel")
-    p.add_argument("-o", "--output", required=True, help="density file (.h5); rerun the same command to resume")
-    p.add_argument("--preset", choices=list(presets.PRESETS), default=RUN_DEFAULTS["preset"])
-    p.add_argument("--timesteps", type=_timesteps, default=None, help="A:B (framesets A..B-1) or N")
-    g = p.add_mutually_exclusive_group()
-    g.add_argument("--workers", type=int, help="local worker processes (default: one per core)")
-    g.add_argument(
-        "--scheduler",
-        help="local-dask:N (a local Dask cluster of N processes) or tcp://HOST:PORT "
-        "(an existing one; its workers must see the same paths)",
-    )
-    p.add_argument(
-        "--set",
-        dest="options",
-        action="append",
-        metavar="KEY=VALUE",
-        help="a recon.reconstruct option over the preset (repeatable)",
-    )
-    p.add_argument("--force", action="store_true", help="start over when the output was made differently")
-    p.add_argument("--log", help="log file (default: OUTPUT.log)")
-    p.add_argument(
-        "--no-compress",
-        dest="compress",
-        action="store_false",
-        help="store /density uncompressed (plain h5py, HDFView and ParaView read it without hdf5plugin)",
-    )
-    p.set_defaults(func=cmd_process)

@@ -45,7 +45,7 @@ def compare_heldout(
     """
     from recon.ibr import check_method
 
-    from .render_cmd import take_renderer
+    from .rendering import take_renderer
 
     check_method(method, layers)
     models = load_camera_models(cameras_dir)

@@ -108,16 +108,3 @@ def report_lines(v: Verification) -> list[str]:
         shown = ", ".join("/" + n for n in v.unverified[:6]) + (" ..." if len(v.unverified) > 6 else "")
         lines.append(f"  read but not verifiable (no checksums): {len(v.unverified)} datasets: {shown}")
     return lines
-
-
-def cmd_verify(args) -> int:
-    v = verify(args.file)
-    for line in report_lines(v):
-        print(line)
-    return 0 if v.ok else 1
-
-
-def register(sub) -> None:
-    p = sub.add_parser("verify", help="read every chunk of a take or density file and report damage (exit 1)")
-    p.add_argument("file")
-    p.set_defaults(func=cmd_verify)

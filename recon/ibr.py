@@ -394,8 +394,6 @@ class ImageBasedRenderer:
     """
 
     def __init__(self, density, volume: Volume, sigma_t: float, views: InputViews):
-        from .api import default_eps, default_I_inf
-
         rho = np.asarray(density, np.float32)
         names = sorted(views.images)
         if not names:
@@ -416,9 +414,9 @@ class ImageBasedRenderer:
                 f"{self.channels} channel(s) of input images"
             )
         self.density, self.volume, self.sigma_t = rho, volume, float(sigma_t)
-        I_inf = default_I_inf(first) if views.I_inf is None else views.I_inf
+        I_inf = imaging.default_I_inf(first) if views.I_inf is None else views.I_inf
         self.I_inf = np.broadcast_to(np.asarray(I_inf, float), (self.channels,)).copy()
-        self.eps = default_eps(first, float(self.I_inf.min())) if views.eps is None else float(views.eps)
+        self.eps = imaging.default_eps(first, float(self.I_inf.min())) if views.eps is None else float(views.eps)
         self.weight_density = rho if rho.ndim == 3 else rho.sum(axis=-1)
         self.names = names
         self.views = {n: _View.of(views.cameras[n]) for n in names}

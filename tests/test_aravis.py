@@ -194,7 +194,7 @@ def test_killed_simulator_times_out_instead_of_hanging():
 
 
 def test_open_camera_list_cameras_and_cli(sims):
-    from capture import cli
+    from pipeline.commands import cameras as cli
     from capture.backends import list_cameras, open_camera, settings_from_spec
     from capture.rig import load_rig
 

@@ -11,7 +11,7 @@ import scipy.ndimage
 
 import calib
 from calib import simboard
-from calib.cli import register
+from pipeline.commands.calibrate import register
 from calib.config import BoardSpec, CalibError, calib_config
 from calib.corners import canonical_order, detect
 from capture.recording import file_sha256

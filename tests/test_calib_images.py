@@ -10,7 +10,7 @@ import pytest
 
 import calib
 from bench.calibration import SQUARE_M, firerig_pair, opencv_samples, opencv_stereo, shared_corners, split_pairs
-from calib.cli import register
+from pipeline.commands.calibrate import register
 from calib.config import BoardSpec, CalibError
 from calib.images import calibrate_images, parse_board, parse_sources
 

@@ -286,7 +286,7 @@ def test_cli_render_and_evaluate_by_method(sim_take, tmp_path, capsys):
     )
     with Take(take) as t:
         recorded = t.images(0, ["cam2"])["cam2"]
-    from pipeline.render_cmd import to_rgb  # an input camera: its own image, through the colour map (a value
+    from pipeline.rendering import to_rgb  # an input camera: its own image, through the colour map (a value
 
     # 1e-9 below a colour-map bin's edge may land in the next bin, hence "almost every pixel")
     same = np.all(

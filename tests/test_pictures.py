@@ -15,7 +15,7 @@ from capture.recording import Take
 from pipeline.cli import main
 from pipeline.density import DensityWriter, sha256, volume_of
 from pipeline.pictures import annotated_frame, box_edges_px
-from pipeline.render_cmd import turntable_cameras
+from pipeline.rendering import turntable_cameras
 from recon.geometry import project
 from recon.render import render_image
 

@@ -18,7 +18,7 @@ from PIL import Image
 from capture.recording import Take
 from pipeline.cli import main
 from pipeline.density import sha256
-from pipeline.render_cmd import turntable_cameras
+from pipeline.rendering import turntable_cameras
 from recon.geometry import Volume, project
 from recon.presets import PRESETS
 

@@ -1,4 +1,5 @@
-"""`firerig bench TARGET`: the benchmarks of the top-level `bench` package, each registered as a subcommand.
+"""`firerig bench TARGET`: the benchmarks of this package, each registered as a subcommand. It reaches the
+command line through the `firerig.commands` entry point (pyproject.toml), so no product module imports bench.
 
 Each target is the module bench.<target> with `add_arguments(parser)` and `run(args) -> int`.
 """

@@ -1,13 +1,14 @@
-"""`firerig calibrate`: calibrate a rig from a take's chessboard frames or from image folders/videos, or
-report on a calibration."""
+"""`firerig calibrate`: a rig from a take's chessboard frames or from image folders/videos, or a report (calib)."""
 
 from __future__ import annotations
 
 import argparse
 
-from .config import CalibError
-from .report import quality_report
-from .solve import DEFAULT_LENSMODEL, calibrate_take
+from calib.config import CalibError
+from calib.report import quality_report
+from calib.solve import DEFAULT_LENSMODEL, calibrate_take
+
+from . import add_force
 
 
 def register(subparsers) -> argparse.ArgumentParser:
@@ -40,6 +41,7 @@ def register(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--board", metavar="COLSxROWS", help="with --images: inner corners of the board, e.g. 9x6")
     p.add_argument("--square", type=float, metavar="M", help="with --images: the board's square size, metres")
     p.add_argument("--every", type=int, default=1, metavar="N", help="with --images: keep every Nth image/frame")
+    add_force(p)
     p.set_defaults(func=run)
     return p
 
@@ -69,9 +71,8 @@ def run(args) -> int:
 
 
 def _run_images(args) -> int:
+    from calib.images import calibrate_images, parse_board, parse_sources
     from capture.safeio import check_output_dir
-
-    from .images import calibrate_images, parse_board, parse_sources
 
     if args.take:
         raise CalibError("give either TAKE.h5 or --images, not both")

@@ -1,4 +1,4 @@
-"""Capture subcommands of the ``firerig`` command line: ``firerig cameras``."""
+"""`firerig cameras`: what every capture backend sees."""
 
 from __future__ import annotations
 
@@ -16,7 +16,7 @@ def register(subparsers) -> None:
         description="List the cameras that Aravis (GigE/USB3 Vision), V4L2 and libcamera see.",
     )
     p.add_argument("--json", action="store_true", help="print JSON instead of a table")
-    p.set_defaults(func=cameras)
+    p.set_defaults(func=run)
 
 
 def format_table(rows: list[dict]) -> str:
@@ -34,8 +34,8 @@ def format_table(rows: list[dict]) -> str:
     return "\n".join(lines)
 
 
-def cameras(args: argparse.Namespace) -> int:
-    from .backends import list_cameras
+def run(args: argparse.Namespace) -> int:
+    from capture.backends import list_cameras
 
     rows = list_cameras()
     print(json.dumps(rows, indent=2, default=str) if getattr(args, "json", False) else format_table(rows))

@@ -49,7 +49,7 @@ def register(sub) -> None:
     n.add_argument("--seconds", type=float, help="length of a take started from the page (default 3600: until Stop)")
     n.add_argument("--frames", type=int, help="framesets of a take started from the page")
     add_live_arguments(p)
-    p.set_defaults(func=cmd_serve)
+    p.set_defaults(func=run)
 
 
 def add_live_arguments(p) -> None:
@@ -75,10 +75,9 @@ def _check_saturation(f: float) -> None:
         raise OptionError(f"--saturation-warn {f}: must be a fraction in [0, 1)")
 
 
-def cmd_serve(args) -> int:
+def run(args) -> int:
     from capture.rig import load_rig
-
-    from .dashboard import Dashboard, TakeStarter, check_folder
+    from pipeline.dashboard import Dashboard, TakeStarter, check_folder
 
     rig = load_rig(args.rig)
     folder = check_folder(args.folder)
@@ -87,7 +86,7 @@ def cmd_serve(args) -> int:
         raise OptionError("--frames must be >= 1 and --seconds > 0")
     length = {"frames": args.frames} if args.frames is not None else {"seconds": args.seconds or 3600.0}
     if args.live_recon is not None:
-        from .livepreview import check_models
+        from pipeline.livepreview import check_models
 
         check_models(args.live_recon, rig)
     if args.live_every < 1:
@@ -119,8 +118,7 @@ def start_record_dashboard(args, rig_path: str, take: str):
     """`record --serve`: the dashboard of this take, bound before any camera opens; (Dashboard, LiveState)."""
     from capture.live import LiveState
     from capture.rig import load_rig
-
-    from .dashboard import Dashboard
+    from pipeline.dashboard import Dashboard
 
     _check_saturation(args.saturation_warn)
     host, port = parse_address(args.serve)

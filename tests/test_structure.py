@@ -1,0 +1,78 @@
+"""The codebase's shape (issue 23): imports point one way with no cycle, functions fit on a screen, and no
+product file refers outside the repository."""
+
+import ast
+import pathlib
+import re
+
+ROOT = pathlib.Path(__file__).resolve().parents[1]
+LAYERS = {"recon": 0, "capture": 1, "calib": 2, "pipeline": 3, "bench": 4}  # each imports only lower ones
+MAX_FUNCTION_LINES = 80
+
+
+def modules() -> dict[str, pathlib.Path]:
+    out = {}
+    for p in ROOT.rglob("*.py"):
+        rel = p.relative_to(ROOT)
+        if rel.parts[0] in LAYERS:
+            out[".".join(rel.with_suffix("").parts).removesuffix(".__init__")] = p
+    return out
+
+
+def imports(name: str, path: pathlib.Path, known) -> set[str]:
+    """The modules of `known` that `name` imports anywhere in its file (module level or inside functions)."""
+    pkg = name if path.name == "__init__.py" else name.rsplit(".", 1)[0]
+    out = set()
+    for n in ast.walk(ast.parse(path.read_text())):
+        if isinstance(n, ast.ImportFrom):
+            base = pkg.split(".")[: len(pkg.split(".")) - n.level + 1] if n.level else []
+            target = ".".join(base + ([n.module] if n.module else []))
+            out |= {f"{target}.{a.name}" if f"{target}.{a.name}" in known else target for a in n.names}
+        elif isinstance(n, ast.Import):
+            out |= {a.name for a in n.names}
+    return {m for m in out if m in known and m != name}
+
+
+def test_imports_point_down_and_form_no_cycle():
+    mods = modules()
+    graph = {name: imports(name, p, mods) for name, p in mods.items()}
+    up = sorted((a, b) for a, bs in graph.items() for b in bs if LAYERS[b.split(".")[0]] > LAYERS[a.split(".")[0]])
+    assert not up, f"imports that point up the layers {list(LAYERS)}: {up}"
+    # a cycle: some module reaches itself (depth-first search with colours)
+    state: dict[str, int] = {}
+
+    def visit(v, path):
+        state[v] = 1
+        for w in graph[v]:
+            if state.get(w) == 1:
+                raise AssertionError(f"import cycle: {' -> '.join(path[path.index(w) :] + [w])}")
+            if w not in state:
+                visit(w, path + [w])
+        state[v] = 2
+
+    for v in graph:
+        if v not in state:
+            visit(v, [v])
+
+
+def test_functions_fit_on_a_screen():
+    long = []
+    for name, p in modules().items():
+        for n in ast.walk(ast.parse(p.read_text())):
+            if (
+                isinstance(n, (ast.FunctionDef, ast.AsyncFunctionDef))
+                and n.end_lineno - n.lineno + 1 > MAX_FUNCTION_LINES
+            ):
+                long.append(f"{name}.{n.name} ({n.end_lineno - n.lineno + 1} lines)")
+    assert not long, f"functions longer than {MAX_FUNCTION_LINES} lines: {long}"
+
+
+def test_no_product_file_refers_outside_the_repository():
+    bad = [
+        str(p.relative_to(ROOT))
+        for p in [*ROOT.glob("*/**/*.py"), ROOT / "README.md", *ROOT.glob("docs/*.md"), *ROOT.glob("scripts/*")]
+        if p.is_file()
+        and p.relative_to(ROOT).parts[0] != "tests"
+        and re.search(r"\.\./shared|/work/shared", p.read_text())
+    ]
+    assert not bad, f"files that refer to ../shared: {bad}"
