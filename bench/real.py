@@ -24,6 +24,7 @@ target (held-out <= 0.75 x sirt3d). A picture: held-out image | default's render
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import pathlib
 import time
@@ -114,14 +115,57 @@ def add_arguments(p) -> None:
     p.add_argument("--workers", type=int, default=2, help="hyfluid: process workers (default 2)")
 
 
+@dataclasses.dataclass
+class Scorer:
+    """Scores one reconstruction of `frame` (held-out relative RMSE, input MSE, banding), appending a row to
+    `rows`, its held-out render to `pictures` and a line to `log`."""
+
+    volume: object
+    models: dict
+    held: str
+    inputs: list
+    rows: list
+    pictures: dict
+    log: object
+    frame: int
+    imgs: dict
+    I_inf: float
+
+    def __call__(self, label, method, rho, seconds, opts=None, n_blobs=None) -> None:
+        from recon.metrics import mse, relative_rmse
+        from recon.render import render_image
+
+        v, m, held, imgs = self.volume, self.models, self.held, self.imgs
+        ren = render_image(rho, v, m[held], 1.0, self.I_inf, 0.0)
+        row = {
+            "frame": self.frame,
+            "label": label,
+            "method": method,
+            "options": json.dumps(opts or {}),
+            "seconds": seconds,
+            "heldout_rel_rmse": relative_rmse(ren, imgs[held]),
+            "mse_input": float(
+                np.mean([mse(render_image(rho, v, m[n], 1.0, self.I_inf, 0.0), imgs[n]) for n in self.inputs])
+            ),
+            "banding_image": banding_image(ren, imgs[held]),
+            "banding_3d": banding_3d(rho),
+            "n_blobs": n_blobs,
+        }
+        self.rows.append(row)
+        self.pictures.setdefault(self.frame, {})[label] = ren
+        self.log(  # type: ignore[operator]
+            f"  frame {self.frame:3d} {label:20s} {seconds:7.1f} s  held-out {row['heldout_rel_rmse']:.4f}  "
+            f"MSE in {row['mse_input']:7.2f}  "
+            f"banding image {row['banding_image']:.2f} 3D {row['banding_3d']:.2f}"
+        )
+
+
 def run(args) -> int:
     import recon
     from calib.formats import load_camera_models
     from capture.recording import Take
     from recon import peers as recon_peers
-    from recon.metrics import mse, relative_rmse
     from recon.presets import options as preset_options
-    from recon.render import render_image
 
     data = pathlib.Path(args.data)
     if not (data / "info.json").is_file():
@@ -169,31 +213,7 @@ def run(args) -> int:
             imgs = take.images(frame - first)
             I_inf = recon.api.default_I_inf(imgs[held])
 
-            # called only within this iteration: frame, imgs and I_inf bound as defaults for B023
-            def score(label, method, rho, seconds, opts=None, n_blobs=None, *, frame=frame, imgs=imgs, I_inf=I_inf):
-                ren = render_image(rho, volume, models[held], 1.0, I_inf, 0.0)
-                row = {
-                    "frame": frame,
-                    "label": label,
-                    "method": method,
-                    "options": json.dumps(opts or {}),
-                    "seconds": seconds,
-                    "heldout_rel_rmse": relative_rmse(ren, imgs[held]),
-                    "mse_input": float(
-                        np.mean([mse(render_image(rho, volume, models[n], 1.0, I_inf, 0.0), imgs[n]) for n in inputs])
-                    ),
-                    "banding_image": banding_image(ren, imgs[held]),
-                    "banding_3d": banding_3d(rho),
-                    "n_blobs": n_blobs,
-                }
-                rows.append(row)
-                pictures.setdefault(frame, {})[label] = ren
-                log(
-                    f"  frame {frame:3d} {label:20s} {seconds:7.1f} s  held-out {row['heldout_rel_rmse']:.4f}  "
-                    f"MSE in {row['mse_input']:7.2f}  "
-                    f"banding image {row['banding_image']:.2f} 3D {row['banding_3d']:.2f}"
-                )
-
+            score = Scorer(volume, models, held, inputs, rows, pictures, log, frame, imgs, I_inf)
             for label, opts in [(p, {} if p == "default" else preset_options(p)) for p in presets] + variants:
                 res = recon.reconstruct({n: imgs[n] for n in inputs}, {n: models[n] for n in inputs}, volume, **opts)
                 # a blob reconstruction: two-view ones (explicit or 'auto') need exactly two inputs, the take has four

@@ -531,6 +531,16 @@ def _table(rows, log) -> None:
 
 def summarize(rows, solver_rows, log=print) -> tuple[list[str], bool]:
     """Print the tables, the ratio lines and the target verdicts; returns (verdict lines, all passed)."""
+    scenes = _tables(rows, solver_rows, log)
+    verdicts, ok = _preset_verdicts(rows, scenes, log)
+    solver_verdicts, solver_ok = _solver_verdicts(solver_rows, scenes)
+    for v in verdicts + solver_verdicts:
+        log(v)
+    return verdicts + solver_verdicts, ok and solver_ok
+
+
+def _tables(rows, solver_rows, log) -> list[str]:
+    """Each study's table per scene and the solver lines; returns the scenes."""
     titles = {
         "reference": "reference (truth rendered: the noise floor)",
         "presets": "presets (5 cameras)",
@@ -557,6 +567,11 @@ def summarize(rows, solver_rows, log=print) -> tuple[list[str], bool]:
                 f"speed-up {r['time_ratio_vs_nnls']:6.2f}x  "
                 f"objective gap max {r['objective_gap_max']:+.1e} total {r['objective_gap_total']:+.1e}"
             )
+    return scenes
+
+
+def _preset_verdicts(rows, scenes, log) -> tuple[list[str], bool]:
+    """The presets' ratios to the peers (logged) and the plume target's verdict."""
     verdicts, ok = [], True
     for sc in scenes:
         sart = next(
@@ -593,6 +608,12 @@ def summarize(rows, solver_rows, log=print) -> tuple[list[str], bool]:
                 f"{b['heldout_rel_rmse']:.4f} = {ratio:.3f} x non-negative SART's {sart['heldout_rel_rmse']:.4f} "
                 f"(target <= 0.8 x)"
             )
+    return verdicts, ok
+
+
+def _solver_verdicts(solver_rows, scenes) -> tuple[list[str], bool]:
+    """Per blobs_per_ray and scene: the fastest solver within 0.1 % of scipy nnls's objective (target >= 10x)."""
+    verdicts, ok = [], True
     for bpr in sorted({r["blobs_per_ray"] for r in solver_rows}):
         for sc in scenes:
             cand = [r for r in solver_rows if r["scene"] == sc and r["blobs_per_ray"] == bpr and r["solver"] != "nnls"]
@@ -608,8 +629,6 @@ def summarize(rows, solver_rows, log=print) -> tuple[list[str], bool]:
                 f"scipy.optimize.nnls on dense matrices over {best['slices']} slices (objective gap max "
                 f"{best['objective_gap_max']:+.1e}; target >= 10x)"
             )
-    for v in verdicts:
-        log(v)
     return verdicts, ok
 
 
@@ -639,6 +658,31 @@ def add_arguments(p) -> None:
     )
 
 
+def write_tables(out: pathlib.Path, rows, solver_rows, twoview_rows, only) -> list[str]:
+    """results.csv, solvers.csv and twoview.csv (each when it has rows or the run was whole); their names."""
+    written = []
+    for name, table, columns in (
+        ("results.csv", rows, COLUMNS),
+        ("solvers.csv", solver_rows, SOLVER_COLUMNS),
+        ("twoview.csv", twoview_rows, TWOVIEW_COLUMNS),
+    ):
+        if table or only is None:
+            write_csv(out / name, table, columns)
+            written.append(name)
+    return written
+
+
+def replot(out: pathlib.Path, log) -> int:
+    """--replot: the tables, verdicts and plots again from an earlier run's CSV files."""
+    missing = [p.name for p in (out / "results.csv", out / "solvers.csv") if not p.is_file()]
+    if missing:
+        raise OptionError(f"{out}: no {' or '.join(missing)} to replot (run `firerig bench recon --out {out}` first)")
+    rows, solver_rows = read_csv(out / "results.csv"), read_csv(out / "solvers.csv")
+    summarize(rows, solver_rows, log)
+    log(f"redrew {', '.join(p.name for p in plot(rows, solver_rows, out))} in {out}")
+    return 0
+
+
 def run(args) -> int:
     from capture.rig import load_rig
 
@@ -646,15 +690,7 @@ def run(args) -> int:
     log = Log()
     t0 = time.perf_counter()
     if args.replot:
-        missing = [p.name for p in (out / "results.csv", out / "solvers.csv") if not p.is_file()]
-        if missing:
-            raise OptionError(
-                f"{out}: no {' or '.join(missing)} to replot (run `firerig bench recon --out {out}` first)"
-            )
-        rows, solver_rows = read_csv(out / "results.csv"), read_csv(out / "solvers.csv")
-        summarize(rows, solver_rows, log)
-        log(f"redrew {', '.join(p.name for p in plot(rows, solver_rows, out))} in {out}")
-        return 0
+        return replot(out, log)
     out.mkdir(parents=True, exist_ok=True)
     set_libs = limit_blas_threads(args.blas_threads)
     scene_arg = args.scene or ("plume" if args.quick else "both")
@@ -703,15 +739,7 @@ def run(args) -> int:
             solver_rows += s
     if mode == "full" and "plume" in scenes and only is None:
         rows += finer_truth_study(rig, azimuths, models, projector, log)
-    written = []
-    for name, table, columns in (
-        ("results.csv", rows, COLUMNS),
-        ("solvers.csv", solver_rows, SOLVER_COLUMNS),
-        ("twoview.csv", twoview_rows, TWOVIEW_COLUMNS),
-    ):
-        if table or only is None:
-            write_csv(out / name, table, columns)
-            written.append(name)
+    written = write_tables(out, rows, solver_rows, twoview_rows, only)
     if only == "twoview":
         log(f"wrote {out / 'twoview.csv'} and summary.txt in {time.perf_counter() - t0:.0f} s")
         log.write(out / "summary.txt")

@@ -185,6 +185,21 @@ def take_renderer(d: DensityFile, t: int, take_path=None, cameras_dir=None) -> I
     return ImageBasedRenderer(d.density(t), d.volume, params.get("sigma_t", 1.0), views)
 
 
+def check_render_options(out, raw: bool, camera, zoom: float, look: Look, method: str, layers) -> None:
+    """render's options, checked before any file is opened (OptionError naming the option)."""
+    from recon.ibr import check_method
+
+    check_method(method, layers)
+    if raw and camera is None:
+        raise OptionError("a folder output (raw 32-bit TIFFs) needs --camera")
+    if not raw and pathlib.Path(out).suffix.lower() not in FORMATS:
+        raise OptionError(f"{out}: the output must end in {', '.join(FORMATS)}")
+    if zoom <= 0:
+        raise OptionError(f"--zoom must be > 0, got {zoom}")
+    if look.vmax is not None and look.vmax <= 0:
+        raise OptionError(f"--vmax must be > 0 DN, got {look.vmax}")
+
+
 def render(
     density_path,
     out,
@@ -212,17 +227,7 @@ def render(
     A colour density renders colour images ((H, W, 3) DN); `channel` names one channel to render alone.
     mlvr/ldi warp the take's images: the take and models must be the density's own (check_identity; force:
     a warning instead)."""
-    from recon.ibr import check_method
-
-    check_method(method, layers)
-    if raw and camera is None:
-        raise OptionError("a folder output (raw 32-bit TIFFs) needs --camera")
-    if not raw and pathlib.Path(out).suffix.lower() not in FORMATS:
-        raise OptionError(f"{out}: the output must end in {', '.join(FORMATS)}")
-    if zoom <= 0:
-        raise OptionError(f"--zoom must be > 0, got {zoom}")
-    if look.vmax is not None and look.vmax <= 0:
-        raise OptionError(f"--vmax must be > 0 DN, got {look.vmax}")
+    check_render_options(out, raw, camera, zoom, look, method, layers)
     with DensityFile(density_path) as d:
         check_channel_method(d, channel, method)
         if method != "ray":

@@ -67,12 +67,15 @@ def test_functions_fit_on_a_screen():
     assert not long, f"functions longer than {MAX_FUNCTION_LINES} lines: {long}"
 
 
+PRODUCT = ("capture", "calib", "recon", "pipeline", "rigs", "README.md", "Makefile", "pyproject.toml")
+
+
 def test_no_product_file_refers_outside_the_repository():
+    """Tests and benchmarks may read ../shared/data (docs/ says where they look); the product may not."""
+    files = [p for name in PRODUCT for p in ([ROOT / name] if (ROOT / name).is_file() else (ROOT / name).rglob("*"))]
+    files += list((ROOT / "scripts").glob("*"))
+    pattern = re.compile(r"\.\./shared|/work/shared")
     bad = [
-        str(p.relative_to(ROOT))
-        for p in [*ROOT.glob("*/**/*.py"), ROOT / "README.md", *ROOT.glob("docs/*.md"), *ROOT.glob("scripts/*")]
-        if p.is_file()
-        and p.relative_to(ROOT).parts[0] != "tests"
-        and re.search(r"\.\./shared|/work/shared", p.read_text())
+        str(p.relative_to(ROOT)) for p in files if p.is_file() and p.suffix != ".pyc" and pattern.search(p.read_text())
     ]
-    assert not bad, f"files that refer to ../shared: {bad}"
+    assert not bad, f"product files that refer to ../shared: {bad}"
