@@ -1,4 +1,5 @@
-"""Benchmarks, each against a peer in the same run, reporting ratios: `firerig bench NAME` (pipeline.bench).
+"""Benchmarks, each against a peer in the same run, reporting ratios: `firerig bench NAME` (bench.command,
+registered through the firerig.commands entry point).
 
     recon      reconstruction quality and speed on simulated flames (bench.recon; scenes in bench.scenes)
     independent  the same methods on scenes without the inverse crime: a 2x finer truth imaged by an

@@ -29,10 +29,12 @@ import json
 import pathlib
 import time
 import warnings
+from collections.abc import Callable
 
 import numpy as np
 
 from recon.errors import OptionError
+from recon.geometry import Volume
 
 from . import harness
 from .independent import parse_variant
@@ -120,13 +122,13 @@ class Scorer:
     """Scores one reconstruction of `frame` (held-out relative RMSE, input MSE, banding), appending a row to
     `rows`, its held-out render to `pictures` and a line to `log`."""
 
-    volume: object
+    volume: Volume
     models: dict
     held: str
     inputs: list
     rows: list
     pictures: dict
-    log: object
+    log: Callable[[str], None]
     frame: int
     imgs: dict
     I_inf: float
@@ -153,7 +155,7 @@ class Scorer:
         }
         self.rows.append(row)
         self.pictures.setdefault(self.frame, {})[label] = ren
-        self.log(  # type: ignore[operator]
+        self.log(
             f"  frame {self.frame:3d} {label:20s} {seconds:7.1f} s  held-out {row['heldout_rel_rmse']:.4f}  "
             f"MSE in {row['mse_input']:7.2f}  "
             f"banding image {row['banding_image']:.2f} 3D {row['banding_3d']:.2f}"

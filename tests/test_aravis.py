@@ -190,9 +190,9 @@ def test_killed_simulator_times_out_instead_of_hanging():
 
 
 def test_open_camera_list_cameras_and_cli(sims):
-    from pipeline.commands import cameras as cli
     from capture.backends import list_cameras, open_camera, settings_from_spec
     from capture.rig import load_rig
+    from pipeline.commands import cameras as cli
 
     rig = load_rig(os.path.join(os.path.dirname(__file__), "..", "rigs", "aravis-fake-3cam.toml"))
     assert [c.backend for c in rig.cameras] == ["aravis"] * 3 and rig.sync["mode"] == "software"

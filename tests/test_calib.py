@@ -11,12 +11,12 @@ import scipy.ndimage
 
 import calib
 from calib import simboard
-from pipeline.commands.calibrate import register
 from calib.config import BoardSpec, CalibError, calib_config
 from calib.corners import canonical_order, detect
 from capture.recording import file_sha256
 from capture.rig import load_rig, parse_rig
 from capture.simrig import sim_camera_models
+from pipeline.commands.calibrate import register
 
 RIG = "rigs/sim-5cam.toml"
 N_VIEWS = 30

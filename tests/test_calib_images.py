@@ -10,9 +10,9 @@ import pytest
 
 import calib
 from bench.calibration import SQUARE_M, firerig_pair, opencv_samples, opencv_stereo, shared_corners, split_pairs
-from pipeline.commands.calibrate import register
 from calib.config import BoardSpec, CalibError
 from calib.images import calibrate_images, parse_board, parse_sources
+from pipeline.commands.calibrate import register
 
 SAMPLES = opencv_samples()
 pytestmark = pytest.mark.skipif(

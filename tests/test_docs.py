@@ -120,14 +120,14 @@ def test_pictures_scales_as_documented(monkeypatch):
     recorded maximum for recorded and reconstruction, +- a quarter of it for the difference."""
     import matplotlib.pyplot as plt
 
-    from pipeline import render_cmd
+    from pipeline import rendering
     from pipeline.report import _heldout_figure
 
     seen = []
-    monkeypatch.setattr(render_cmd, "annotated_frame", lambda image, vmax, *a, **k: seen.append(vmax))
+    monkeypatch.setattr(rendering, "annotated_frame", lambda image, vmax, *a, **k: seen.append(vmax))
     image = np.zeros((4, 4))
-    render_cmd._frame(image, None, None, render_cmd.Look(box=False), 239.0, "")
-    render_cmd._frame(image, None, None, render_cmd.Look(box=False, vmax=50.0), 239.0, "")
+    rendering._frame(image, None, None, rendering.Look(box=False), 239.0, "")
+    rendering._frame(image, None, None, rendering.Look(box=False, vmax=50.0), 239.0, "")
     assert seen == [239.0, 50.0]
 
     figures = []

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from pipeline import process
 from pipeline.process import RUN_DEFAULTS, parse_options
 from pipeline.timesteps import parse_timesteps as _timesteps
 from recon import presets
@@ -11,7 +12,7 @@ from . import add_force
 
 def run(args, **fixed) -> int:
     a = {**RUN_DEFAULTS, **vars(args), **fixed}
-    stats = run(
+    stats = process.run(
         a["take"],
         a["cameras"],
         a["output"],
