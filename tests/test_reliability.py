@@ -170,7 +170,7 @@ def test_structure_of_takes_density_files_and_models(tiny, tmp_path, capsys):
 
 # -- 4. the error hierarchy -------------------------------------------------------------------------------
 def test_only_firerig_errors_are_one_line(monkeypatch, tiny, capsys):
-    import pipeline.inspection as ic
+    import pipeline.commands.inspect as ic
     from recon.errors import FirerigError
 
     assert issubclass(__import__("capture.rig", fromlist=["RigError"]).RigError, FirerigError)

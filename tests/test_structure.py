@@ -74,8 +74,8 @@ def test_no_product_file_refers_outside_the_repository():
     """Tests and benchmarks may read ../shared/data (docs/ says where they look); the product may not."""
     files = [p for name in PRODUCT for p in ([ROOT / name] if (ROOT / name).is_file() else (ROOT / name).rglob("*"))]
     files += list((ROOT / "scripts").glob("*"))
-    pattern = re.compile(r"\.\./shared|/work/shared")
+    pattern = re.compile(rb"\.\./shared|/work/shared")
     bad = [
-        str(p.relative_to(ROOT)) for p in files if p.is_file() and p.suffix != ".pyc" and pattern.search(p.read_text())
+        str(p.relative_to(ROOT)) for p in files if p.is_file() and p.suffix != ".pyc" and pattern.search(p.read_bytes())
     ]
     assert not bad, f"product files that refer to ../shared: {bad}"
