@@ -504,8 +504,14 @@ class Recorder:
         self._close_writer(stopped)
         if self.preview:
             self._write_preview()
+        return self._summary(by_name, fs_stats, asm, elapsed, stopped)
+
+    def _summary(self, by_name: dict, fs_stats: dict, asm, elapsed: float, stopped: str) -> RecordSummary:
+        """The take's summary: per camera its counters, frames and rate; framesets, skew, bytes, how it ended."""
+        w = self.writer
+        assert w is not None
         reports = {
-            n: CameraReport(n, by_name[n].detector.counts, w.n[n], (w.n[n] - 1) / max(elapsed, 1e-9)) for n in names
+            n: CameraReport(n, by_name[n].detector.counts, w.n[n], (w.n[n] - 1) / max(elapsed, 1e-9)) for n in by_name
         }
         skew = {k: (statistics.median(v), max(v)) for k in ("host", "device") if (v := fs_stats[k])}
         return RecordSummary(

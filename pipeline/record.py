@@ -46,6 +46,49 @@ def open_rig_cameras(rig, stack: contextlib.ExitStack, progress=None) -> tuple[l
     return sorted(cams, key=lambda c: c.name not in hardware), device_ok
 
 
+def prepare_output(rig_path, out, part: str, frames, seconds, queue_mb: float, preview, force: bool) -> None:
+    """record's options checked and `out` made ready: refused when it is an input or holds `part` already
+    (unless force), removed when force replaces a file of another kind."""
+    if frames is not None and frames < 1:
+        raise OptionError(f"--frames must be >= 1, got {frames}")
+    if seconds is not None and not (math.isfinite(seconds) and 0 < seconds <= 1e7):
+        raise OptionError(f"--seconds must be > 0 and finite, got {seconds}")
+    if not (math.isfinite(queue_mb) and 0 < queue_mb <= 1e6):
+        raise OptionError(f"--queue-mb must be > 0, got {queue_mb}")
+    check_output(out, [rig_path], "take", force, same_kinds=("chessboard take", "HDF5 file"))
+    if preview is not None:
+        check_output(preview, [rig_path, out], "PNG image", force, option="--preview")
+    if os.path.exists(out) and file_kind(out) not in (None, "take", "chessboard take", "HDF5 file"):
+        os.unlink(out)  # force: a file of another kind (check_output refused it without)
+    elif os.path.exists(out) and force and has_part(out, part):
+        os.unlink(out)
+    elif os.path.exists(out) and has_part(out, part):
+        raise OutputError(
+            f"-o {out}: already holds part {part!r}; write it to another file, or pass --force to start a new one"
+        )
+
+
+def checked_live(live, live_recon, live_every: int, rig, out):
+    """The LiveState to publish into: `live`, or a new one when only the live preview (live_recon) needs one;
+    live_recon's models and live_every checked."""
+    if live_recon is None:
+        return live
+    from capture.live import LiveState
+
+    from .livepreview import check_models
+
+    check_models(live_recon, rig)
+    if live_every < 1:
+        raise OptionError(f"--live-every {live_every}: must be at least 1")
+    return live if live is not None else LiveState(meta={"take": str(out)})
+
+
+def describe_live(live, cams, rig, sync, out) -> None:
+    """The dashboard's header: rig, take, sync mode and each PTP camera's state."""
+    ptp = {c.name: str(c.ptp_status()) for c in cams if hasattr(c, "ptp_status") and getattr(c, "ptp", False)}
+    live.meta.update(rig=rig.name, take=str(out), sync=f"{sync.mode} at {sync.frame_rate_hz:g} Hz", ptp=ptp)
+
+
 def record(
     rig_path,
     out,
@@ -71,38 +114,13 @@ def record(
     (pipeline.livepreview) and shown on the dashboard and in the preview PNG."""
     progress = None if quiet else sys.stderr
     rig = load_rig(rig_path)  # validated (capture.rigschema) before any camera opens
-    if frames is not None and frames < 1:
-        raise OptionError(f"--frames must be >= 1, got {frames}")
-    if seconds is not None and not (math.isfinite(seconds) and 0 < seconds <= 1e7):
-        raise OptionError(f"--seconds must be > 0 and finite, got {seconds}")
-    if not (math.isfinite(queue_mb) and 0 < queue_mb <= 1e6):
-        raise OptionError(f"--queue-mb must be > 0, got {queue_mb}")
-    check_output(out, [rig_path], "take", force, same_kinds=("chessboard take", "HDF5 file"))
-    if preview is not None:
-        check_output(preview, [rig_path, out], "PNG image", force, option="--preview")
-    if os.path.exists(out) and file_kind(out) not in (None, "take", "chessboard take", "HDF5 file"):
-        os.unlink(out)  # force: a file of another kind (check_output refused it without)
-    elif os.path.exists(out) and force and has_part(out, part):
-        os.unlink(out)
-    elif os.path.exists(out) and has_part(out, part):
-        raise OutputError(
-            f"-o {out}: already holds part {part!r}; write it to another file, or pass --force to start a new one"
-        )
-    if live_recon is not None:
-        from capture.live import LiveState
-
-        from .livepreview import check_models
-
-        check_models(live_recon, rig)
-        if live_every < 1:
-            raise OptionError(f"--live-every {live_every}: must be at least 1")
-        live = live if live is not None else LiveState(meta={"take": str(out)})
+    prepare_output(rig_path, out, part, frames, seconds, queue_mb, preview, force)
+    live = checked_live(live, live_recon, live_every, rig, out)
     with contextlib.ExitStack() as stack:
         cams, device_ok = open_rig_cameras(rig, stack, progress)
         sync = SyncConfig.from_rig(rig.sync, device_ok)
         if live is not None:
-            ptp = {c.name: str(c.ptp_status()) for c in cams if hasattr(c, "ptp_status") and getattr(c, "ptp", False)}
-            live.meta.update(rig=rig.name, take=str(out), sync=f"{sync.mode} at {sync.frame_rate_hz:g} Hz", ptp=ptp)
+            describe_live(live, cams, rig, sync, out)
         sim = [c for c in cams if c.backend == "sim"]
         truth = _SimTruth(sim) if sim and part == MAIN_PART else None
         for c in sim:  # simulated background captures see the empty scene
@@ -146,13 +164,9 @@ def record(
         finally:
             preview_line = live_preview.close() if live_preview else None
     if progress is not None:
-        print(file=progress)
-        print(
-            f"record: {rig.name} ({sync.mode}, framesets by {sync.match}, {sync.clock} clock) -> {out}", file=progress
-        )
-        print("\n".join(summary.lines()), file=progress)
-        if preview_line:
-            print("  " + preview_line, file=progress)
+        lines = [f"record: {rig.name} ({sync.mode}, framesets by {sync.match}, {sync.clock} clock) -> {out}"]
+        lines += summary.lines() + (["  " + preview_line] if preview_line else [])
+        print("\n" + "\n".join(lines), file=progress)
     return summary
 
 
