@@ -15,6 +15,7 @@ import recon
 import recon.spacetime
 from calib.formats import load_camera_models
 from capture.recording import Take
+from recon.cache import Cache
 from recon.errors import InputError
 from recon.geometry import Volume
 from recon.metrics import nrmse, relative_rmse
@@ -65,18 +66,17 @@ class Task:
     poses: tuple = ()  # method voxels: (name, rt_cam_ref (6,)) of the refined input cameras
 
 
-_open: dict = {}  # per worker process: (take path, sha256, cameras) -> (Take, models, backgrounds)
+_open = Cache(1, on_evict=lambda entry: entry[0].close())  # per worker: the last take, its models, backgrounds
 
 
 def _inputs(task: Task):
-    key = (task.take, task.take_sha256, task.cameras)
-    if key not in _open:
-        for take, *_ in _open.values():
-            take.close()
-        _open.clear()
+    """(Take, models, backgrounds) of the task's take (recon.cache: one kept open per worker process)."""
+
+    def make():
         take = Take(task.take)
-        _open[key] = (take, load_camera_models(task.cameras), {n: take.background(n) for n in take.names})
-    return _open[key]
+        return take, load_camera_models(task.cameras), {n: take.background(n) for n in take.names}
+
+    return _open.get((task.take, task.take_sha256, task.cameras), make)
 
 
 def backgrounds_used(take: Take, names, scalar=0.0) -> dict:

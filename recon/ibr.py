@@ -49,6 +49,7 @@ import scipy.ndimage
 import scipy.spatial
 
 from . import imaging
+from .cache import Cache
 from .errors import OptionError
 from .geometry import Volume, camera_center
 from .render import render_image
@@ -90,7 +91,7 @@ def _check_model(model) -> None:
 
 # ------------------------------------------------------------------------------------------ geometry
 
-_omega_cache: dict = {}
+_omega_cache = Cache(16)  # per intrinsics and image size
 
 
 def pixel_solid_angles(model: mrcal.cameramodel) -> np.ndarray:
@@ -99,17 +100,17 @@ def pixel_solid_angles(model: mrcal.cameramodel) -> np.ndarray:
     lensmodel, intr = model.intrinsics()
     W, H = (int(v) for v in model.imagersize())
     key = (lensmodel, np.asarray(intr, float).tobytes(), W, H)
-    if key not in _omega_cache:
+
+    def make():
         u, v = np.meshgrid(np.arange(W + 1) - 0.5, np.arange(H + 1) - 0.5)
         r = mrcal.unproject(np.ascontiguousarray(np.stack([u, v], -1), dtype=float), lensmodel, intr, normalize=True)
         cross = np.cross(r[1:, 1:] - r[:-1, :-1], r[:-1, 1:] - r[1:, :-1])
-        if len(_omega_cache) > 16:
-            _omega_cache.clear()
-        _omega_cache[key] = 0.5 * np.linalg.norm(cross, axis=-1)
-    return _omega_cache[key]
+        return 0.5 * np.linalg.norm(cross, axis=-1)
+
+    return _omega_cache.get(key, make)
 
 
-_ray_cache: dict = {}
+_ray_cache = Cache(16)  # per intrinsics and image size
 
 
 def _camera_rays(model: mrcal.cameramodel) -> np.ndarray:
@@ -118,12 +119,12 @@ def _camera_rays(model: mrcal.cameramodel) -> np.ndarray:
     lensmodel, intr = model.intrinsics()
     W, H = (int(v) for v in model.imagersize())
     key = (lensmodel, np.asarray(intr, float).tobytes(), W, H)
-    if key not in _ray_cache:
+
+    def make():
         u, v = np.meshgrid(np.arange(W, dtype=float), np.arange(H, dtype=float))
-        if len(_ray_cache) > 16:
-            _ray_cache.clear()
-        _ray_cache[key] = mrcal.unproject(np.stack([u.ravel(), v.ravel()], axis=1), lensmodel, intr, normalize=True)
-    return _ray_cache[key]
+        return mrcal.unproject(np.stack([u.ravel(), v.ravel()], axis=1), lensmodel, intr, normalize=True)
+
+    return _ray_cache.get(key, make)
 
 
 class _View:

@@ -14,7 +14,6 @@ on one core or many.
 
 from __future__ import annotations
 
-import collections
 import dataclasses
 
 import mrcal
@@ -23,11 +22,12 @@ import numpy as np
 import scipy.ndimage
 import scipy.sparse
 
+from .cache import Cache
 from .geometry import Volume, camera_center, clip_rays_to_box, pixel_rays
 from .imaging import forward
 
 RAY_MATRIX_CACHE_BYTES = 2 << 30  # matrices kept per process (~60 MB for a 320x240 camera, 96x64x64 box)
-_ray_matrix_cache: collections.OrderedDict = collections.OrderedDict()
+_ray_matrix_cache = Cache(RAY_MATRIX_CACHE_BYTES, lambda m: m.data.nbytes + m.indices.nbytes + m.indptr.nbytes)
 
 
 def _ray_chords(volume: Volume, model: mrcal.cameramodel, step: float | None, chunk: int):
@@ -113,25 +113,17 @@ def ray_matrix(
     per-process LRU cache of at most RAY_MATRIX_CACHE_BYTES, keyed by the model's intrinsics, pose,
     image size and the box, so a recording's timesteps share it.
     """
-    key = _model_key(volume, model, step)
-    if key in _ray_matrix_cache:
-        _ray_matrix_cache.move_to_end(key)
-        return _ray_matrix_cache[key]
+    return _ray_matrix_cache.get(_model_key(volume, model, step), lambda: _build_ray_matrix(volume, model, step, chunk))
+
+
+def _build_ray_matrix(volume: Volume, model: mrcal.cameramodel, step: float | None, chunk: int):
     Z, Y, X = volume.shape
     W, H = (int(v) for v in model.imagersize())
     origin, dirs, t0, t1, n = _ray_chords(volume, model, step, chunk)
     indptr, indices, data = _ray_matrix_csr(
         origin, dirs, t0, t1, n, np.asarray(volume.lo, float), volume.voxel, Z, Y, X
     )
-    P = scipy.sparse.csr_matrix((data, indices, indptr), shape=(H * W, Z * Y * X))
-    _ray_matrix_cache[key] = P
-    while (
-        len(_ray_matrix_cache) > 1
-        and sum(m.data.nbytes + m.indices.nbytes + m.indptr.nbytes for m in _ray_matrix_cache.values())
-        > RAY_MATRIX_CACHE_BYTES
-    ):
-        _ray_matrix_cache.popitem(last=False)
-    return P
+    return scipy.sparse.csr_matrix((data, indices, indptr), shape=(H * W, Z * Y * X))
 
 
 @numba.njit(cache=True)
@@ -281,7 +273,7 @@ BACKPROJECT_BLOCK_BYTES = 64 << 20  # P^T r's scratch: at most 16 blocks of the 
 RAY_OPERATOR_MATRIX_BYTES = 128 << 20  # a camera's operator keeps its rows as a matrix up to this size
 RAY_OPERATOR_CACHE_BYTES = 2 << 30  # operators (chords and matrices) kept per process
 BYTES_PER_SAMPLE = 14.0  # CSR bytes per midpoint sample (float32 + int32, ~1.7 distinct voxels a sample)
-_ray_operator_cache: collections.OrderedDict = collections.OrderedDict()
+_ray_operator_cache = Cache(RAY_OPERATOR_CACHE_BYTES, lambda op: op.nbytes)
 
 
 @dataclasses.dataclass(eq=False)
@@ -375,9 +367,10 @@ def ray_operator(
     RAY_OPERATOR_MATRIX_BYTES; 0: always matrix-free)."""
     cap = RAY_OPERATOR_MATRIX_BYTES if max_matrix_bytes is None else int(max_matrix_bytes)
     key = _model_key(volume, model, step) + (cap,)
-    if key in _ray_operator_cache:
-        _ray_operator_cache.move_to_end(key)
-        return _ray_operator_cache[key]
+    return _ray_operator_cache.get(key, lambda: _build_ray_operator(volume, model, step, chunk, cap))
+
+
+def _build_ray_operator(volume: Volume, model: mrcal.cameramodel, step: float | None, chunk: int, cap: int):
     W, H = (int(v) for v in model.imagersize())
     origin, dirs, t0, t1, n = _ray_chords(volume, model, step, chunk)
     hit = np.flatnonzero(n)
@@ -392,13 +385,7 @@ def ray_operator(
     if BYTES_PER_SAMPLE * float(args[4].sum()) <= cap:
         indptr, indices, data = _ray_matrix_csr(*args, lo, volume.voxel, Z, Y, X)
         matrix = scipy.sparse.csr_matrix((data, indices, indptr), shape=(len(args[4]), Z * Y * X))
-    op = RayOperator(volume, (H, W), hit[live], *args, matrix=matrix)
-    _ray_operator_cache[key] = op
-    while (
-        len(_ray_operator_cache) > 1 and sum(o.nbytes for o in _ray_operator_cache.values()) > RAY_OPERATOR_CACHE_BYTES
-    ):
-        _ray_operator_cache.popitem(last=False)
-    return op
+    return RayOperator(volume, (H, W), hit[live], *args, matrix=matrix)
 
 
 def render_image(
