@@ -14,7 +14,7 @@ input cameras on the 90-degree arc and its four held-out ones (in no fit).
 Figures per method and scene (bench.scenes.score, renders of the reconstruction by recon.render):
 held-out relative RMSE against the held-out images, MSE (input) and MSE (all) in DN^2, 3D NRMSE against
 the fine truth's block mean on the reconstruction grid, and seconds; then per-scene and mean ratios of the
-default to non-negative SART (ASTRA, recon.peers astra_sart) and to sirt3d, measured in the same run, and the
+default to non-negative SART (ASTRA, bench.peers astra_sart) and to sirt3d, measured in the same run, and the
 issue-10 targets (held-out <= 0.75 x SART and <= 0.85 x sirt3d, 3D NRMSE <= SART's).
 """
 
@@ -206,8 +206,9 @@ def scenes(rig, models: dict, cfg: Config, log=print):
 
 def run_scene(scene, projector, cfg: Config, seed: int, ts: int, log=print) -> list[dict]:
     """Rows of one scene: the truth's floor, the presets, the variants and the peers."""
-    from recon import peers as recon_peers
     from recon.presets import options as preset_options
+
+    from . import peers as recon_peers
 
     R = recon.Runner(scene, projector, log)
     meta = {"seed": seed, "timestep": ts}

@@ -18,7 +18,7 @@ recorded image, MSE (input) over the four input views, seconds, and two banding 
 through `firerig import`, `process` and `render --camera -o DIR/`, one row per variant (bench.hyfluid).
 
 Methods: the default options, the fast and accurate presets, ASTRA non-negative SART and sirt3d
-(recon.peers), and any --variant; ratios default/SART and default/sirt3d from the same run, and the issue-10
+(bench.peers), and any --variant; ratios default/SART and default/sirt3d from the same run, and the issue-10
 target (held-out <= 0.75 x sirt3d). A picture: held-out image | default's render | sirt3d's render.
 """
 
@@ -100,7 +100,7 @@ def add_arguments(p) -> None:
     p.add_argument("--downscale", type=int, default=4, help="image binning (default 4: 270 x 480)")
     p.add_argument("--grid", default=None, help="reconstruction grid Z,Y,X (default: the import's 96,64,64)")
     p.add_argument("--presets", default="default,fast,accurate", help="preset rows")
-    p.add_argument("--peers", default=",".join(PEERS), help="peer rows (recon.peers methods)")
+    p.add_argument("--peers", default=",".join(PEERS), help="peer rows (bench.peers methods)")
     p.add_argument("--variant", action="append", default=[], metavar="LABEL:K=V,...")
     p.add_argument(
         "--quick", action="store_true", help="one frame, downscale 8, a 48 x 32 x 32 grid, default and peers"
@@ -166,8 +166,9 @@ def run(args) -> int:
     import recon
     from calib.formats import load_camera_models
     from capture.recording import Take
-    from recon import peers as recon_peers
     from recon.presets import options as preset_options
+
+    from . import peers as recon_peers
 
     data = pathlib.Path(args.data)
     if not (data / "info.json").is_file():

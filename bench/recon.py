@@ -21,7 +21,7 @@ recon.render.ray_line_integrals precomputed as one sparse matrix per camera (tes
 render_image), so that scoring a configuration costs milliseconds, not seconds.
 
 Studies (CSV columns: see COLUMNS): table51 (variance methods, 1 resample), table52 (coherence methods),
-fig511 (resample steps 0-3), fig512 (2, 3, 5, 10 cameras, the balanced preset), peers (recon.peers at 5
+fig511 (resample steps 0-3), fig512 (2, 3, 5, 10 cameras, the balanced preset), peers (bench.peers at 5
 cameras), solvers (scipy nnls on dense matrices vs nnls_ws vs fista on the same slice systems), pareto (time
 vs held-out error over blobs_per_ray, resample_steps, smooth_slices, n_slices, image resolution, solver).
 Every timing ratio is of two figures measured in the same run.
@@ -55,7 +55,7 @@ from .scenes import (
     score,
 )
 
-PEER_ITERATIONS = 100  # recon.peers' default
+PEER_ITERATIONS = 100  # bench.peers' default
 COLUMNS = (
     "scene",
     "study",
@@ -151,7 +151,7 @@ class Runner:
         return {"scene": self.scene.name, "study": study, "label": label, **self._memo[key]}
 
     def peer(self, study: str, method: str, cameras: int = 5, iterations: int = PEER_ITERATIONS) -> dict:
-        from recon import peers
+        from . import peers
 
         key = ("peer", method, cameras, iterations)
         if key not in self._memo:
@@ -398,9 +398,10 @@ def knob_label(options: dict, resolution: int, full_slices: int) -> str:
 
 def run_scene(scene: Scene, projector: Projector, mode: str = "full", log=print) -> tuple[list[dict], list[dict]]:
     """Every study on one scene: (rows with COLUMNS, solver rows with SOLVER_COLUMNS)."""
-    from recon import peers
     from recon.presets import BLOB_PRESETS as PRESETS
     from recon.presets import options as preset_options
+
+    from . import peers
 
     quick, tiny = mode != "full", mode == "tiny"
     R = Runner(scene, projector, log)
@@ -500,9 +501,10 @@ def finer_truth_study(rig, azimuths, models, projector, log=print) -> list[dict]
         f"[plume-2x] the plume at {fine.truth.shape} rendered on its own grid ({time.perf_counter() - t:.0f} s); "
         f"reconstructed on {coarse.shape}"
     )
-    from recon import peers
     from recon.presets import BLOB_PRESETS as PRESETS
     from recon.presets import options as preset_options
+
+    from . import peers
 
     R = Runner(scene, projector, log)
     rows = [reference_row(scene, projector)]
@@ -544,7 +546,7 @@ def _tables(rows, solver_rows, log) -> list[str]:
     titles = {
         "reference": "reference (truth rendered: the noise floor)",
         "presets": "presets (5 cameras)",
-        "peers": "peers (5 cameras, recon.peers, 100 iterations)",
+        "peers": "peers (5 cameras, bench.peers, 100 iterations)",
         "table51": "Table 5.1 variance methods",
         "table52": "Table 5.2 coherence methods",
         "fig511": "Figure 5.11 number of resamples",

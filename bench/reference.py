@@ -133,8 +133,7 @@ def _two_view_figures(scene) -> dict:
 
 def _peer_figures(scene, proj) -> dict:
     """The tomography peers' held-out error on the five views."""
-    from recon import peers
-
+    from . import peers
     from . import recon as B
 
     im, mo = scene.inputs(5)

@@ -95,22 +95,6 @@ def rotate_box(lo, hi, R_new_old: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return corners.min(axis=0), corners.max(axis=0)
 
 
-def downscale_model(model, factor: int):
-    """The model of the image binned factor x factor (block mean): focal lengths / factor; pixel centres
-    move as u_new = (u_old - (factor - 1) / 2) / factor; distortion (normalized coordinates) and pose kept.
-    The image size is floor(W / factor) x floor(H / factor) (the binning crops a ragged edge)."""
-    if factor == 1:
-        return mrcal.cameramodel(model)
-    lens, intr = model.intrinsics()
-    intr = np.array(intr, float)
-    intr[:2] /= factor
-    intr[2:4] = (intr[2:4] - 0.5 * (factor - 1)) / factor
-    W, H = (int(v) for v in model.imagersize())
-    return mrcal.cameramodel(
-        intrinsics=(lens, intr), imagersize=np.array([W // factor, H // factor]), rt_cam_ref=model.rt_cam_ref()
-    )
-
-
 # ------------------------------------------------------------------------------------------------ NeRF
 def _matrix(value, shape, what: str, path) -> np.ndarray:
     try:

@@ -26,6 +26,7 @@ from capture.base import Frame
 from capture.recording import RecordingWriter
 from capture.safeio import check_output
 from recon.errors import InputError
+from recon.resolution import bin_image, binned_model
 
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v")
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".pgm", ".ppm")
@@ -65,16 +66,6 @@ def _grey(img: np.ndarray, source) -> np.ndarray:
     return np.ascontiguousarray(bgr[..., ::-1])
 
 
-def _bin(img: np.ndarray, factor: int) -> np.ndarray:
-    """factor x factor block mean (rounded, same dtype); a ragged edge is cropped."""
-    if factor == 1:
-        return img
-    H, W = (img.shape[0] // factor) * factor, (img.shape[1] // factor) * factor
-    a = img[:H, :W].astype(np.float64)
-    m = a.reshape(H // factor, factor, W // factor, factor, *img.shape[2:]).mean(axis=(1, 3))
-    return np.rint(m).astype(img.dtype)
-
-
 def read_frames(source: pathlib.Path, first: int, stop: int | None, factor: int):
     """Yield (source frame number, image) for frames first..stop-1 of a video or image folder."""
     import cv2
@@ -87,7 +78,7 @@ def read_frames(source: pathlib.Path, first: int, stop: int | None, factor: int)
             img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
             if img is None:
                 raise ImportInputError(f"{p}: not a readable image")
-            yield i, _bin(_grey(img, p), factor)
+            yield i, bin_image(_grey(img, p), factor)
         return
     cap = cv2.VideoCapture(str(source))
     if not cap.isOpened():
@@ -101,7 +92,7 @@ def read_frames(source: pathlib.Path, first: int, stop: int | None, factor: int)
                     raise ImportInputError(f"{source}: not a video OpenCV can decode (no frames)")
                 break
             if i >= first:
-                yield i, _bin(_grey(img, source), factor)
+                yield i, bin_image(_grey(img, source), factor)
             i += 1
     finally:
         cap.release()
@@ -265,7 +256,7 @@ def import_take(
         log(f"import: no frames for {', '.join(missing)}: left out")
     held, lo, hi, grid, fps = _checked_scene(models, extras, calibration, holdout, box, grid, fps)
     names = [n for n in models if n in sources]
-    scaled = {n: formats.downscale_model(models[n], downscale) for n in names}
+    scaled = {n: binned_model(models[n], downscale) for n in names}
     roles = {n: ("holdout" if n in held else "input", sources[n].resolve()) for n in names}
     if all(r == "holdout" for r, _ in roles.values()):
         raise ImportInputError("every camera is a hold-out: at least one must be an input")

@@ -41,18 +41,8 @@ assert set(SCENE_CHECKS) == set(SCENE_KEYS)
 
 
 def parse_set(pairs) -> dict:
-    """KEY=VALUE strings (VALUE as JSON, else text) -> checked options and scene keys (check_options)."""
-    known = (*ReconOptions.keys(), *SCENE_KEYS)
-    out = {}
-    for pair in pairs or ():
-        key, eq, text = pair.partition("=")
-        if not eq or key not in known:
-            raise OptionError(f"--set {pair!r}: expected KEY=VALUE with KEY one of {', '.join(known)}")
-        try:
-            out[key] = json.loads(text)
-        except json.JSONDecodeError:
-            out[key] = text
-    return check_options(out, source="--set")
+    """KEY=VALUE strings (VALUE as JSON, else text; ReconOptions.parse_set) -> checked options and scene keys."""
+    return check_options(ReconOptions.parse_set(pairs, SCENE_KEYS), source="--set")
 
 
 def check_options(options: dict, source: str = "option") -> dict:

@@ -16,8 +16,8 @@ The first landed version's table (balanced has since been re-picked: see below):
             15 iterations of exact-ray refinement (recon.refine)
   accurate  blobs_per_ray 0.5, 1 resample, 30          6.80 / 0.0802        6.72 / 0.1478
             iterations of exact-ray refinement
-  (non-negative SART, recon.peers astra_sart 100       7.28 / 0.1179        6.86 / 0.1793)
-  (exact-ray SIRT, recon.peers sirt3d 100              10.53 / 0.0856       8.55 / 0.1568)
+  (non-negative SART, bench.peers astra_sart 100       7.28 / 0.1179        6.86 / 0.1793)
+  (exact-ray SIRT, bench.peers sirt3d 100              10.53 / 0.0856       8.55 / 0.1568)
 
 Balanced was 0.757 x SART's held-out error on the plume at 0.60 x its time (same run). The refinement is
 the largest gain on the front: the thesis's method alone reaches 0.1170 at best (blobs_per_ray 0.5, 1.6 s).

@@ -135,14 +135,17 @@ def _look(pos, target):
     return np.stack([r, np.cross(f, r), f])
 
 
-def test_downscale_model_matches_binned_pixels():
-    """A point at pixel (u, v) of the full image lands at ((u - (f-1)/2)/f, ...) of the f x f binned one."""
+def test_binned_model_matches_binned_pixels():
+    """A point at pixel (u, v) of the full image lands at ((u - (f-1)/2)/f, ...) of the f x f binned one
+    (recon.resolution.binned_model: the one model of binned images, import's too)."""
+    from recon.resolution import binned_model
+
     m = mrcal.cameramodel(
         intrinsics=("LENSMODEL_PINHOLE", np.array([500.0, 500.0, 200.0, 150.0])),
         imagersize=np.array([401, 301]),
         rt_cam_ref=np.zeros(6),
     )
-    s = formats.downscale_model(m, 4)
+    s = binned_model(m, 4)
     assert list(s.imagersize()) == [100, 75]
     p = np.array([[0.01, -0.02, 1.0], [0.1, 0.05, 2.0]])
     np.testing.assert_allclose(project(s, p), (project(m, p) - 1.5) / 4, atol=1e-9)

@@ -1,12 +1,13 @@
-"""recon.peers on the sim rig's slice rays: a Gaussian-blob phantom with analytic line integrals (Eq. 5.8),
+"""bench.peers on the sim rig's slice rays: a Gaussian-blob phantom with analytic line integrals (Eq. 5.8),
 so the voxel peers' own projector is not the one that made the data."""
 
 import numpy as np
 import pytest
 
+from bench import peers
 from capture.rig import load_rig
 from capture.simrig import sim_camera_models
-from recon import blobs, peers, slices
+from recon import blobs, slices
 from recon.geometry import Volume
 from recon.metrics import nrmse
 from tests.conftest import SIM_RIG

@@ -22,7 +22,7 @@ def register(subparsers) -> argparse.ArgumentParser:
         "firerig calibrate --report DIR: quality summary, DIR/report.txt and DIR/report_<camera>.png.",
     )
     p.add_argument("take", nargs="?", metavar="TAKE.h5", help="recording with /calibration/<camera>/frames")
-    p.add_argument("-o", "--out", metavar="DIR", help="output directory for the camera models")
+    p.add_argument("-o", "--output", "--out", dest="out", metavar="DIR", help="output directory for the camera models")
     p.add_argument(
         "--lensmodel",
         default=DEFAULT_LENSMODEL,

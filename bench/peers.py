@@ -28,9 +28,9 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse
 
-from . import imaging, render, slices
-from .geometry import Volume
-from .imaging import default_I_inf
+from recon import imaging, render, slices
+from recon.geometry import Volume
+from recon.imaging import default_I_inf
 
 PEER_METHODS = ("astra_sart", "astra_sirt", "astra_cgls", "skimage_sart", "fbp", "sirt3d")
 
