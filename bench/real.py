@@ -3,7 +3,7 @@
 `firerig bench real [--data DIR] [--frames 20,35,50] [--downscale 4] [--variant NAME:K=V,...] [--quick] [--out DIR]`
 
 The captures (ScalarFlow, Eckert et al. 2019; default ../shared/data/scalarflow beside the repository, see
-its README) are imported by `firerig import` (pipeline.import_cmd: NeRF y-up world -> z up, the
+its README) are imported by `firerig import` (pipeline.importing: NeRF y-up world -> z up, the
 voxel_matrix box, a 96 x 64 x 64 grid) at 1080 x 1920 / downscale (default 4: 270 x 480). Per frame and
 method: held-out relative RMSE of the reconstruction's render (recon.render) in train02 against its
 recorded image, MSE (input) over the four input views, seconds, and two banding figures:
@@ -18,20 +18,23 @@ recorded image, MSE (input) over the four input views, seconds, and two banding 
 through `firerig import`, `process` and `render --camera -o DIR/`, one row per variant (bench.hyfluid).
 
 Methods: the default options, the fast and accurate presets, ASTRA non-negative SART and sirt3d
-(recon.peers), and any --variant; ratios default/SART and default/sirt3d from the same run, and the issue-10
+(bench.peers), and any --variant; ratios default/SART and default/sirt3d from the same run, and the issue-10
 target (held-out <= 0.75 x sirt3d). A picture: held-out image | default's render | sirt3d's render.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import pathlib
 import time
 import warnings
+from collections.abc import Callable
 
 import numpy as np
 
 from recon.errors import OptionError
+from recon.geometry import Volume
 
 from . import harness
 from .independent import parse_variant
@@ -78,7 +81,7 @@ def banding_3d(rho) -> float:
 
 def import_capture(data: pathlib.Path, out: pathlib.Path, frames, downscale: int, log=print):
     """The take and models of frames min..max of `data` at `downscale` (reused when already imported)."""
-    from pipeline.import_cmd import import_take
+    from pipeline.importing import import_take
 
     first, stop = min(frames), max(frames) + 1
     tag = f"f{first}-{stop}-d{downscale}"
@@ -97,7 +100,7 @@ def add_arguments(p) -> None:
     p.add_argument("--downscale", type=int, default=4, help="image binning (default 4: 270 x 480)")
     p.add_argument("--grid", default=None, help="reconstruction grid Z,Y,X (default: the import's 96,64,64)")
     p.add_argument("--presets", default="default,fast,accurate", help="preset rows")
-    p.add_argument("--peers", default=",".join(PEERS), help="peer rows (recon.peers methods)")
+    p.add_argument("--peers", default=",".join(PEERS), help="peer rows (bench.peers methods)")
     p.add_argument("--variant", action="append", default=[], metavar="LABEL:K=V,...")
     p.add_argument(
         "--quick", action="store_true", help="one frame, downscale 8, a 48 x 32 x 32 grid, default and peers"
@@ -114,14 +117,58 @@ def add_arguments(p) -> None:
     p.add_argument("--workers", type=int, default=2, help="hyfluid: process workers (default 2)")
 
 
+@dataclasses.dataclass
+class Scorer:
+    """Scores one reconstruction of `frame` (held-out relative RMSE, input MSE, banding), appending a row to
+    `rows`, its held-out render to `pictures` and a line to `log`."""
+
+    volume: Volume
+    models: dict
+    held: str
+    inputs: list
+    rows: list
+    pictures: dict
+    log: Callable[[str], None]
+    frame: int
+    imgs: dict
+    I_inf: float
+
+    def __call__(self, label, method, rho, seconds, opts=None, n_blobs=None) -> None:
+        from recon.metrics import mse, relative_rmse
+        from recon.render import render_image
+
+        v, m, held, imgs = self.volume, self.models, self.held, self.imgs
+        ren = render_image(rho, v, m[held], 1.0, self.I_inf, 0.0)
+        row = {
+            "frame": self.frame,
+            "label": label,
+            "method": method,
+            "options": json.dumps(opts or {}),
+            "seconds": seconds,
+            "heldout_rel_rmse": relative_rmse(ren, imgs[held]),
+            "mse_input": float(
+                np.mean([mse(render_image(rho, v, m[n], 1.0, self.I_inf, 0.0), imgs[n]) for n in self.inputs])
+            ),
+            "banding_image": banding_image(ren, imgs[held]),
+            "banding_3d": banding_3d(rho),
+            "n_blobs": n_blobs,
+        }
+        self.rows.append(row)
+        self.pictures.setdefault(self.frame, {})[label] = ren
+        self.log(
+            f"  frame {self.frame:3d} {label:20s} {seconds:7.1f} s  held-out {row['heldout_rel_rmse']:.4f}  "
+            f"MSE in {row['mse_input']:7.2f}  "
+            f"banding image {row['banding_image']:.2f} 3D {row['banding_3d']:.2f}"
+        )
+
+
 def run(args) -> int:
     import recon
     from calib.formats import load_camera_models
     from capture.recording import Take
-    from recon import peers as recon_peers
-    from recon.metrics import mse, relative_rmse
     from recon.presets import options as preset_options
-    from recon.render import render_image
+
+    from . import peers as recon_peers
 
     data = pathlib.Path(args.data)
     if not (data / "info.json").is_file():
@@ -169,31 +216,7 @@ def run(args) -> int:
             imgs = take.images(frame - first)
             I_inf = recon.api.default_I_inf(imgs[held])
 
-            # called only within this iteration: frame, imgs and I_inf bound as defaults for B023
-            def score(label, method, rho, seconds, opts=None, n_blobs=None, *, frame=frame, imgs=imgs, I_inf=I_inf):
-                ren = render_image(rho, volume, models[held], 1.0, I_inf, 0.0)
-                row = {
-                    "frame": frame,
-                    "label": label,
-                    "method": method,
-                    "options": json.dumps(opts or {}),
-                    "seconds": seconds,
-                    "heldout_rel_rmse": relative_rmse(ren, imgs[held]),
-                    "mse_input": float(
-                        np.mean([mse(render_image(rho, volume, models[n], 1.0, I_inf, 0.0), imgs[n]) for n in inputs])
-                    ),
-                    "banding_image": banding_image(ren, imgs[held]),
-                    "banding_3d": banding_3d(rho),
-                    "n_blobs": n_blobs,
-                }
-                rows.append(row)
-                pictures.setdefault(frame, {})[label] = ren
-                log(
-                    f"  frame {frame:3d} {label:20s} {seconds:7.1f} s  held-out {row['heldout_rel_rmse']:.4f}  "
-                    f"MSE in {row['mse_input']:7.2f}  "
-                    f"banding image {row['banding_image']:.2f} 3D {row['banding_3d']:.2f}"
-                )
-
+            score = Scorer(volume, models, held, inputs, rows, pictures, log, frame, imgs, I_inf)
             for label, opts in [(p, {} if p == "default" else preset_options(p)) for p in presets] + variants:
                 res = recon.reconstruct({n: imgs[n] for n in inputs}, {n: models[n] for n in inputs}, volume, **opts)
                 # a blob reconstruction: two-view ones (explicit or 'auto') need exactly two inputs, the take has four

@@ -45,7 +45,7 @@ def compare_heldout(
     """
     from recon.ibr import check_method
 
-    from .render_cmd import frameset_text, source_offset, take_renderer
+    from .rendering import frameset_text, source_offset, take_renderer
 
     check_method(method, layers)
     models = load_camera_models(cameras_dir)

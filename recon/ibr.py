@@ -49,6 +49,7 @@ import scipy.ndimage
 import scipy.spatial
 
 from . import imaging
+from .cache import Cache
 from .errors import OptionError
 from .geometry import Volume, camera_center
 from .render import render_image
@@ -90,7 +91,7 @@ def _check_model(model) -> None:
 
 # ------------------------------------------------------------------------------------------ geometry
 
-_omega_cache: dict = {}
+_omega_cache = Cache(16)  # per intrinsics and image size
 
 
 def pixel_solid_angles(model: mrcal.cameramodel) -> np.ndarray:
@@ -99,17 +100,17 @@ def pixel_solid_angles(model: mrcal.cameramodel) -> np.ndarray:
     lensmodel, intr = model.intrinsics()
     W, H = (int(v) for v in model.imagersize())
     key = (lensmodel, np.asarray(intr, float).tobytes(), W, H)
-    if key not in _omega_cache:
+
+    def make():
         u, v = np.meshgrid(np.arange(W + 1) - 0.5, np.arange(H + 1) - 0.5)
         r = mrcal.unproject(np.ascontiguousarray(np.stack([u, v], -1), dtype=float), lensmodel, intr, normalize=True)
         cross = np.cross(r[1:, 1:] - r[:-1, :-1], r[:-1, 1:] - r[1:, :-1])
-        if len(_omega_cache) > 16:
-            _omega_cache.clear()
-        _omega_cache[key] = 0.5 * np.linalg.norm(cross, axis=-1)
-    return _omega_cache[key]
+        return 0.5 * np.linalg.norm(cross, axis=-1)
+
+    return _omega_cache.get(key, make)
 
 
-_ray_cache: dict = {}
+_ray_cache = Cache(16)  # per intrinsics and image size
 
 
 def _camera_rays(model: mrcal.cameramodel) -> np.ndarray:
@@ -118,12 +119,12 @@ def _camera_rays(model: mrcal.cameramodel) -> np.ndarray:
     lensmodel, intr = model.intrinsics()
     W, H = (int(v) for v in model.imagersize())
     key = (lensmodel, np.asarray(intr, float).tobytes(), W, H)
-    if key not in _ray_cache:
+
+    def make():
         u, v = np.meshgrid(np.arange(W, dtype=float), np.arange(H, dtype=float))
-        if len(_ray_cache) > 16:
-            _ray_cache.clear()
-        _ray_cache[key] = mrcal.unproject(np.stack([u.ravel(), v.ravel()], axis=1), lensmodel, intr, normalize=True)
-    return _ray_cache[key]
+        return mrcal.unproject(np.stack([u.ravel(), v.ravel()], axis=1), lensmodel, intr, normalize=True)
+
+    return _ray_cache.get(key, make)
 
 
 class _View:
@@ -394,8 +395,6 @@ class ImageBasedRenderer:
     """
 
     def __init__(self, density, volume: Volume, sigma_t: float, views: InputViews):
-        from .api import default_eps, default_I_inf
-
         rho = np.asarray(density, np.float32)
         names = sorted(views.images)
         if not names:
@@ -416,9 +415,9 @@ class ImageBasedRenderer:
                 f"{self.channels} channel(s) of input images"
             )
         self.density, self.volume, self.sigma_t = rho, volume, float(sigma_t)
-        I_inf = default_I_inf(first) if views.I_inf is None else views.I_inf
+        I_inf = imaging.default_I_inf(first) if views.I_inf is None else views.I_inf
         self.I_inf = np.broadcast_to(np.asarray(I_inf, float), (self.channels,)).copy()
-        self.eps = default_eps(first, float(self.I_inf.min())) if views.eps is None else float(views.eps)
+        self.eps = imaging.default_eps(first, float(self.I_inf.min())) if views.eps is None else float(views.eps)
         self.weight_density = rho if rho.ndim == 3 else rho.sum(axis=-1)
         self.names = names
         self.views = {n: _View.of(views.cameras[n]) for n in names}

@@ -6,7 +6,7 @@ import pytest
 
 from capture.rig import load_rig
 from capture.simrig import sim_camera_model
-from pipeline import render_cmd
+from pipeline import rendering
 from pipeline.cli import main
 from pipeline.pictures import annotated_frame, axis_triad_px, scale_bar
 from recon.geometry import Volume
@@ -68,14 +68,14 @@ def test_caption_names_frameset_and_source_frame(tmp_path, monkeypatch):
     for t in range(2):
         w.commit(t, np.full(BOX.shape, 0.2, np.float32), (np.zeros((0, 3)), np.zeros(0), np.zeros(0)), {})
     assert w.close()
-    assert render_cmd.source_offset(prov) == 2 and render_cmd.source_offset({**prov, "take": "gone.h5"}) is None
+    assert rendering.source_offset(prov) == 2 and rendering.source_offset({**prov, "take": "gone.h5"}) is None
     captions = []
     monkeypatch.setattr(
-        render_cmd,
+        rendering,
         "annotated_frame",
         lambda image, vmax, cmap, caption, *a, **k: captions.append(caption) or np.zeros((4, 4, 3), np.uint8),
     )
-    assert render_cmd.render(dens, tmp_path / "t.gif", turntable_frames=2, size=(32, 24)) == 2
+    assert rendering.render(dens, tmp_path / "t.gif", turntable_frames=2, size=(32, 24)) == 2
     assert "timestep 0 (frameset 1, source frame 3)" in captions[0]
     assert "timestep 1 (frameset 2, source frame 4)" in captions[1]
-    assert render_cmd.frameset_text({"timesteps": [5, 9]}, 2, None) == "frameset 7"  # a recorded take
+    assert rendering.frameset_text({"timesteps": [5, 9]}, 2, None) == "frameset 7"  # a recorded take
