@@ -115,3 +115,29 @@ def test_dask_commands_with_a_worker_killed_mid_run_give_the_local_file(take4, c
     assert len(counts) == 4 and all(counts[k] == 2 for k in lost)  # the killed worker's task, sent again
     assert all(n == 1 for k, n in counts.items() if k not in lost)  # nothing else was recomputed
     assert_same_data(tmp_path / "local.h5", tmp_path / "dask.h5")
+
+
+FAULTS = """
+import resource, sys
+import numpy as np
+if sys.argv[1] == "setup":
+    from pipeline.process import _ready
+    _ready()
+keep = [np.ones(2_000_000) for _ in range(3)]
+before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
+for _ in range(50):
+    np.ones(2_000_000).sum()  # a 16 MB temporary, as the solvers make
+print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
+"""
+
+
+def test_worker_setup_undoes_the_nanny_malloc_setting():
+    """Under Dask's nanny variable MALLOC_TRIM_THRESHOLD_=65536 each large temporary costs its pages in
+    faults again; a worker set up by pipeline.process._ready (the Dask plugin runs it) reuses them."""
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "MALLOC_TRIM_THRESHOLD_": "65536"}
+    faults = {
+        how: int(subprocess.run([sys.executable, "-c", FAULTS, how], env=env, capture_output=True, text=True).stdout)
+        for how in ("bare", "setup")
+    }
+    assert faults["bare"] > 50 * 100  # every temporary faults its pages in again (330 a temporary here)
+    assert faults["setup"] < faults["bare"] / 20
