@@ -95,22 +95,6 @@ def rotate_box(lo, hi, R_new_old: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return corners.min(axis=0), corners.max(axis=0)
 
 
-def downscale_model(model, factor: int):
-    """The model of the image binned factor x factor (block mean): focal lengths / factor; pixel centres
-    move as u_new = (u_old - (factor - 1) / 2) / factor; distortion (normalized coordinates) and pose kept.
-    The image size is floor(W / factor) x floor(H / factor) (the binning crops a ragged edge)."""
-    if factor == 1:
-        return mrcal.cameramodel(model)
-    lens, intr = model.intrinsics()
-    intr = np.array(intr, float)
-    intr[:2] /= factor
-    intr[2:4] = (intr[2:4] - 0.5 * (factor - 1)) / factor
-    W, H = (int(v) for v in model.imagersize())
-    return mrcal.cameramodel(
-        intrinsics=(lens, intr), imagersize=np.array([W // factor, H // factor]), rt_cam_ref=model.rt_cam_ref()
-    )
-
-
 # ------------------------------------------------------------------------------------------------ NeRF
 def _matrix(value, shape, what: str, path) -> np.ndarray:
     try:
@@ -441,3 +425,34 @@ def read_calibration(path, fmt: str | None = None, up: str | None = None, sizes:
         extras["box"] = rotate_box(lo, hi, R)
     extras["format"], extras["up"] = fmt, up or ("y" if fmt == "nerf" else "z")
     return models, extras
+
+
+# ------------------------------------------------- the calibration output: a folder of mrcal models
+def load_camera_models(folder) -> dict[str, mrcal.cameramodel]:
+    """Every DIR/<name>.cameramodel, by name."""
+    d = pathlib.Path(folder)
+    if not d.is_dir():
+        raise InputError(f"{folder}: no such camera-model folder")
+    models = {}
+    for p in sorted(d.glob("*.cameramodel")):
+        try:
+            models[p.stem] = mrcal.cameramodel(str(p))
+        except Exception as e:  # mrcal raises several types for a malformed file
+            raise InputError(f"{p}: not a readable mrcal cameramodel ({str(e).splitlines()[0][:100]})") from None
+    if not models:
+        raise InputError(f"{folder}: holds no .cameramodel files")
+    for name, m in models.items():
+        check_model(m, f"{d / name}.cameramodel")
+    return models
+
+
+def check_model(m: mrcal.cameramodel, where: str) -> None:
+    """A usable model: positive image size, finite intrinsics with positive focal lengths, finite pose."""
+    intr = np.asarray(m.intrinsics()[1], float)
+    size = np.asarray(m.imagersize())
+    if size.shape != (2,) or np.any(size < 1):
+        raise InputError(f"{where}: image size {size.tolist()} is not positive")
+    if not np.all(np.isfinite(intr)) or len(intr) < 2 or np.any(intr[:2] <= 0):
+        raise InputError(f"{where}: focal lengths must be finite and > 0, got {intr[:2].tolist()}")
+    if not np.all(np.isfinite(m.extrinsics_rt_fromref())):
+        raise InputError(f"{where}: the pose (rt_cam_ref) is not finite")

@@ -6,20 +6,19 @@ Simulated rigs also store /truth: the flame's density of every frameset and the 
 from __future__ import annotations
 
 import contextlib
-import io
 import math
 import os
 import sys
 import threading
 
-import hdf5plugin
 import numpy as np
 
 from capture.backends import open_camera, settings_from_spec
 from capture.recorder import Recorder, RecordSummary, SyncConfig
-from capture.recording import MAIN_PART, RecordingWriter
+from capture.recording import MAIN_PART, RecordingWriter, append_truth, create_truth, has_part
 from capture.rig import load_rig
 from capture.safeio import check_output, file_kind
+from capture.sim import COLOUR_FORMATS
 from recon.errors import OptionError, OutputError
 
 LOCKED_PTP = ("master", "slave")
@@ -47,6 +46,49 @@ def open_rig_cameras(rig, stack: contextlib.ExitStack, progress=None) -> tuple[l
     return sorted(cams, key=lambda c: c.name not in hardware), device_ok
 
 
+def prepare_output(rig_path, out, part: str, frames, seconds, queue_mb: float, preview, force: bool) -> None:
+    """record's options checked and `out` made ready: refused when it is an input or holds `part` already
+    (unless force), removed when force replaces a file of another kind."""
+    if frames is not None and frames < 1:
+        raise OptionError(f"--frames must be >= 1, got {frames}")
+    if seconds is not None and not (math.isfinite(seconds) and 0 < seconds <= 1e7):
+        raise OptionError(f"--seconds must be > 0 and finite, got {seconds}")
+    if not (math.isfinite(queue_mb) and 0 < queue_mb <= 1e6):
+        raise OptionError(f"--queue-mb must be > 0, got {queue_mb}")
+    check_output(out, [rig_path], "take", force, same_kinds=("chessboard take", "HDF5 file"))
+    if preview is not None:
+        check_output(preview, [rig_path, out], "PNG image", force, option="--preview")
+    if os.path.exists(out) and file_kind(out) not in (None, "take", "chessboard take", "HDF5 file"):
+        os.unlink(out)  # force: a file of another kind (check_output refused it without)
+    elif os.path.exists(out) and force and has_part(out, part):
+        os.unlink(out)
+    elif os.path.exists(out) and has_part(out, part):
+        raise OutputError(
+            f"-o {out}: already holds part {part!r}; write it to another file, or pass --force to start a new one"
+        )
+
+
+def checked_live(live, live_recon, live_every: int, rig, out):
+    """The LiveState to publish into: `live`, or a new one when only the live preview (live_recon) needs one;
+    live_recon's models and live_every checked."""
+    if live_recon is None:
+        return live
+    from capture.live import LiveState
+
+    from .livepreview import check_models
+
+    check_models(live_recon, rig)
+    if live_every < 1:
+        raise OptionError(f"--live-every {live_every}: must be at least 1")
+    return live if live is not None else LiveState(meta={"take": str(out)})
+
+
+def describe_live(live, cams, rig, sync, out) -> None:
+    """The dashboard's header: rig, take, sync mode and each PTP camera's state."""
+    ptp = {c.name: str(c.ptp_status()) for c in cams if hasattr(c, "ptp_status") and getattr(c, "ptp", False)}
+    live.meta.update(rig=rig.name, take=str(out), sync=f"{sync.mode} at {sync.frame_rate_hz:g} Hz", ptp=ptp)
+
+
 def record(
     rig_path,
     out,
@@ -72,38 +114,13 @@ def record(
     (pipeline.livepreview) and shown on the dashboard and in the preview PNG."""
     progress = None if quiet else sys.stderr
     rig = load_rig(rig_path)  # validated (capture.rigschema) before any camera opens
-    if frames is not None and frames < 1:
-        raise OptionError(f"--frames must be >= 1, got {frames}")
-    if seconds is not None and not (math.isfinite(seconds) and 0 < seconds <= 1e7):
-        raise OptionError(f"--seconds must be > 0 and finite, got {seconds}")
-    if not (math.isfinite(queue_mb) and 0 < queue_mb <= 1e6):
-        raise OptionError(f"--queue-mb must be > 0, got {queue_mb}")
-    check_output(out, [rig_path], "take", force, same_kinds=("chessboard take", "HDF5 file"))
-    if preview is not None:
-        check_output(preview, [rig_path, out], "PNG image", force, option="--preview")
-    if os.path.exists(out) and file_kind(out) not in (None, "take", "chessboard take", "HDF5 file"):
-        os.unlink(out)  # force: a file of another kind (check_output refused it without)
-    elif os.path.exists(out) and force and _holds_part(out, part):
-        os.unlink(out)
-    elif os.path.exists(out) and _holds_part(out, part):
-        raise OutputError(
-            f"-o {out}: already holds part {part!r}; write it to another file, or pass --force to start a new one"
-        )
-    if live_recon is not None:
-        from capture.live import LiveState
-
-        from .livepreview import check_models
-
-        check_models(live_recon, rig)
-        if live_every < 1:
-            raise OptionError(f"--live-every {live_every}: must be at least 1")
-        live = live if live is not None else LiveState(meta={"take": str(out)})
+    prepare_output(rig_path, out, part, frames, seconds, queue_mb, preview, force)
+    live = checked_live(live, live_recon, live_every, rig, out)
     with contextlib.ExitStack() as stack:
         cams, device_ok = open_rig_cameras(rig, stack, progress)
         sync = SyncConfig.from_rig(rig.sync, device_ok)
         if live is not None:
-            ptp = {c.name: str(c.ptp_status()) for c in cams if hasattr(c, "ptp_status") and getattr(c, "ptp", False)}
-            live.meta.update(rig=rig.name, take=str(out), sync=f"{sync.mode} at {sync.frame_rate_hz:g} Hz", ptp=ptp)
+            describe_live(live, cams, rig, sync, out)
         sim = [c for c in cams if c.backend == "sim"]
         truth = _SimTruth(sim) if sim and part == MAIN_PART else None
         for c in sim:  # simulated background captures see the empty scene
@@ -147,21 +164,10 @@ def record(
         finally:
             preview_line = live_preview.close() if live_preview else None
     if progress is not None:
-        print(file=progress)
-        print(
-            f"record: {rig.name} ({sync.mode}, framesets by {sync.match}, {sync.clock} clock) -> {out}", file=progress
-        )
-        print("\n".join(summary.lines()), file=progress)
-        if preview_line:
-            print("  " + preview_line, file=progress)
+        lines = [f"record: {rig.name} ({sync.mode}, framesets by {sync.match}, {sync.clock} clock) -> {out}"]
+        lines += summary.lines() + (["  " + preview_line] if preview_line else [])
+        print("\n" + "\n".join(lines), file=progress)
     return summary
-
-
-def _holds_part(path, part: str) -> bool:
-    from capture.h5io import open_h5
-
-    with open_h5(path, "take") as f:
-        return part in f or f"parts/{part}" in f
 
 
 class _SimTruth:
@@ -187,43 +193,19 @@ class _SimTruth:
 
     def create(self, f):
         sc = self.scene
-        g = f.create_group("truth")
-        g.attrs.update(sigma_t=sc.sigma_t, I_inf=sc.I_inf, background=sc.background, preset=sc.preset, seed=sc.seed)
-        g.create_dataset(
-            "density",
-            shape=(0, *sc.volume.shape),
-            maxshape=(None, *sc.volume.shape),
-            dtype=np.float32,
-            chunks=(1, *sc.volume.shape),
-            compression="gzip",
-            compression_opts=1,
-        )
-        g.create_dataset(
-            "velocity",
-            shape=(0, *sc.volume.shape, 3),
-            maxshape=(None, *sc.volume.shape, 3),
-            dtype=np.float32,
-            chunks=(1, *sc.volume.shape, 3),
-            **hdf5plugin.Blosc(cname="lz4", clevel=1, shuffle=hdf5plugin.Blosc.SHUFFLE),  # fast: beside the frames
-        ).attrs.update(units="m/s", components=["x", "y", "z"])
-        for c in self.cams:
-            buf = io.StringIO()
-            c.model.write(buf)
-            g.create_dataset(f"cameras/{c.name}", data=buf.getvalue())
+        attrs = {"sigma_t": sc.sigma_t, "I_inf": sc.I_inf, "background": sc.background, "preset": sc.preset}
+        attrs["seed"] = sc.seed
+        if any(c.pixel_format in COLOUR_FORMATS for c in self.cams):
+            attrs["colour"] = list(sc.colour)
+        create_truth(f, sc.volume.shape, attrs, {c.name: c.model for c in self.cams})
 
     def write(self, writer, fs):
         """Store the density of frameset fs: the simulator's frame of its cameras' device timestamps (the
         key is the trigger index in software trigger but a timestamp in free-run)."""
-        ds = writer.f["truth/density"]
-        i = writer.n_framesets - 1
         names = {c.name for c in self.cams}
         stamp = next(v for n, v in fs.device_ns.items() if n in names and v > 0)
         t = self.cams[0].frame_index(stamp)
-        ds.resize(i + 1, axis=0)
-        ds[i] = self.scene.density(t)
-        vs = writer.f["truth/velocity"]
-        vs.resize(i + 1, axis=0)
-        vs[i] = self.kept_velocity[t]
+        append_truth(writer.f, writer.n_framesets - 1, self.scene.density(t), self.kept_velocity[t])
         with self.lock:
             for old in [k for k in self.kept if k <= t]:
                 del self.kept[old]

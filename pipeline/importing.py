@@ -18,14 +18,15 @@ from __future__ import annotations
 import json
 import os
 import pathlib
-import sys
 
 import numpy as np
 
 from calib import formats
 from capture.base import Frame
 from capture.recording import RecordingWriter
+from capture.safeio import check_output
 from recon.errors import InputError
+from recon.resolution import bin_image, binned_model
 
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v")
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".pgm", ".ppm")
@@ -65,16 +66,6 @@ def _grey(img: np.ndarray, source) -> np.ndarray:
     return np.ascontiguousarray(bgr[..., ::-1])
 
 
-def _bin(img: np.ndarray, factor: int) -> np.ndarray:
-    """factor x factor block mean (rounded, same dtype); a ragged edge is cropped."""
-    if factor == 1:
-        return img
-    H, W = (img.shape[0] // factor) * factor, (img.shape[1] // factor) * factor
-    a = img[:H, :W].astype(np.float64)
-    m = a.reshape(H // factor, factor, W // factor, factor, *img.shape[2:]).mean(axis=(1, 3))
-    return np.rint(m).astype(img.dtype)
-
-
 def read_frames(source: pathlib.Path, first: int, stop: int | None, factor: int):
     """Yield (source frame number, image) for frames first..stop-1 of a video or image folder."""
     import cv2
@@ -87,7 +78,7 @@ def read_frames(source: pathlib.Path, first: int, stop: int | None, factor: int)
             img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
             if img is None:
                 raise ImportInputError(f"{p}: not a readable image")
-            yield i, _bin(_grey(img, p), factor)
+            yield i, bin_image(_grey(img, p), factor)
         return
     cap = cv2.VideoCapture(str(source))
     if not cap.isOpened():
@@ -101,7 +92,7 @@ def read_frames(source: pathlib.Path, first: int, stop: int | None, factor: int)
                     raise ImportInputError(f"{source}: not a video OpenCV can decode (no frames)")
                 break
             if i >= first:
-                yield i, _bin(_grey(img, source), factor)
+                yield i, bin_image(_grey(img, source), factor)
             i += 1
     finally:
         cap.release()
@@ -253,10 +244,7 @@ def import_take(
     if first < 0 or (stop is not None and stop <= first):
         raise ImportInputError(f"--frames must be A:B with 0 <= A < B, got {first}:{stop}")
     out, models_dir = pathlib.Path(output), pathlib.Path(cameras_out)
-    if out.exists() and out.is_dir():
-        raise ImportInputError(f"{output}: is a folder, not a take file")
-    if out.resolve() == pathlib.Path(calibration).resolve():
-        raise ImportInputError(f"{output}: the output would overwrite the calibration")
+    check_output(out, [calibration, frames_dir, *pathlib.Path(frames_dir).rglob("*")])  # capture.safeio
     models, extras = formats.read_calibration(calibration, fmt, up)
     sources = find_sources(frames_dir, models)
     if not sources:
@@ -268,7 +256,7 @@ def import_take(
         log(f"import: no frames for {', '.join(missing)}: left out")
     held, lo, hi, grid, fps = _checked_scene(models, extras, calibration, holdout, box, grid, fps)
     names = [n for n in models if n in sources]
-    scaled = {n: formats.downscale_model(models[n], downscale) for n in names}
+    scaled = {n: binned_model(models[n], downscale) for n in names}
     roles = {n: ("holdout" if n in held else "input", sources[n].resolve()) for n in names}
     if all(r == "holdout" for r, _ in roles.values()):
         raise ImportInputError("every camera is a hold-out: at least one must be an input")
@@ -305,91 +293,3 @@ def import_take(
 def _chain(head, rest):
     yield head
     yield from rest
-
-
-def _floats(text: str, n: int, what: str):
-    try:
-        v = [float(x) for x in text.split(",")]
-    except ValueError:
-        v = []
-    if len(v) != n:
-        raise ImportInputError(f"{what} must be {n} comma-separated numbers, not {text!r}")
-    return v
-
-
-def cmd_import(args) -> int:
-    from .cli import _timesteps
-
-    box = None
-    if args.box is not None:
-        v = _floats(args.box, 6, "--box")
-        box = (v[:3], v[3:])
-    grid = None
-    if args.grid is not None:
-        g = _floats(args.grid, 3, "--grid")
-        if any(x != int(x) for x in g):
-            raise ImportInputError(f"--grid must be integers Z,Y,X, not {args.grid!r}")
-        grid = tuple(int(x) for x in g)
-    frames = _timesteps(args.frames) if args.frames else slice(0, None)
-    if frames.start is not None and frames.start < 0 or frames.stop is not None and frames.stop < 0:
-        raise ImportInputError(f"--frames must be A:B with 0 <= A < B, not {args.frames!r}")
-    scene = {}
-    for key in ("I_inf", "sigma_t", "background"):
-        if getattr(args, key) is not None:
-            scene[key] = getattr(args, key)
-    holdout = None if args.holdout is None else [h for h in args.holdout.split(",") if h]
-    s = import_take(
-        args.frames_dir,
-        args.calibration,
-        args.output,
-        args.cameras_out,
-        fmt=args.format,
-        up=args.up,
-        downscale=args.downscale,
-        first=frames.start or 0,
-        stop=frames.stop,
-        holdout=holdout,
-        box=box,
-        grid=grid,
-        fps=args.fps,
-        scene=scene,
-        log=lambda m: print(m, file=sys.stderr),
-    )
-    cams = ", ".join(f"{n} ({r}, {s['sizes'][n][0]}x{s['sizes'][n][1]})" for n, r in s["cameras"].items())
-    print(
-        f"import: {s['framesets']} framesets of {cams} -> {args.output}; models in {args.cameras_out}/; "
-        f"box {s['box'][0]} .. {s['box'][1]} m (z up), grid {list(s['grid'])} (Z, Y, X)"
-    )
-    return 0
-
-
-def register(sub) -> None:
-    p = sub.add_parser("import", help="turn per-camera videos or image sequences plus a calibration into a take")
-    p.add_argument("frames_dir", help="folder of <camera>.mp4 videos or <camera>/ image folders")
-    p.add_argument(
-        "--calibration",
-        required=True,
-        help="NeRF transforms JSON, OpenCV YAML/JSON, or .cameramodel file/folder (calib.formats)",
-    )
-    p.add_argument("--format", choices=formats.FORMATS, help="calibration format (default: from the file)")
-    p.add_argument(
-        "--up",
-        choices=formats.UP_AXES,
-        help="the calibration world's up axis (default: y for NeRF, z otherwise); turned into z up",
-    )
-    p.add_argument("-o", "--output", required=True, help="take file (.h5) to write")
-    p.add_argument("--cameras-out", required=True, help="folder for <camera>.cameramodel (z-up world)")
-    p.add_argument("--downscale", type=int, default=1, help="bin images N x N (block mean); models follow")
-    p.add_argument("--frames", help="A:B: source frames A..B-1 (default: all)")
-    p.add_argument("--holdout", help="comma-separated hold-out cameras (default: the calibration's test views)")
-    p.add_argument(
-        "--box",
-        help="volume xmin,ymin,zmin,xmax,ymax,zmax in metres, z-up world (default: the "
-        "calibration's, e.g. NeRF voxel_matrix/voxel_scale)",
-    )
-    p.add_argument("--grid", help="reconstruction grid Z,Y,X (default: 96 voxels along the box's longest side)")
-    p.add_argument("--fps", type=float, help="frame rate (default: the calibration's, else 30)")
-    p.add_argument("--I-inf", dest="I_inf", type=float, help="intensity of infinitely thick fire (rig [scene])")
-    p.add_argument("--sigma-t", dest="sigma_t", type=float, help="extinction per unit density, 1/m ([scene])")
-    p.add_argument("--background", type=float, help="scalar background intensity ([scene])")
-    p.set_defaults(func=cmd_import)
