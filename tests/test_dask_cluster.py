@@ -124,6 +124,8 @@ if sys.argv[1] == "setup":
     from pipeline.process import _ready
     _ready()
 keep = [np.ones(2_000_000) for _ in range(3)]
+for _ in range(5):
+    np.ones(2_000_000).sum()  # the heap grown to its working size
 before = resource.getrusage(resource.RUSAGE_SELF).ru_minflt
 for _ in range(50):
     np.ones(2_000_000).sum()  # a 16 MB temporary, as the solvers make
