@@ -3,8 +3,12 @@
 N arv-fake-gv-camera-0.8 simulators stream free-run over loopback (each on its own 127.0.0.x, which needs
 root). Phase 1 grabs and discards in one thread per camera (what Aravis delivers); phase 2 records the same
 cameras for the same time with capture.recorder (what the recorder delivers and writes, then fsync);
-phase 3 writes the same number of bytes sequentially with fsync (the disk). Ratios: recorder fps / bare
-fps (target >= 0.98, no complete buffer lost) and recorder MB/s / raw MB/s.
+phase 3 records again with the live operation on: the dashboard (pipeline.dashboard on a free loopback port,
+with a WebSocket client reading every state push, as a page does) and the live reconstruction preview
+(`--live-recon`, 1 frameset in --live-every, with models of cameras looking at the rig's volume: the
+simulators' test pattern is no flame, but the work is the same); phase 4 writes the same number of bytes
+sequentially with fsync (the disk). Ratios: recorder fps / bare fps and live recorder fps / bare fps
+(target >= 0.98 each, no complete buffer lost) and recorder MB/s / raw MB/s.
 """
 
 from __future__ import annotations
@@ -116,6 +120,8 @@ def add_arguments(p) -> None:
     p.add_argument("--compress", default="none", help="recorder compression (none, lz4, zstd, gzip)")
     p.add_argument("--dir", default=None, help="folder for the recording and the raw-write file (default: a temp dir)")
     p.add_argument("--out", default=None, help="CSV file for the table")
+    p.add_argument("--live-every", type=int, default=10, help="live phase: preview 1 frameset in N (default 10)")
+    p.add_argument("--no-live", action="store_true", help="leave out the phase with the dashboard and preview")
 
 
 def _bare(sims, settings, seconds: float) -> dict:
@@ -169,13 +175,99 @@ def _counts(counts) -> dict:
     }
 
 
-def _recorder(sims, roi, rate, seconds, path, compress) -> dict:
+def _models_for(sims, roi, folder: str) -> str:
+    """Camera models for the live preview: the rig's cameras on a quarter circle 1 m from its volume."""
+    from capture.rig import parse_rig
+    from capture.simrig import sim_camera_models
+
+    w, h = roi[2], roi[3]
+    cams = "".join(
+        f'[[cameras]]\nname = "cam{i}"\nazimuth_deg = {90.0 * i / max(len(sims) - 1, 1)}\n' for i in range(len(sims))
+    )
+    text = (
+        'name = "bench-models"\n[sync]\nmode = "software"\n[scene]\npreset = "plume"\n'
+        "[volume]\nmin = [-0.1, -0.1, 0.0]\nmax = [0.1, 0.1, 0.3]\n[camera_defaults]\n"
+        f'backend = "sim"\ndistance_m = 1.0\nheight_m = 0.15\nlook_at = [0.0, 0.0, 0.15]\nfocal_px = {1.5 * w}\n'
+        f"size = [{w}, {h}]\n{cams}"
+    )
+    os.makedirs(folder, exist_ok=True)
+    for name, m in sim_camera_models(parse_rig(text, "bench-models")).items():
+        m.write(os.path.join(folder, f"{name}.cameramodel"))
+    return folder
+
+
+@contextlib.contextmanager
+def _dashboard_with_a_reader(rig_name: str):
+    """A dashboard on a free loopback port and a WebSocket client reading every push; yields (LiveState, counts)."""
+    import asyncio
+
+    import aiohttp
+
+    from capture.live import LiveState
+    from pipeline.dashboard import Dashboard
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        port = s.getsockname()[1]
+    dash = Dashboard(rig_name, port=port, log=None).start()
+    live = LiveState(meta={})
+    dash.set_live(live)
+    got = {"messages": 0, "bytes": 0}
+    stop = threading.Event()
+
+    async def read():
+        async with aiohttp.ClientSession() as session, session.ws_connect(f"http://127.0.0.1:{port}/ws") as ws:
+            while not stop.is_set():
+                try:
+                    msg = await ws.receive(timeout=0.5)
+                except TimeoutError:
+                    continue
+                if msg.type != aiohttp.WSMsgType.TEXT:
+                    break
+                got["messages"] += 1
+                got["bytes"] += len(msg.data)
+
+    reader = threading.Thread(target=lambda: asyncio.run(read()), daemon=True)
+    reader.start()
+    try:
+        yield live, got
+    finally:
+        stop.set()
+        reader.join(5)
+        dash.close()
+
+
+def _recorder(sims, roi, rate, seconds, path, compress, live_every: int = 0) -> dict:
+    """Record free-run for `seconds`; live_every > 0: with the dashboard (and a reader) and the live preview."""
     from pipeline.record import record
 
     rig = os.path.join(os.path.dirname(path), "bench-rig.toml")
     with open(rig, "w") as f:
         f.write(fake_rig_text(sims, mode="free-run", rate_hz=rate, roi=roi, extra="ptp = false"))
-    s = record(rig, path, seconds=seconds, compress=compress, quiet=True)
+    extra: dict = {}
+    if live_every:
+        models = _models_for(sims, roi, os.path.join(os.path.dirname(path), "bench-models"))
+        with _dashboard_with_a_reader(f"fake-{len(sims)}cam") as (live, got):
+            s = record(
+                rig,
+                path,
+                seconds=seconds,
+                compress=compress,
+                quiet=True,
+                live=live,
+                live_recon=models,
+                live_every=live_every,
+            )
+        p = live.preview or {}
+        extra = {
+            "pushes": got["messages"],
+            "push_mb": got["bytes"] / 1e6,
+            "previews": p.get("done", 0),
+            "preview_skipped": p.get("skipped", 0),
+            "preview_error": p.get("error"),
+        }
+    else:
+        s = record(rig, path, seconds=seconds, compress=compress, quiet=True)
     t0 = time.monotonic()
     fd = os.open(path, os.O_RDONLY)
     try:
@@ -193,6 +285,7 @@ def _recorder(sims, roi, rate, seconds, path, compress) -> dict:
         "file_bytes": os.path.getsize(path),
         "framesets": s.framesets,
         "missing": s.missing_frames,
+        **extra,
     }
 
 
@@ -221,6 +314,10 @@ def run(args) -> int:
     with tempfile.TemporaryDirectory(dir=args.dir) as d, fake_gige_cameras(args.cameras) as sims:
         bare = _bare(sims, settings, args.seconds)
         rec = _recorder(sims, roi, args.rate, args.seconds, os.path.join(d, "bench-take.h5"), args.compress)
+        live = None
+        if not args.no_live:
+            path = os.path.join(d, "bench-live.h5")
+            live = _recorder(sims, roi, args.rate, args.seconds, path, args.compress, args.live_every)
         raw = _raw_write(os.path.join(d, "raw.bin"), rec["file_bytes"])
     bare_fps, rec_fps = bare["ok"] / bare["seconds"], rec["ok"] / rec["seconds"]
     rec_mb_s, raw_mb_s = rec["file_bytes"] / 1e6 / rec["write_seconds"], raw["bytes"] / 1e6 / raw["seconds"]
@@ -229,6 +326,11 @@ def run(args) -> int:
         ("recorder", rec_fps, rec_mb_s, rec, f"{rec_fps / bare_fps:.3f} of bare fps"),
         ("raw write + fsync", float("nan"), raw_mb_s, {}, f"recorder {rec_mb_s / raw_mb_s:.3f} of raw MB/s"),
     ]
+    live_fps = float("nan")
+    if live is not None:
+        live_fps = live["ok"] / live["seconds"]
+        live_mb_s = live["file_bytes"] / 1e6 / live["write_seconds"]
+        rows.insert(2, ("recorder + live", live_fps, live_mb_s, live, f"{live_fps / bare_fps:.3f} of bare fps"))
     print(
         f"bench capture: {args.cameras} simulated GigE cameras, {w}x{h} Mono8 at {args.rate:g} Hz, "
         f"{args.seconds:g} s per phase, compression {args.compress}"
@@ -247,11 +349,23 @@ def run(args) -> int:
         f"(skipped: slots the simulators' own timestamps skip), framesets {rec['framesets']} "
         f"({rec['missing']} frames missing): {'PASS' if ok else 'FAIL'}"
     )
+    if live is not None:
+        live_ok = live_fps >= 0.98 * bare_fps and live["lost"] == 0
+        ok = ok and live_ok
+        print(
+            f"recorder + dashboard + preview/bare fps {live_fps / bare_fps:.3f} (target >= 0.98), complete buffers "
+            f"lost {live['lost']}, framesets {live['framesets']}; dashboard pushes {live['pushes']} "
+            f"({live['push_mb']:.1f} MB); previews {live['previews']} (1 in {args.live_every}), skipped "
+            f"{live['preview_skipped']}"
+            + (f", error: {live['preview_error']}" if live["preview_error"] else "")
+            + f": {'PASS' if live_ok else 'FAIL'}"
+        )
     if args.out:
         with open(args.out, "w", newline="") as f:
             wr = csv.writer(f)
             wr.writerow(["phase", "cameras", "width", "height", "rate_hz", "seconds", "fps", "mb_s", *cols, "ratio"])
-            for (name, fps, mb_s, c, _), ratio in zip(rows, (1.0, rec_fps / bare_fps, rec_mb_s / raw_mb_s)):
+            ratios = [1.0, rec_fps / bare_fps] + ([live_fps / bare_fps] if live else []) + [rec_mb_s / raw_mb_s]
+            for (name, fps, mb_s, c, _), ratio in zip(rows, ratios):
                 wr.writerow(
                     [
                         name,

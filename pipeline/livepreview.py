@@ -8,9 +8,10 @@ the `preview` preset in a process of its own, shown as a maximum projection and 
     collector thread       --LiveState.preview (the dashboard) and preview_tiles (the --preview PNG)
 
 It never waits: a frameset due while the worker is still busy is skipped and counted (the dashboard and
-the take's summary say how many). The worker runs at a lower priority (nice +10) with one BLAS/numba
-thread and stays up for the take: its caches (each camera's slice rays and the coarse pass's slice
-matrices, recon.reuse) are built on the first frameset and reused by every later one -- the warm start.
+the take's summary say how many). The worker warms up before the take starts (imports, models, one
+reconstruction of blank images, which builds its caches: each camera's slice rays and the coarse pass's
+slice matrices, recon.reuse), then runs at nice 19 (a sliver of a busy core; the recorder's threads come
+first) with one BLAS/numba thread and stays up for the take, every frameset reusing the caches -- the warm start.
 """
 
 from __future__ import annotations
@@ -34,9 +35,19 @@ def _one_line(e: BaseException) -> str:
     return " ".join(str(e).split())[:200] or type(e).__name__
 
 
+def _low_priority() -> None:
+    """nice 19: about 1.5 % of a busy core against the recorder's threads (CFS weights 15 : 1024), yet never
+    starved (SCHED_IDLE could starve it for a whole take on a loaded machine)."""
+    os.nice(19 - os.nice(0))
+
+
 def _worker(requests, results, cameras_dir: str, volume: tuple, scene: dict, names: list[str], view: str) -> None:
-    """The preview process: reconstruct each (frameset, images) it is given until None."""
-    os.nice(10)
+    """The preview process: warm up (imports, models, one reconstruction of blank images: the caches), report
+    ready, drop to nice 19, then reconstruct each (frameset, images) it is given until None."""
+    t_start = time.perf_counter()
+    import warnings
+
+    warnings.simplefilter("ignore")  # the recorder's terminal is not the place for recon's advice
     import recon
     from pipeline.take import load_camera_models
     from recon.geometry import Volume
@@ -51,6 +62,13 @@ def _worker(requests, results, cameras_dir: str, volume: tuple, scene: dict, nam
     except Exception as e:
         results.put({"error": _one_line(e), "fatal": True})
         return
+    try:  # the warm-up: each camera's slice rays and the coarse pass's matrices are cached (recon.reuse)
+        blank = {n: np.full(models[n].imagersize()[::-1], 8, np.uint8) for n in names}
+        recon.reconstruct(blank, models, vol, PREVIEW, **scene).render(models[view])
+    except Exception:
+        pass  # blank images may be degenerate; the first real frameset warms the rest
+    results.put({"ready": True, "seconds": time.perf_counter() - t_start})
+    _low_priority()
     while (item := requests.get()) is not None:
         t, images = item
         t0 = time.perf_counter()
@@ -119,6 +137,8 @@ class LivePreview:
         self.busy = self.fatal = False
         self.error: str | None = None
         self.proc: Any = None  # the worker (a spawn-context Process) once started
+        self.ready = threading.Event()
+        self.warmup_s = float("nan")
         self._handoff: queue.Queue = queue.Queue(maxsize=1)
         self._threads: list[threading.Thread] = []
 
@@ -136,7 +156,8 @@ class LivePreview:
         if t % self.every or self.fatal:
             return
         images = {n: self.recent[n].get(i) for n, i in fs.indices.items() if n in self.recent and i >= 0}
-        if self.busy or any(v is None for v in images.values()) or not images:
+        too_few = len(images) < min(2, len(self.names))  # a frameset missing cameras: no preview from one view
+        if self.busy or too_few or any(v is None for v in images.values()):
             self.skipped += 1
             return
         self.busy = True  # before the hand-over: the collector clears it once the result is in
@@ -149,7 +170,9 @@ class LivePreview:
         self.sent += 1
 
     # -- the process and its threads -------------------------------------------------------------------
-    def start(self) -> LivePreview:
+    def start(self, wait_s: float = 120.0) -> LivePreview:
+        """Start the worker and wait (up to wait_s) until it is warm, so that its start-up does not compete
+        with the take; a worker still warming after that goes on, skipping framesets until it is ready."""
         from .blas import one_thread_env
 
         ctx = mp.get_context("spawn")  # never fork a process that has HDF5 files open
@@ -168,6 +191,7 @@ class LivePreview:
             t.start()
             self._threads.append(t)
         self._report(None)
+        self.ready.wait(wait_s)
         return self
 
     def _feed(self) -> None:
@@ -189,8 +213,13 @@ class LivePreview:
                 continue
             if r.get("fatal"):
                 self.error, self.fatal = r["error"], True
+                self.ready.set()
                 self._report(None)
                 return
+            if r.get("ready"):
+                self.warmup_s = r["seconds"]
+                self.ready.set()
+                continue
             self.done += "error" not in r
             self.error = r.get("error")
             self._report(r)
