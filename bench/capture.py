@@ -196,12 +196,35 @@ def _models_for(sims, roi, folder: str) -> str:
     return folder
 
 
+READER = """
+import asyncio, signal, sys
+import aiohttp
+
+async def main(url):
+    got, stop = [0, 0], asyncio.Event()
+    asyncio.get_running_loop().add_signal_handler(signal.SIGTERM, stop.set)
+    async with aiohttp.ClientSession() as session, session.ws_connect(url) as ws:
+        print("connected", flush=True)
+        while not stop.is_set():
+            try:
+                msg = await ws.receive(timeout=0.2)
+            except TimeoutError:
+                continue
+            if msg.type != aiohttp.WSMsgType.TEXT:
+                break
+            got[0] += 1
+            got[1] += len(msg.data)
+    print(got[0], got[1], flush=True)
+
+asyncio.run(main(sys.argv[1]))
+"""
+
+
 @contextlib.contextmanager
 def _dashboard_with_a_reader(rig_name: str):
-    """A dashboard on a free loopback port and a WebSocket client reading every push; yields (LiveState, counts)."""
-    import asyncio
-
-    import aiohttp
+    """A dashboard on a free loopback port and, in a process of its own (as a browser is), a WebSocket client
+    reading every push; yields (LiveState, counts), counts filled in when the context ends."""
+    import sys
 
     from capture.live import LiveState
     from pipeline.dashboard import Dashboard
@@ -213,27 +236,19 @@ def _dashboard_with_a_reader(rig_name: str):
     live = LiveState(meta={})
     dash.set_live(live)
     got = {"messages": 0, "bytes": 0}
-    stop = threading.Event()
-
-    async def read():
-        async with aiohttp.ClientSession() as session, session.ws_connect(f"http://127.0.0.1:{port}/ws") as ws:
-            while not stop.is_set():
-                try:
-                    msg = await ws.receive(timeout=0.5)
-                except TimeoutError:
-                    continue
-                if msg.type != aiohttp.WSMsgType.TEXT:
-                    break
-                got["messages"] += 1
-                got["bytes"] += len(msg.data)
-
-    reader = threading.Thread(target=lambda: asyncio.run(read()), daemon=True)
-    reader.start()
+    reader = subprocess.Popen(
+        [sys.executable, "-c", READER, f"http://127.0.0.1:{port}/ws"], stdout=subprocess.PIPE, text=True
+    )
     try:
+        assert reader.stdout is not None
+        if reader.stdout.readline().strip() != "connected":
+            raise ResourceError("bench capture: the dashboard's WebSocket reader did not connect")
         yield live, got
     finally:
-        stop.set()
-        reader.join(5)
+        reader.terminate()
+        out = reader.communicate(timeout=10)[0].split()
+        if len(out) == 2:
+            got.update(messages=int(out[0]), bytes=int(out[1]))
         dash.close()
 
 

@@ -8,10 +8,12 @@ the `preview` preset in a process of its own, shown as a maximum projection and 
     collector thread       --LiveState.preview (the dashboard) and preview_tiles (the --preview PNG)
 
 It never waits: a frameset due while the worker is still busy is skipped and counted (the dashboard and
-the take's summary say how many). The worker warms up before the take starts (imports, models, one
-reconstruction of blank images, which builds its caches: each camera's slice rays and the coarse pass's
-slice matrices, recon.reuse), then runs at nice 19 (a sliver of a busy core; the recorder's threads come
-first) with one BLAS/numba thread and stays up for the take, every frameset reusing the caches -- the warm start.
+the take's summary say how many), as is one due while the worker rests: after each reconstruction it waits
+3x its CPU time, so that it never takes more than a quarter of one core (DUTY). The worker warms up before
+the take starts (imports, models, one reconstruction of blank images, which builds its caches: each camera's
+slice rays and the coarse pass's slice matrices, recon.reuse), then runs at nice 19 (a sliver of a busy
+core; the recorder's threads come first) with one BLAS/numba thread and stays up for the take, every
+frameset reusing the caches -- the warm start. The rendered view is at most RENDER_PX wide.
 """
 
 from __future__ import annotations
@@ -29,6 +31,8 @@ from typing import Any
 import numpy as np
 
 KEEP = 64  # frames per camera kept by reference for the framesets still being assembled
+DUTY = 0.25  # the worker rests 3x the CPU time of each reconstruction: at most a quarter of one core
+RENDER_PX = 160  # width of the rendered view
 
 
 def _one_line(e: BaseException) -> str:
@@ -39,6 +43,23 @@ def _low_priority() -> None:
     """nice 19: about 1.5 % of a busy core against the recorder's threads (CFS weights 15 : 1024), yet never
     starved (SCHED_IDLE could starve it for a whole take on a loaded machine)."""
     os.nice(19 - os.nice(0))
+
+
+def scaled_model(model, width_px: int = RENDER_PX):
+    """The camera with its image scaled to at most width_px wide (fx, fy, cx, cy scaled; the distortion acts
+    on normalized coordinates and is kept): a small rendered view at a fraction of the rays."""
+    import mrcal
+
+    W, H = (int(v) for v in model.imagersize())
+    k = min(1.0, width_px / W)
+    if k == 1.0:
+        return model
+    lensmodel, intr = model.intrinsics()
+    intr = np.array(intr, float)
+    intr[:2] *= k
+    intr[2:4] = (intr[2:4] + 0.5) * k - 0.5
+    size = np.array([max(1, round(W * k)), max(1, round(H * k))])
+    return mrcal.cameramodel(intrinsics=(lensmodel, intr), imagersize=size, rt_cam_ref=model.rt_cam_ref())
 
 
 def _worker(requests, results, cameras_dir: str, volume: tuple, scene: dict, names: list[str], view: str) -> None:
@@ -59,23 +80,24 @@ def _worker(requests, results, cameras_dir: str, volume: tuple, scene: dict, nam
         if missing:
             raise ValueError(f"{cameras_dir}: no model for camera(s) {', '.join(sorted(set(missing)))}")
         vol = Volume(*volume)
+        small_view = scaled_model(models[view])
     except Exception as e:
         results.put({"error": _one_line(e), "fatal": True})
         return
     try:  # the warm-up: each camera's slice rays and the coarse pass's matrices are cached (recon.reuse)
         blank = {n: np.full(models[n].imagersize()[::-1], 8, np.uint8) for n in names}
-        recon.reconstruct(blank, models, vol, PREVIEW, **scene).render(models[view])
+        recon.reconstruct(blank, models, vol, PREVIEW, **scene).render(small_view)
     except Exception:
         pass  # blank images may be degenerate; the first real frameset warms the rest
     results.put({"ready": True, "seconds": time.perf_counter() - t_start})
     _low_priority()
     while (item := requests.get()) is not None:
         t, images = item
-        t0 = time.perf_counter()
+        t0, cpu0 = time.perf_counter(), time.process_time()
         try:
             rec = recon.reconstruct({n: images[n] for n in names if n in images}, models, vol, PREVIEW, **scene)
             rho = rec.density()
-            render = rec.render(models[view])
+            render = rec.render(small_view)
             results.put(
                 {
                     "frameset": t,
@@ -83,6 +105,7 @@ def _worker(requests, results, cameras_dir: str, volume: tuple, scene: dict, nam
                     "render": render,
                     "I_inf": float(np.max(rec.I_inf)),
                     "seconds": time.perf_counter() - t0,
+                    "cpu_s": time.process_time() - cpu0,
                 }
             )
         except Exception as e:
@@ -223,6 +246,7 @@ class LivePreview:
             self.done += "error" not in r
             self.error = r.get("error")
             self._report(r)
+            time.sleep(r.get("cpu_s", 0.0) * (1 / DUTY - 1))  # framesets due meanwhile are skipped
             self.busy = False
 
     def _report(self, r: dict | None) -> None:

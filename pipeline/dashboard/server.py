@@ -101,8 +101,9 @@ class StateBuilder:
         img = c.get("image")
         if img is not None:
             fs = c["full_scale"] or 255.0
-            hist, _ = np.histogram(img, bins=HIST_BINS, range=(0, fs + 1))
-            sat = float(np.mean(img >= fs))
+            q = img.astype(np.uint32) * HIST_BINS // int(fs + 1)  # bincount: ~10x faster than np.histogram
+            hist = np.bincount(q.ravel(), minlength=HIST_BINS)[:HIST_BINS]
+            sat = float(np.count_nonzero(img >= fs) / img.size)
             out.update(
                 histogram=(np.log1p(hist) / max(np.log1p(hist.max()), 1e-9)).round(3).tolist(),
                 saturated=sat,
