@@ -1,5 +1,5 @@
 """The Dask worker plugin of `firerig process`: every worker of the cluster, also one that joins or is
-restarted later, starts as a local worker does (pipeline.process._ready: imports, malloc settings)."""
+restarted later, starts as a local worker does (pipeline.workers.ready: imports, malloc settings)."""
 
 from __future__ import annotations
 
@@ -10,6 +10,6 @@ class WorkerSetup(WorkerPlugin):
     name = "firerig-worker-setup"
 
     def setup(self, worker) -> None:
-        from .process import _ready
+        from .workers import ready
 
-        _ready()
+        ready()

@@ -39,6 +39,7 @@ from .blas import one_thread_env
 from .density import GREY, RGB, DensityWriter, open_h5, read_figures, sha256
 from .recon_options import check_memory, check_options, parse_set
 from .reconstruct import Task, check_models, run_task, scene_parameters, take_estimates
+from .workers import ready as _ready
 
 RUN_DEFAULTS = {
     "preset": "spacetime",
@@ -144,28 +145,6 @@ def voxel_windows(tasks: list, ts: range, params: dict, provenance: dict, take_p
         warm = list(range(max(ts.start, stored[0] - opts.window_overlap), stored[0]))
         out.append(dataclasses.replace(tasks[a], window=tuple(warm + stored), warmup=len(warm), poses=pose_items))
     return out
-
-
-M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3  # glibc mallopt parameters
-
-
-def _ready() -> int:
-    """A worker's start-up: the reconstruction's imports (recon, numba, scipy, mrcal), paid before its first
-    task so that they count as start-up, not as the first timestep; and glibc's malloc set to reuse freed
-    memory. Dask's nanny starts workers with MALLOC_TRIM_THRESHOLD_=65536, which also pins glibc's mmap
-    threshold at 128 kB: every large numpy temporary is then a fresh mmap, paid in page faults (measured on
-    one space-time window: 2.3 million minor faults, +47 % time in the kernel; the main cause of Dask's
-    poor scaling in issue 22). Blocks below 32 MB come from the heap and up to 64 MB of free heap is kept.
-    Returns the worker's pid."""
-    import ctypes
-
-    from . import reconstruct  # noqa: F401
-
-    with contextlib.suppress(OSError, AttributeError):  # not glibc: nothing to undo
-        libc = ctypes.CDLL("libc.so.6")
-        libc.mallopt(M_MMAP_THRESHOLD, 32 << 20)
-        libc.mallopt(M_TRIM_THRESHOLD, 64 << 20)
-    return os.getpid()
 
 
 def _exit_with(parent: int) -> None:
@@ -294,6 +273,25 @@ def _compute(writer, tasks, workers, scheduler, logger, stats: dict, t_start: fl
                     )
 
 
+def check_outputs(out, provenance: dict, log, force: bool) -> tuple[str, str]:
+    """(log path, summary-plot path) of `out`, after refusing any of the three that is an input (the take,
+    the models) or, without force, a file of another kind (capture.safeio)."""
+    inputs = [
+        provenance["take"],
+        provenance["cameras_dir"],
+        *(f"{provenance['cameras_dir']}/{n}.cameramodel" for n in provenance["camera_sha256"]),
+    ]
+    # an HDF5 file of another kind is DensityWriter's to refuse (resume semantics), a PNG or text file is ours
+    check_output(
+        out, inputs, "density file", force, same_kinds=("HDF5 file", "damaged HDF5 file", "take", "chessboard take")
+    )
+    log_path = log or f"{out}.log"
+    check_log(log_path, inputs + [out])
+    plot_path = str(pathlib.Path(out).with_suffix(".summary.png"))
+    check_output(plot_path, inputs + [out, log_path], "PNG image", force)
+    return log_path, plot_path
+
+
 def run(
     take,
     cameras,
@@ -308,44 +306,16 @@ def run(
     progress=True,
     compress=True,
 ) -> dict:
-    """Reconstruct (or finish reconstructing) timesteps `timesteps` of `take` into `out`.
+    """Reconstruct (or finish reconstructing) timesteps `timesteps` (a slice of framesets, default all) of the
+    take at `take` into the density file `out`, with the camera models of the folder `cameras`: `preset`
+    (recon.presets) overridden by `options`; on `workers` local processes or a Dask `scheduler`
+    ('local-dask:N' or an address). force: start over when the output's fingerprint differs; log: the log
+    file (default out + '.log'); compress: Blosc (False: plain HDF5). Hasinoff (2002) Algorithm 2 per
+    timestep, or recon.spacetime's windows.
 
-    Parameters
-    ----------
-    take : path
-        The recording (HDF5, capture.recording's layout).
-    cameras : path
-        Folder of <name>.cameramodel files (mrcal) for the take's input and held-out cameras.
-    out : path
-        The density file (pipeline.density); resumed when it holds the same provenance fingerprint.
-    timesteps : slice, optional
-        Which framesets (default all).
-    preset : str
-        A recon.presets name; `options` (recon.ReconOptions fields and scene keys) override it.
-    workers, scheduler : optional
-        Local worker processes, or a Dask scheduler ('local-dask:N' or an address).
-    force : bool
-        Start over when the existing output's fingerprint differs.
-    log, progress : optional
-        Log file path (default out + '.log'); whether to show the progress line.
-    compress : bool
-        Blosc-compress the density (readers need `import hdf5plugin`); False writes plain HDF5.
-
-    Returns
-    -------
-    dict
-        log (path), computed and resumed (timesteps), plan_s (checks, hashes, poses and model selection before
-        any task), startup_s (starting the workers), wall_s (after plan_s: start-up, tasks, writing), workers,
-        complete, figures (the file's per-timestep quality figures) and plot (the summary PNG's path).
-
-    Raises
-    ------
-    InputError, ValueError
-        Bad inputs, one line each (exit status 2 from the CLI), before any output is written.
-
-    References
-    ----------
-    Each timestep is recon.reconstruct: Hasinoff (2002), Algorithm 2.
+    Returns a dict: log, computed and resumed (timesteps), plan_s (checks, hashes, poses and model selection
+    before any task), startup_s, wall_s (after plan_s), workers, complete, figures, plot (summary PNG).
+    Bad inputs raise InputError / OptionError (one line, exit 2 from the CLI) before any output is written.
     """
     check_execution(workers, scheduler)
     n_workers = workers or (
@@ -356,19 +326,7 @@ def run(
     t_plan = time.perf_counter()
     tasks, volume, times, provenance = plan(take, cameras, timesteps, preset, options, n_workers)
     plan_s = time.perf_counter() - t_plan  # the parent's own start-up (for voxels: poses, model selection)
-    inputs = [
-        provenance["take"],
-        provenance["cameras_dir"],
-        *(f"{provenance['cameras_dir']}/{n}.cameramodel" for n in provenance["camera_sha256"]),
-    ]
-    # an HDF5 file of another kind is DensityWriter's to refuse (resume semantics), a PNG or text file is ours
-    check_output(
-        out, inputs, "density file", force, same_kinds=("HDF5 file", "damaged HDF5 file", "take", "chessboard take")
-    )
-    log_path = log or f"{out}.log"
-    check_log(log_path, inputs + [out])
-    plot_path = str(pathlib.Path(out).with_suffix(".summary.png"))
-    check_output(plot_path, inputs + [out, log_path], "PNG image", force)
+    log_path, plot_path = check_outputs(out, provenance, log, force)
     logger = _logger(log_path)
     handler = logger.handlers[-1]
     stats = {"log": log_path, "computed": 0, "plan_s": plan_s, "startup_s": 0.0, "workers": "none"}

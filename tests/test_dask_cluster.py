@@ -121,8 +121,9 @@ FAULTS = """
 import resource, sys
 import numpy as np
 if sys.argv[1] == "setup":
-    from pipeline.process import _ready
-    _ready()
+    from pipeline.workers import ready
+
+    ready()
 keep = [np.ones(2_000_000) for _ in range(3)]
 for _ in range(5):
     np.ones(2_000_000).sum()  # the heap grown to its working size
@@ -135,7 +136,7 @@ print(resource.getrusage(resource.RUSAGE_SELF).ru_minflt - before)
 
 def test_worker_setup_undoes_the_nanny_malloc_setting():
     """Under Dask's nanny variable MALLOC_TRIM_THRESHOLD_=65536 each large temporary costs its pages in
-    faults again; a worker set up by pipeline.process._ready (the Dask plugin runs it) reuses them."""
+    faults again; a worker set up by pipeline.workers.ready (the Dask plugin runs it) reuses them."""
     env = {**os.environ, "PYTHONPATH": str(ROOT), "MALLOC_TRIM_THRESHOLD_": "65536"}
     faults = {
         how: int(subprocess.run([sys.executable, "-c", FAULTS, how], env=env, capture_output=True, text=True).stdout)

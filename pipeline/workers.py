@@ -1,0 +1,27 @@
+"""A worker process's start-up, shared by local workers (pipeline.process) and Dask's (pipeline.dask_setup)."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+
+M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3  # glibc mallopt parameters
+
+
+def ready() -> int:
+    """A worker's start-up: the reconstruction's imports (recon, numba, scipy, mrcal), paid before its first
+    task so that they count as start-up, not as the first timestep; and glibc's malloc set to reuse freed
+    memory. Dask's nanny starts workers with MALLOC_TRIM_THRESHOLD_=65536, which also pins glibc's mmap
+    threshold at 128 kB: every large numpy temporary is then a fresh mmap, paid in page faults (measured on
+    one space-time window: 2.3 million minor faults, +47 % time in the kernel; the main cause of Dask's
+    poor scaling in issue 22). Blocks below 32 MB come from the heap and up to 64 MB of free heap is kept.
+    Returns the worker's pid."""
+    import ctypes
+
+    from . import reconstruct  # noqa: F401
+
+    with contextlib.suppress(OSError, AttributeError):  # not glibc: nothing to undo
+        libc = ctypes.CDLL("libc.so.6")
+        libc.mallopt(M_MMAP_THRESHOLD, 32 << 20)
+        libc.mallopt(M_TRIM_THRESHOLD, 64 << 20)
+    return os.getpid()
