@@ -15,9 +15,11 @@ complete, so a failed import leaves no file that looks finished.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import pathlib
+import sys
 
 import numpy as np
 
@@ -27,6 +29,8 @@ from capture.recording import RecordingWriter
 from capture.safeio import check_output
 from recon.errors import InputError
 from recon.resolution import bin_image, binned_model
+
+from .progress import progress
 
 VIDEO_SUFFIXES = (".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v")
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp", ".pgm", ".ppm")
@@ -66,6 +70,21 @@ def _grey(img: np.ndarray, source) -> np.ndarray:
     return np.ascontiguousarray(bgr[..., ::-1])
 
 
+@contextlib.contextmanager
+def quiet_decoder():
+    """Drop what OpenCV, FFmpeg and libpng write to file descriptor 2 themselves inside (e.g. "moov atom not
+    found", "Unexpected list type" for a damaged video): the one error line that follows stands alone."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 2)
+        yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+
+
 def read_frames(source: pathlib.Path, first: int, stop: int | None, factor: int):
     """Yield (source frame number, image) for frames first..stop-1 of a video or image folder."""
     import cv2
@@ -75,18 +94,21 @@ def read_frames(source: pathlib.Path, first: int, stop: int | None, factor: int)
         if not files:
             raise ImportInputError(f"{source}: holds no images ({' '.join(IMAGE_SUFFIXES)})")
         for i, p in enumerate(files[first:stop], start=first):
-            img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
+            with quiet_decoder():
+                img = cv2.imread(str(p), cv2.IMREAD_UNCHANGED)
             if img is None:
                 raise ImportInputError(f"{p}: not a readable image")
             yield i, bin_image(_grey(img, p), factor)
         return
-    cap = cv2.VideoCapture(str(source))
+    with quiet_decoder():
+        cap = cv2.VideoCapture(str(source))
     if not cap.isOpened():
         raise ImportInputError(f"{source}: not a video OpenCV can decode")
     try:
         i = 0
         while stop is None or i < stop:
-            ok, img = cap.read()
+            with quiet_decoder():
+                ok, img = cap.read()
             if not ok:
                 if i == 0:
                     raise ImportInputError(f"{source}: not a video OpenCV can decode (no frames)")
@@ -198,7 +220,7 @@ def _write_take(out: pathlib.Path, text: str, names, sources, scaled, first, sto
         writer = RecordingWriter(
             tmp, text, {n: (firsts[n][0][1].shape, firsts[n][0][1].dtype) for n in names}, clock="device"
         )
-        with writer:
+        with writer, progress(desc="import", unit="frame") as bar:
             for n in names:
                 (i0, img0), rest = firsts[n]
                 k = 0
@@ -208,8 +230,14 @@ def _write_take(out: pathlib.Path, text: str, names, sources, scaled, first, sto
                     ts = int(round((i - first) * period_ns))
                     writer.append(n, Frame(img, ts, ts, i))
                     k += 1
+                    bar.update()
                 counts[n] = k
             T = max(counts.values())
+            if stop is not None and first + T < stop:  # refused before the take is renamed into place
+                raise ImportInputError(
+                    f"--frames {first}:{stop}: the longest source ends at frame {first + T - 1} "
+                    f"({first + T} frames); give --frames {first}:{first + T} or leave --frames out"
+                )
             for t in range(T):
                 writer.add_frameset({n: t for n in names if t < counts[n]}, int(round(t * period_ns)), 0)
         os.replace(tmp, out)
