@@ -42,7 +42,11 @@ assert set(SCENE_CHECKS) == set(SCENE_KEYS)
 
 def parse_set(pairs) -> dict:
     """KEY=VALUE strings (VALUE as JSON, else text; ReconOptions.parse_set) -> checked options and scene keys."""
-    return check_options(ReconOptions.parse_set(pairs, SCENE_KEYS), source="--set")
+    try:
+        parsed = ReconOptions.parse_set(pairs, SCENE_KEYS)
+    except OptionError as e:
+        raise OptionError(str(e) if str(e).startswith("--set") else f"--set: {e}") from None
+    return check_options(parsed, source="--set")
 
 
 def check_options(options: dict, source: str = "option") -> dict:

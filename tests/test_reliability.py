@@ -239,7 +239,7 @@ def test_options_are_typed_and_ranged(tiny, capsys, tmp_path):
     from recon.errors import OptionError, ResourceError
 
     for bad, needle in (
-        (["k=abc"], 'k="abc"'),
+        (["k=abc"], "--set: option k must be a number, got 'abc'"),
         (["blobs_per_ray=1e9"], "blobs_per_ray must be <= 4"),
         (["bogus=1"], "KEY one of"),
         (["refine_iterations=2.5"], "integer"),
