@@ -199,8 +199,7 @@ class LivePreview:
 
         ctx = mp.get_context("spawn")  # never fork a process that has HDF5 files open
         self.requests, self.results = ctx.Queue(), ctx.Queue()
-        with one_thread_env():
-            os.environ["NUMBA_NUM_THREADS"] = "1"
+        with one_thread_env(numba=True):  # restored after: the parent's numba keeps its thread count
             self.proc = ctx.Process(
                 target=_worker,
                 args=(self.requests, self.results, self.cameras_dir, self.volume, self.scene, self.names, self.view),
