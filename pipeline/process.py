@@ -203,7 +203,7 @@ def executor(workers: int, scheduler: str | None):
                         silence_logs=logging.ERROR,
                     )
                 )
-            client = stack.enter_context(distributed.Client(target, timeout="20s", set_as_default=False))
+            client = stack.enter_context(distributed.Client(target, timeout="20s"))
             from .dask_setup import WorkerSetup
 
             client.register_plugin(WorkerSetup())  # every worker, also one that joins or restarts later

@@ -130,7 +130,7 @@ def test_zarr_reads_back_with_zarr_and_xarray(density, tmp_path):
     assert ms["datasets"][0]["path"] == "density"
     assert scale["scale"] == pytest.approx([0.01, *SPACING[::-1]])
     assert shift["translation"] == pytest.approx([0.0, *ORIGIN[::-1]])
-    ds = xr.open_zarr(str(out), consolidated=False)
+    ds = xr.open_zarr(str(out), consolidated=False, chunks=None)  # numpy: no dask scheduler involved
     assert ds["density"].dims == ("time", "z", "y", "x")
     assert float(
         ds["density"].sel(time=0.02, x=ORIGIN[0] + 0.08, y=ORIGIN[1] + 0.12, z=ORIGIN[2] + 0.2, method="nearest")

@@ -123,7 +123,7 @@ def test_colour_exports_carry_the_channels(colour, tmp_path):
         assert tif.series[0].axes == "TZCYX" and tif.series[0].shape == (2, 96, 3, 64, 64)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        ds = xr.open_zarr(tmp_path / "zarr")
+        ds = xr.open_zarr(tmp_path / "zarr", chunks=None)
     assert ds["density"].dims == ("time", "z", "y", "x", "channel") and list(ds["channel"].values) == [
         "red",
         "green",
@@ -173,7 +173,7 @@ def test_xdmf_opens_in_vtks_reader_and_zarr_is_consolidated_ome(sim_take, tmp_pa
     assert g.attrs["sigma_t"] > 0 and g.attrs["box_max_m"][2] == pytest.approx(0.48)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        xr.open_zarr(tmp_path / "z.zarr")  # consolidated: no warning
+        xr.open_zarr(tmp_path / "z.zarr", chunks=None)  # consolidated: no warning
 
 
 # ----------------------------------------------------------------------------------- versions
