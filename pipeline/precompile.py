@@ -25,8 +25,9 @@ BIN = 4  # depend on sizes
 def kernel_modules() -> list:
     """The modules that hold numba kernels."""
     from recon import ibr, refine, render, solve
+    from recon._kernels import flow
 
-    return [ibr, refine, render, solve]
+    return [flow, ibr, refine, render, solve]
 
 
 def compiled_signatures() -> dict[str, int]:

@@ -66,6 +66,17 @@ class Volume:
         return self.lo[k] + (np.arange(n) + 0.5) * step
 
 
+def model_key(model: mrcal.cameramodel) -> tuple:
+    """What a cache of per-camera geometry is keyed by: lens model, intrinsics, pose and image size."""
+    lensmodel, intrinsics = model.intrinsics()
+    return (
+        lensmodel,
+        np.asarray(intrinsics, float).tobytes(),
+        np.asarray(model.rt_cam_ref(), float).tobytes(),
+        tuple(int(v) for v in model.imagersize()),
+    )
+
+
 def camera_center(model: mrcal.cameramodel) -> np.ndarray:
     """The camera's optical centre in the world frame, (3,) m."""
     return mrcal.invert_Rt(mrcal.Rt_from_rt(model.rt_cam_ref()))[3]

@@ -14,7 +14,11 @@ import mrcal
 import numpy as np
 from scipy import ndimage
 
-from .geometry import Volume, project
+from .cache import Cache
+from .geometry import Volume, model_key
+
+VOXEL_PIXEL_CACHE_BYTES = 256 << 20  # per process: the voxel centres' pixels of the cameras a take uses
+_voxel_pixel_cache = Cache(VOXEL_PIXEL_CACHE_BYTES, lambda idx: idx.nbytes)
 
 MAD_TO_SIGMA = 1.4826  # sigma of a Gaussian from its median absolute deviation
 
@@ -70,17 +74,27 @@ class VisualHull:
     def contains(self, points) -> np.ndarray:
         """(N,) bool for world points (N, 3) m."""
         p = np.asarray(points, float).reshape(-1, 3)
-        inside = np.ones(len(p), bool)
-        for n, mask in self.masks.items():
-            m = self.cameras[n]
-            z_cam = mrcal.transform_point_rt(m.rt_cam_ref(), p)[:, 2]
-            uv = project(m, p)
-            H, W = mask.shape
-            u, v = np.rint(uv[:, 0]), np.rint(uv[:, 1])
-            seen = (z_cam > 0) & (u >= 0) & (u < W) & (v >= 0) & (v < H)
-            ok = np.ones(len(p), bool)
-            ok[seen] = mask[v[seen].astype(int), u[seen].astype(int)]
-            inside &= ok
+        return self._inside({n: pixel_index(self.cameras[n], p, mask.shape) for n, mask in self.masks.items()})
+
+    def contains_voxels(self, volume: Volume) -> np.ndarray:
+        """(Z, Y, X) bool: contains() of the volume's voxel centres, their pixels cached per camera and volume
+        (a take's timesteps share them)."""
+        key = (volume.lo, volume.hi, volume.shape)
+        pixels = {
+            n: _voxel_pixel_cache.get(
+                key + model_key(self.cameras[n]) + mask.shape,
+                lambda n=n, mask=mask: pixel_index(self.cameras[n], voxel_centres(volume), mask.shape),
+            )
+            for n, mask in self.masks.items()
+        }
+        return self._inside(pixels).reshape(volume.shape)
+
+    def _inside(self, pixels: dict) -> np.ndarray:
+        """(N,) bool from name -> (N,) flat pixel indices (pixel_index): foreground in every camera that sees."""
+        inside = np.ones(len(next(iter(pixels.values()))) if pixels else 0, bool)
+        for n, idx in pixels.items():
+            seen = idx >= 0
+            inside[seen] &= self.masks[n].ravel()[idx[seen]]
         return inside
 
     def slice_mask(self, z: float, xs, ys) -> np.ndarray:
@@ -98,6 +112,25 @@ class VisualHull:
         """The share of the volume's voxel centres inside the hull."""
         zs, ys, xs = (volume.axis(a) for a in "zyx")
         return float(np.mean([self.slice_mask(z, xs, ys).mean() for z in zs]))
+
+
+def voxel_centres(volume: Volume) -> np.ndarray:
+    """(Z * Y * X, 3) world points (x, y, z) m of the voxel centres, in the volume's row-major (Z, Y, X) order."""
+    Zg, Yg, Xg = np.meshgrid(*(volume.axis(a) for a in "zyx"), indexing="ij")
+    return np.column_stack([Xg.ravel(), Yg.ravel(), Zg.ravel()])
+
+
+def pixel_index(model: mrcal.cameramodel, points: np.ndarray, shape: tuple) -> np.ndarray:
+    """(N,) int32: the row-major index into an (H, W) = `shape` image of the pixel nearest to where each
+    world point (N, 3) m projects, -1 where the point is behind the camera or outside the image."""
+    p_cam = mrcal.transform_point_rt(model.rt_cam_ref(), points)
+    uv = mrcal.project(p_cam, *model.intrinsics())
+    H, W = shape
+    u, v = np.rint(uv[:, 0]), np.rint(uv[:, 1])
+    seen = (p_cam[:, 2] > 0) & (u >= 0) & (u < W) & (v >= 0) & (v < H)
+    idx = np.full(len(points), -1, np.int32)
+    idx[seen] = v[seen].astype(np.int32) * W + u[seen].astype(np.int32)
+    return idx
 
 
 def hull_for(

@@ -23,7 +23,7 @@ import scipy.ndimage
 import scipy.sparse
 
 from .cache import Cache
-from .geometry import Volume, camera_center, clip_rays_to_box, pixel_rays
+from .geometry import Volume, camera_center, clip_rays_to_box, model_key, pixel_rays
 from .imaging import forward
 
 RAY_MATRIX_CACHE_BYTES = 2 << 30  # matrices kept per process (~60 MB for a 320x240 camera, 96x64x64 box)
@@ -90,17 +90,7 @@ def ray_line_integrals(
 
 
 def _model_key(volume: Volume, model: mrcal.cameramodel, step) -> tuple:
-    lensmodel, intrinsics = model.intrinsics()
-    return (
-        volume.lo,
-        volume.hi,
-        volume.shape,
-        lensmodel,
-        np.asarray(intrinsics, float).tobytes(),
-        np.asarray(model.rt_cam_ref(), float).tobytes(),
-        tuple(int(v) for v in model.imagersize()),
-        step,
-    )
+    return (volume.lo, volume.hi, volume.shape, *model_key(model), step)
 
 
 def ray_matrix(

@@ -25,6 +25,7 @@ import scipy.ndimage
 import scipy.sparse
 
 from . import resolution
+from ._kernels.flow import jacobi_iterations
 from .errors import InputError
 from .geometry import Volume
 from .hull import VisualHull
@@ -93,10 +94,7 @@ def hull_mask(
         n: scipy.ndimage.binary_dilation(np.asarray(im, float) - bg.get(n, 0.0) > threshold_dn, iterations=dilate_px)
         for n, im in images.items()
     }
-    zs, ys, xs = (volume.axis(a) for a in "zyx")
-    Zg, Yg, Xg = np.meshgrid(zs, ys, xs, indexing="ij")
-    pts = np.column_stack([Xg.ravel(), Yg.ravel(), Zg.ravel()])
-    return VisualHull(masks, cameras).contains(pts).reshape(volume.shape)
+    return VisualHull(masks, cameras).contains_voxels(volume)
 
 
 class _Problem:
@@ -248,12 +246,7 @@ def _horn_schunck(a, b, disp, alpha: float, iterations: int) -> np.ndarray:
     grads = np.stack(np.gradient(0.5 * (aw + b)))
     It = b - aw
     denom = alpha**2 + (grads**2).sum(axis=0)
-    du = np.zeros_like(disp)
-    for _ in range(iterations):
-        avg = np.stack([scipy.ndimage.uniform_filter(c, 3, mode="nearest") for c in du])
-        # brightness constancy of the moved field: aw(p - du) ~ aw - grad . du  => It + grad . du = 0
-        k = ((grads * avg).sum(axis=0) + It) / denom
-        du = avg - grads * k
+    du = jacobi_iterations(np.zeros_like(disp), grads, It, denom, iterations)
     return disp + du
 
 

@@ -1,0 +1,2 @@
+"""recon's compiled kernels (numba, cache=True: compiled once into __pycache__, then loaded), apart from the
+code that calls them."""
