@@ -1,8 +1,8 @@
 """Compile every numba kernel into its on-disk cache ahead of use: `python -m pipeline.precompile`.
 
 scripts/setup.sh runs it, so that a fresh install's first timestep does not wait for numba (issue 22: 24 to
-38 s before). The kernels are `cache=True`: numba writes them beside their modules (recon/__pycache__, or
-NUMBA_CACHE_DIR when that is set) and every process that imports the same files loads them from there in a
+38 s before). The kernels (recon/_kernels: nnls, rays, blobs, splats) are `cache=True`: numba writes them
+beside their modules (recon/_kernels/__pycache__, or NUMBA_CACHE_DIR when that is set) and every process that imports the same files loads them from there in a
 fraction of a second (local workers, Dask workers that see the same tree). The work is a small scene through
 every entry that reaches a kernel with the argument types a take gives them: each preset (blob slices, the
 Lawson-Hanson solver, exact-ray refinement, voxels), the space-time window (poses, velocity) and the
@@ -23,14 +23,14 @@ BIN = 4  # depend on sizes
 
 
 def kernel_modules() -> list:
-    """The modules that hold numba kernels."""
-    from recon import ibr, refine, render, solve
+    """The modules that hold numba kernels (recon._kernels; their callers only import them)."""
+    from recon._kernels import blobs, nnls, rays, splats
 
-    return [ibr, refine, render, solve]
+    return [blobs, nnls, rays, splats]
 
 
 def compiled_signatures() -> dict[str, int]:
-    """'module.kernel' -> how many type signatures numba holds for it in this process."""
+    """'recon._kernels.module.kernel' -> how many type signatures numba holds for it in this process."""
     from numba.core.registry import CPUDispatcher
 
     out = {}

@@ -9,10 +9,10 @@ VENV=.venv
 STAMP="$VENV/.setup-stamp"
 want=$(cat requirements.txt scripts/setup.sh pyproject.toml | sha256sum | cut -d' ' -f1)
 
-# numba's kernels, compiled into their on-disk caches (recon/__pycache__) so that no run waits for them;
-# redone when a kernel module changes or the cache (with its stamp) is gone.
-KSTAMP=recon/__pycache__/.firerig-kernels-stamp
-kernels_want() { cat $(grep -l '^import numba' recon/*.py) pipeline/precompile.py requirements.txt | sha256sum | cut -d' ' -f1; }
+# numba's kernels (recon/_kernels), compiled into their on-disk caches (recon/_kernels/__pycache__) so that
+# no run waits for them; redone when a kernel module changes or the cache (with its stamp) is gone.
+KSTAMP=recon/_kernels/__pycache__/.firerig-kernels-stamp
+kernels_want() { cat recon/_kernels/*.py pipeline/precompile.py requirements.txt | sha256sum | cut -d' ' -f1; }
 compile_kernels() {
   local k; k=$(kernels_want)
   if [[ -f "$KSTAMP" && "$(cat "$KSTAMP")" == "$k" ]]; then
@@ -20,7 +20,7 @@ compile_kernels() {
   fi
   echo "firerig setup: compiling the numba kernels (about a minute, once)"
   PYTHONPATH="$PWD" "$VENV/bin/python" -m pipeline.precompile
-  echo "$k" > "$KSTAMP"
+  mkdir -p "$(dirname "$KSTAMP")" && echo "$k" > "$KSTAMP"
 }
 
 if [[ -f "$STAMP" && "$(cat "$STAMP")" == "$want" ]]; then
