@@ -251,7 +251,7 @@ def reconstruct_timestep(task: Task) -> dict:
         options["background"] = {n: bg[n] for n in images}
     try:
         rec = recon.reconstruct(images, {n: models[n] for n in images}, task.volume, **options)
-    except ValueError as e:  # recon checks its inputs with ValueError: the images, models or options are unusable
+    except ValueError as e:  # recon.errors InputError / OptionError (ValueErrors): the images, models or options
         raise InputError(f"{task.take}: frameset {task.frameset}: {' '.join(str(e).split())}") from None
     # n_blobs, residual_rms and the stored blobs exist only for the blob method; a two-view method set by
     # --option method=... would fail here (it used to fail below with AttributeError).

@@ -46,6 +46,7 @@ from . import (
 from . import (
     hull as visual_hull,
 )
+from .errors import InputError
 from .geometry import Volume, camera_center
 from .imaging import default_eps, default_I_inf
 from .options import COLOUR_MODES, ReconOptions
@@ -270,10 +271,10 @@ def reconstruct(
 
     Raises
     ------
-    ValueError
-        A bad option (one line naming it), no images, a camera without a model, an image whose shape does
-        not match its model, float images without I_inf, or 'auto' with neither validation cameras nor
-        three input cameras.
+    OptionError, InputError (ValueErrors, recon.errors)
+        A bad option (one line naming it), float images without I_inf or 'auto' with neither validation
+        cameras nor three input cameras (OptionError); no images, a camera without a model or an image
+        whose shape does not match its model (InputError).
 
     References
     ----------
@@ -309,10 +310,10 @@ def _cameras_of(images: dict, cameras: dict, volume: Volume) -> tuple[list[str],
     """The images' names (sorted) and their models, checked: some images, a model each, views of the box."""
     names = sorted(images)
     if not names:
-        raise ValueError("no images to reconstruct from")
+        raise InputError("no images to reconstruct from")
     missing = [n for n in names if n not in cameras]
     if missing:
-        raise ValueError(f"no camera model for {', '.join(missing)}")
+        raise InputError(f"no camera model for {', '.join(missing)}")
     cams = {n: cameras[n] for n in names}
     _check_views(cams, volume)
     return names, cams
@@ -322,7 +323,7 @@ def _reconstruct_voxels(images, cameras, volume, opts, I_inf, background, sigma_
     """One timestep by recon.spacetime (poses refined on it alone when opts.pose_rounds > 0)."""
     names = sorted(images)
     if not names or any(np.ndim(images[n]) != 2 for n in names):
-        raise ValueError("method voxels needs grey (H, W) images of at least one camera")
+        raise InputError("method voxels needs grey (H, W) images of at least one camera")
     first = np.asarray(images[names[0]])
     I = float(default_I_inf(first) if I_inf is None else I_inf)
     frames = [{n: images[n] for n in names}]
@@ -445,7 +446,7 @@ def check_images(images: dict, cameras: dict) -> dict[str, np.ndarray]:
 
     Raises
     ------
-    ValueError
+    InputError (a ValueError)
         An image whose (H, W) differs from its model's image size or whose channels differ from the others'.
     """
     names = sorted(cameras)
@@ -455,7 +456,7 @@ def check_images(images: dict, cameras: dict) -> dict[str, np.ndarray]:
         img = np.asarray(images[n])
         W, H = (int(v) for v in cameras[n].imagersize())
         if img.shape[:2] != (H, W) or img.ndim != first.ndim or img.shape[2:] != first.shape[2:]:
-            raise ValueError(
+            raise InputError(
                 f"camera {n}: image shape {img.shape} does not match its model ({W}x{H}) "
                 f"or the other images {first.shape}"
             )

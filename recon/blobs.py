@@ -12,6 +12,8 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse
 
+from .errors import OptionError
+
 # Blobs are truncated where their line integral falls below exp(-TRUNCATE^2 / 2) of the peak.
 TRUNCATE = 4.0
 
@@ -33,7 +35,7 @@ def triangular_tiling(lo, hi, spacing):
     covering the rectangle lo = (x0, y0) .. hi = (x1, y1), centred in it (thesis Fig. 5.8)."""
     lo, hi = np.asarray(lo, float), np.asarray(hi, float)
     if not spacing > 0:
-        raise ValueError(f"blob spacing must be > 0, got {spacing}")
+        raise OptionError(f"blob spacing must be > 0, got {spacing}")
     row_step = spacing * np.sqrt(3.0) / 2.0
     ny = max(int(np.floor((hi[1] - lo[1]) / row_step)) + 1, 1)
     shift = 0.5 * spacing if ny > 1 else 0.0  # odd rows sit half a spacing to the right

@@ -11,6 +11,8 @@ import dataclasses
 import mrcal
 import numpy as np
 
+from .errors import InputError
+
 
 @dataclasses.dataclass(frozen=True)
 class Volume:
@@ -25,7 +27,7 @@ class Volume:
 
     Raises
     ------
-    ValueError
+    InputError (a ValueError, recon.errors)
         lo not below hi in every axis, or a shape that is not three positive sizes.
 
     Examples
@@ -42,9 +44,9 @@ class Volume:
     def __post_init__(self):
         lo, hi = np.asarray(self.lo, float), np.asarray(self.hi, float)
         if lo.shape != (3,) or hi.shape != (3,) or not np.all(hi > lo):
-            raise ValueError(f"volume needs lo < hi in x, y and z, got lo={self.lo} hi={self.hi}")
+            raise InputError(f"volume needs lo < hi in x, y and z, got lo={self.lo} hi={self.hi}")
         if len(self.shape) != 3 or min(self.shape) < 1:
-            raise ValueError(f"volume shape must be 3 positive sizes (Z, Y, X), got {self.shape}")
+            raise InputError(f"volume shape must be 3 positive sizes (Z, Y, X), got {self.shape}")
         object.__setattr__(self, "lo", tuple(float(v) for v in lo))
         object.__setattr__(self, "hi", tuple(float(v) for v in hi))
         object.__setattr__(self, "shape", tuple(int(v) for v in self.shape))

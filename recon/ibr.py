@@ -74,7 +74,7 @@ class InputViews:
 
 
 def check_method(method: str, layers) -> None:
-    """ValueError (one line) unless method is one of METHODS and layers is None or a positive integer."""
+    """OptionError (a ValueError; one line) unless method is one of METHODS and layers is None or a positive integer."""
     if method not in METHODS:
         raise OptionError(f"unknown rendering method {method!r}; choose from {', '.join(METHODS)}")
     if layers is not None:

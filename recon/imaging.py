@@ -10,12 +10,14 @@ The rule for pixels outside the model's range (so that no inf or NaN reaches a s
   Intensities at or above I_max are clamped to I_max, giving the finite largest line integral
   L_max = log((I_inf - I_bg) / eps). They are flagged in the returned mask: the true value is >= L_max.
 - below background (noise on an empty ray, I < I_bg): clamped to I_bg, i.e. L = 0.
-- non-finite input is an error (ValueError), never silently mapped.
+- non-finite input is an error (recon.errors.InputError, a ValueError), never silently mapped.
 """
 
 from __future__ import annotations
 
 import numpy as np
+
+from .errors import InputError, OptionError
 
 
 def forward(line_integral, I_inf: float, background=0.0):
@@ -33,12 +35,12 @@ def to_line_integral(image, I_inf: float, background=0.0, eps: float = 1.0):
     I = np.asarray(image, dtype=np.float64)
     bg = np.broadcast_to(np.asarray(background, dtype=np.float64), I.shape)
     if not np.all(np.isfinite(I)):
-        raise ValueError("image holds non-finite values")
+        raise InputError("image holds non-finite values")
     if not eps > 0:
-        raise ValueError(f"eps must be > 0, got {eps}")
+        raise OptionError(f"eps must be > 0, got {eps}")
     I_max = I_inf - eps
     if np.any(bg >= I_max):
-        raise ValueError(f"background must stay below I_max = I_inf - eps = {I_max:g}")
+        raise OptionError(f"background must stay below I_max = I_inf - eps = {I_max:g}")
     saturated = I >= I_max
     I = np.clip(I, bg, I_max)
     return -np.log((I_inf - I) / (I_inf - bg)), saturated
@@ -54,13 +56,13 @@ def default_I_inf(image) -> float:
 
     Raises
     ------
-    ValueError
+    OptionError (a ValueError, recon.errors)
         For float images, which have no full scale: they need an explicit I_inf.
     """
     a = np.asarray(image)
     if np.issubdtype(a.dtype, np.integer):
         return float(np.iinfo(a.dtype).max) + 1.0
-    raise ValueError("float images need an explicit I_inf (intensity of an infinitely thick flame)")
+    raise OptionError("float images need an explicit I_inf (intensity of an infinitely thick flame)")
 
 
 def default_eps(image, I_inf: float) -> float:

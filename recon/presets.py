@@ -47,6 +47,7 @@ the preview preset) ran 43 timesteps per second on one thread.
 
 from __future__ import annotations
 
+from .errors import OptionError
 from .options import ReconOptions
 
 BALANCED = ReconOptions()  # the defaults: blobs_per_ray 0.5, 1 resample with neighbours, 15 refinement, binning auto:1
@@ -72,10 +73,10 @@ def options(preset: str, **overrides) -> dict:
 
     Raises
     ------
-    ValueError
+    OptionError (a ValueError, recon.errors)
         For an unknown preset name (or, through ReconOptions, a bad option override).
     """
     if preset not in PRESETS:
-        raise ValueError(f"unknown preset {preset!r}; choose from {', '.join(PRESETS)}")
+        raise OptionError(f"unknown preset {preset!r}; choose from {', '.join(PRESETS)}")
     opts = {k: v for k, v in overrides.items() if k in ReconOptions.keys()}
     return {**PRESETS[preset].replace(**opts).to_dict(), **overrides}

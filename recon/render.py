@@ -23,6 +23,7 @@ import scipy.sparse
 
 from ._kernels.rays import _backproject, _project, _ray_matrix_csr, _support
 from .cache import Cache
+from .errors import InputError
 from .geometry import Volume, camera_center, clip_rays_to_box, pixel_rays
 from .imaging import forward
 
@@ -80,7 +81,7 @@ def ray_line_integrals(
     """
     rho = np.asarray(density, dtype=np.float32)
     if rho.shape != volume.shape:
-        raise ValueError(f"density shape {rho.shape} does not match the volume's {volume.shape}")
+        raise InputError(f"density shape {rho.shape} does not match the volume's {volume.shape}")
     W, H = (int(v) for v in model.imagersize())
     out = np.zeros(H * W)
     for idx, coords, seg in _ray_samples(volume, model, step, chunk):
@@ -182,7 +183,7 @@ class RayOperator:
         rho = np.asarray(rho)
         rho = np.ascontiguousarray(rho if rho.dtype in (np.float32, np.float64) else rho.astype(np.float64)).ravel()
         if rho.size != int(np.prod(self.volume.shape)):
-            raise ValueError(f"density of {rho.size} values does not match the volume {self.volume.shape}")
+            raise InputError(f"density of {rho.size} values does not match the volume {self.volume.shape}")
         if self.matrix is not None and not matrix_free:  # scipy's CSR product: single-threaded, deterministic
             return (self.matrix @ rho).astype(rho.dtype, copy=False)
         out = np.empty(len(self.n), rho.dtype)
@@ -201,7 +202,7 @@ class RayOperator:
         if r.dtype not in (np.float32, np.float64):
             r = r.astype(np.float64)
         if r.shape != self.n.shape:
-            raise ValueError(f"{r.shape} residuals for {len(self.n)} rays")
+            raise InputError(f"{r.shape} residuals for {len(self.n)} rays")
         if self.matrix is not None and not matrix_free:
             return (self.matrix.T @ r).astype(r.dtype, copy=False)
         nv = int(np.prod(self.volume.shape))
@@ -275,6 +276,6 @@ def render_image(
             axis=-1,
         )
     if rho.shape != volume.shape:
-        raise ValueError(f"density shape {rho.shape} does not match the volume's {volume.shape}")
+        raise InputError(f"density shape {rho.shape} does not match the volume's {volume.shape}")
     L = sigma_t * ray_operator(volume, model, step, max_matrix_bytes=0).image(rho)
     return forward(L, float(np.mean(I_inf)), background)

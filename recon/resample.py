@@ -14,6 +14,8 @@ import numpy as np
 import scipy.ndimage
 from scipy.spatial import Delaunay, cKDTree
 
+from .errors import OptionError
+
 RESAMPLE_METHODS = ("density", "variance")
 VARIANCE_METHODS = ("nn", "nn-min", "delaunay")
 
@@ -27,7 +29,7 @@ def probability_map(grid, method: str, window: int = 3) -> np.ndarray:
         mean = scipy.ndimage.uniform_filter(g, window, mode="constant")
         p = np.clip(scipy.ndimage.uniform_filter(g * g, window, mode="constant") - mean**2, 0.0, None)
     else:
-        raise ValueError(f"unknown resampling method {method!r}; choose from {', '.join(RESAMPLE_METHODS)}")
+        raise OptionError(f"unknown resampling method {method!r}; choose from {', '.join(RESAMPLE_METHODS)}")
     total = p.sum()
     return p / total if total > 0 else np.zeros_like(p)
 
@@ -48,7 +50,7 @@ def blob_sigmas(centres, k: float, method: str, min_sigma: float = 0.0, max_sigm
     """Sigmas (r,) m so that the chosen neighbour lies k sigmas away, clipped to [min_sigma, max_sigma]."""
     c = np.asarray(centres, float)
     if method not in VARIANCE_METHODS:
-        raise ValueError(f"unknown variance method {method!r}; choose from {', '.join(VARIANCE_METHODS)}")
+        raise OptionError(f"unknown variance method {method!r}; choose from {', '.join(VARIANCE_METHODS)}")
     if len(c) < 2:
         return np.full(len(c), max_sigma if np.isfinite(max_sigma) else max(min_sigma, 1e-3))
     if method == "delaunay" and len(c) >= 3 and np.linalg.matrix_rank(c - c.mean(0)) == 2:

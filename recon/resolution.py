@@ -22,6 +22,7 @@ import math
 import mrcal
 import numpy as np
 
+from .errors import InputError, OptionError
 from .geometry import Volume, camera_center
 
 PIXELS_PER_VOXEL = 2.0  # binned pixels across one voxel at the box centre (two samples a voxel: Nyquist)
@@ -80,7 +81,7 @@ def factors(binning, cameras: dict, volume: Volume) -> dict[str, int]:
         except ValueError:
             ppv = -1.0
         if head != "auto" or not ppv > 0:
-            raise ValueError(
+            raise OptionError(
                 f"binning {binning!r}: expected 'auto', 'auto:P' (P > 0 pixels a voxel), an integer >= 1 "
                 "or camera name -> integer"
             )
@@ -90,9 +91,9 @@ def factors(binning, cameras: dict, volume: Volume) -> dict[str, int]:
     for n, m in cameras.items():
         f = given.get(n, 1)
         if isinstance(f, bool) or not isinstance(f, (int, np.integer)) or f < 1:
-            raise ValueError(f"binning {f!r} for camera {n}: expected an integer >= 1")
+            raise OptionError(f"binning {f!r} for camera {n}: expected an integer >= 1")
         if f > min(int(v) for v in m.imagersize()):
-            raise ValueError(f"binning {f} for camera {n} is larger than its image {tuple(m.imagersize())}")
+            raise OptionError(f"binning {f} for camera {n} is larger than its image {tuple(m.imagersize())}")
         out[n] = int(f)
     return out
 
@@ -107,7 +108,7 @@ def match(images: dict, cameras: dict, volume: Volume, binning="auto", backgroun
     for n, m in cameras.items():
         W, H = (int(v) for v in m.imagersize())
         if np.shape(images[n])[:2] != (H, W):
-            raise ValueError(f"camera {n}: image shape {np.shape(images[n])} does not match its model ({W}x{H})")
+            raise InputError(f"camera {n}: image shape {np.shape(images[n])} does not match its model ({W}x{H})")
     imgs = {n: bin_image(images[n], fs[n], keep_dtype=False) for n in images}
     cams = {n: binned_model(cameras[n], fs[n]) for n in cameras}
     if isinstance(background, dict):

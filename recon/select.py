@@ -12,6 +12,7 @@ import itertools
 
 import numpy as np
 
+from .errors import OptionError
 from .geometry import Volume
 from .metrics import relative_rmse
 from .twoview import METHODS as TWO_VIEW_METHODS
@@ -54,7 +55,7 @@ def cross_validate(
     elif len(names) >= 3:
         folds = [([n for n in names if n != h], {h: (images[h], cameras[h])}) for h in names]
     else:
-        raise ValueError("'auto' needs validation cameras or at least three input cameras to hold one out")
+        raise OptionError("'auto' needs validation cameras or at least three input cameras to hold one out")
     score_shape = score_shape or tuple(max(8, s // 2) for s in volume.shape)
     table = []
     for cand in candidates:

@@ -18,6 +18,7 @@ import numpy as np
 import scipy.ndimage
 
 from . import reuse
+from .errors import InputError
 from .geometry import Volume, camera_center, project
 
 
@@ -43,7 +44,7 @@ def fan_angles(model: mrcal.cameramodel, volume: Volume, pixel_step: float = 1.0
     C = camera_center(model)
     lo, hi = np.asarray(volume.lo), np.asarray(volume.hi)
     if lo[0] <= C[0] <= hi[0] and lo[1] <= C[1] <= hi[1]:
-        raise ValueError(
+        raise InputError(
             "slice mode needs every camera outside the volume's footprint in x, y "
             "(this one looks down or up through the slices)"
         )

@@ -40,13 +40,14 @@ import scipy.optimize
 import scipy.sparse
 
 from ._kernels.nnls import _gram_solve, _gram_start, _nnls_ws, _scale_and_rhs
+from .errors import InputError
 
 
 def _dense(A, b):
     A = A.toarray() if scipy.sparse.issparse(A) else np.asarray(A, float)
     b = np.asarray(b, float).ravel()
     if A.ndim != 2 or A.shape[0] != b.shape[0]:
-        raise ValueError(f"A must be (q, r) with q = len(b) = {b.shape[0]}, got {A.shape}")
+        raise InputError(f"A must be (q, r) with q = len(b) = {b.shape[0]}, got {A.shape}")
     return np.ascontiguousarray(A, dtype=float), b
 
 
@@ -122,12 +123,12 @@ def nnls_ws(A, b, x0=None, *, tol: float = 1e-10) -> np.ndarray:
     b = np.ascontiguousarray(b, dtype=float).ravel()
     q, r = A.shape
     if len(b) != q:
-        raise ValueError(f"A must be (q, r) with q = len(b) = {len(b)}, got {A.shape}")
+        raise InputError(f"A must be (q, r) with q = len(b) = {len(b)}, got {A.shape}")
     if r == 0 or not b.any():
         return np.zeros(r)
     x0 = np.zeros(r) if x0 is None else np.maximum(np.asarray(x0, float).ravel(), 0.0)
     if len(x0) != r:
-        raise ValueError(f"x0 must have r = {r} weights, got {len(x0)}")
+        raise InputError(f"x0 must have r = {r} weights, got {len(x0)}")
     x, ok = _nnls_ws(A.indptr, A.indices, np.ascontiguousarray(A.data, dtype=float), b, x0, tol)
     return x if ok else nnls(A, b)
 
@@ -215,7 +216,7 @@ def solve_many(As, bs, solver: str = "nnls_ws", x0=None, warm: bool = True) -> l
     fn = SOLVERS[solver]
     As, bs = list(As), list(bs)
     if len(As) != len(bs):
-        raise ValueError(f"{len(As)} matrices but {len(bs)} right-hand sides")
+        raise InputError(f"{len(As)} matrices but {len(bs)} right-hand sides")
     out, prev = [], x0
     ref, gram = None, None  # the last system solved on its own, and the Lawson-Hanson state on its Gram matrix
     before = None  # the solution two slices back, while the stack stays proportional to ref

@@ -34,6 +34,7 @@ import numpy as np
 import scipy.sparse
 
 from . import imaging, render, slices
+from .errors import InputError, OptionError
 from .geometry import Volume, camera_center
 from .imaging import default_eps, default_I_inf
 
@@ -44,11 +45,11 @@ MIN_ANGLE_DEG = 5.0  # the smallest angle between the two rays through any point
 def _check_images(X, Y, rtol=1e-6):
     X, Y = np.asarray(X, float), np.asarray(Y, float)
     if X.ndim != 1 or Y.ndim != 1 or not (np.all(np.isfinite(X)) and np.all(np.isfinite(Y))):
-        raise ValueError("images must be finite 1D arrays")
+        raise InputError("images must be finite 1D arrays")
     if X.min(initial=0) < 0 or Y.min(initial=0) < 0:
-        raise ValueError("images must be non-negative")
+        raise InputError("images must be non-negative")
     if abs(X.sum() - Y.sum()) > rtol * max(X.sum(), Y.sum()):
-        raise ValueError(f"the two images must have the same sum (got {X.sum():g} and {Y.sum():g})")
+        raise InputError(f"the two images must have the same sum (got {X.sum():g} and {Y.sum():g})")
     return X, Y
 
 
@@ -74,7 +75,7 @@ def sheet_solution(X, Y, orientation: str = "a") -> np.ndarray:
     if orientation == "b":
         return sheet_solution(X, Y[::-1], "a")[:, ::-1]
     if orientation != "a":
-        raise ValueError(f"sheet orientation must be 'a' or 'b', not {orientation!r}")
+        raise OptionError(f"sheet orientation must be 'a' or 'b', not {orientation!r}")
     cx, cy = np.cumsum(X), np.cumsum(Y)
     cy[-1] = cx[-1]  # the same total, so every breakpoint falls inside both ranges
     b = np.unique(np.concatenate([[0.0], cx, cy]))
@@ -130,7 +131,7 @@ class FanWarp:
         va, vb = warp.a - p, warp.b - p
         s = _cross(va, vb) / (np.linalg.norm(va, axis=1) * np.linalg.norm(vb, axis=1) + 1e-300)
         if not (np.all(s > 0) or np.all(s < 0)) or np.abs(s).min() < np.sin(np.radians(min_angle_deg)):
-            raise ValueError(
+            raise InputError(
                 f"the two views are nearly collinear (their rays meet at under {min_angle_deg:g} "
                 "degrees somewhere in the box): the two-view warp is singular"
             )
@@ -295,12 +296,12 @@ def reconstruct_two_view(
     t0 = time.perf_counter()
     names = sorted(images)
     if len(names) != 2:
-        raise ValueError(f"two-view reconstruction needs exactly two cameras, got {len(names)}")
+        raise InputError(f"two-view reconstruction needs exactly two cameras, got {len(names)}")
     if method not in SOLUTIONS:
-        raise ValueError(f"unknown two-view method {method!r}; choose from {', '.join(METHODS)}")
+        raise OptionError(f"unknown two-view method {method!r}; choose from {', '.join(METHODS)}")
     missing = [n for n in names if n not in cameras]
     if missing:
-        raise ValueError(f"no camera model for {', '.join(missing)}")
+        raise InputError(f"no camera model for {', '.join(missing)}")
     I_inf = default_I_inf(images[names[0]]) if I_inf is None else float(I_inf)
     eps = default_eps(images[names[0]], I_inf) if eps is None else eps
     warp = FanWarp.from_cameras(cameras[names[0]], cameras[names[1]], volume)
@@ -309,7 +310,7 @@ def reconstruct_two_view(
         img = np.asarray(images[n])
         W, H = (int(v) for v in cameras[n].imagersize())
         if img.shape[:2] != (H, W):
-            raise ValueError(f"camera {n}: image is {img.shape[1]}x{img.shape[0]}, its model {W}x{H}")
+            raise InputError(f"camera {n}: image is {img.shape[1]}x{img.shape[0]}, its model {W}x{H}")
         bg = background[n] if isinstance(background, dict) else background
         depth[n] = imaging.to_line_integral(img, I_inf, bg, eps)[0]
     _, kept, full = warp.splat_matrix(volume)

@@ -67,6 +67,19 @@ def test_functions_fit_on_a_screen():
     assert not long, f"functions longer than {MAX_FUNCTION_LINES} lines: {long}"
 
 
+def test_recon_raises_the_projects_error_classes():
+    """recon's expected failures raise recon.errors classes (InputError, OptionError: ValueErrors), not ValueError."""
+    bare = []
+    for name, p in modules().items():
+        if name.split(".")[0] == "recon":
+            for n in ast.walk(ast.parse(p.read_text())):
+                exc = n.exc if isinstance(n, ast.Raise) else None
+                exc = exc.func if isinstance(exc, ast.Call) else exc
+                if isinstance(exc, ast.Name) and exc.id == "ValueError":
+                    bare.append(f"{name}:{n.lineno}")
+    assert not bare, f"raise ValueError in recon (use recon.errors.InputError or OptionError): {bare}"
+
+
 PRODUCT = ("capture", "calib", "recon", "pipeline", "rigs", "README.md", "Makefile", "pyproject.toml")
 
 
