@@ -46,6 +46,7 @@ from . import (
 from . import (
     hull as visual_hull,
 )
+from .cache import Cache
 from .errors import InputError
 from .geometry import Volume, camera_center
 from .imaging import default_eps, default_I_inf
@@ -106,6 +107,12 @@ class Reconstruction:
         after 'auto', the candidates' held-out errors.
     resolved : ReconOptions or None
         The options as concrete values ('auto' and derived blob_spacing written back).
+    inputs : recon.ibr.InputViews or None
+        The images the reconstruction was made from, for render(method='mlvr' or 'ldi').
+    renderers : recon.cache.Cache
+        Not an argument: recon.ibr's ImageBasedRenderer of the last density shape rendered image-based
+        (Cache(1) keyed by shape, None for the volume's own), so a turntable builds its layers once; a
+        render at another shape replaces it.
     """
 
     volume: Volume
@@ -117,6 +124,7 @@ class Reconstruction:
     options: dict
     resolved: ReconOptions | None = None
     inputs: ibr.InputViews | None = dataclasses.field(default=None, repr=False, compare=False)
+    renderers: Cache = dataclasses.field(default_factory=lambda: Cache(1), init=False, repr=False, compare=False)
 
     @property
     def channels(self) -> int:

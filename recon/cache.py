@@ -8,12 +8,17 @@ from collections.abc import Callable, Hashable
 from typing import Any
 
 
+def _one(value) -> float:
+    """The default weight of an entry: `limit` counts entries (a module function, so a Cache pickles)."""
+    return 1
+
+
 class Cache:
     """key -> value, the least recently used entries evicted once the entries' total `size` exceeds `limit`
     (the newest entry always stays). size(value): what an entry weighs (default 1: `limit` counts entries);
     on_evict(value): called for each entry evicted or cleared (e.g. to close a file)."""
 
-    def __init__(self, limit: float, size: Callable[[Any], float] = lambda v: 1, on_evict=None):
+    def __init__(self, limit: float, size: Callable[[Any], float] = _one, on_evict=None):
         self.limit, self.size, self.on_evict = limit, size, on_evict
         self._items: collections.OrderedDict = collections.OrderedDict()
         self._total = 0.0

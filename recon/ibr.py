@@ -518,7 +518,8 @@ def render_reconstruction(
     rec, model: mrcal.cameramodel, method: str = "ldi", layers: int | None = None, shape=None, background=None
 ) -> np.ndarray:
     """recon.api.Reconstruction.render's image-based path: warps `rec.inputs` (the images it was made from)
-    through rec.density(shape); the renderer is kept on `rec`, so a turntable builds its layers once."""
+    through rec.density(shape); the renderer is kept in `rec.renderers` (a recon.cache.Cache(1) keyed by shape),
+    so a turntable builds its layers once and another shape replaces it."""
     _check_model(model)
     check_method(method, layers)
     bg = rec.background if background is None else background
@@ -526,10 +527,12 @@ def render_reconstruction(
         return rec.render(model, shape, bg)
     if getattr(rec, "inputs", None) is None:
         raise OptionError("this reconstruction keeps no input images: image-based rendering needs them")
-    cache = rec.__dict__.setdefault("_ibr", {})
     key = None if shape is None else tuple(shape)
-    if key not in cache:
-        cache.clear()
+
+    def make() -> ImageBasedRenderer:
         vol = rec.volume if shape is None else rec.volume.with_shape(shape)
-        cache[key] = ImageBasedRenderer(rec.density(vol.shape), vol, rec.sigma_t, rec.inputs)
-    return cache[key].render(model, method, layers, bg)
+        return ImageBasedRenderer(rec.density(vol.shape), vol, rec.sigma_t, rec.inputs)
+
+    if key not in rec.renderers:
+        rec.renderers.clear()  # the old shape's layers go before the new ones are built, not after
+    return rec.renderers.get(key, make).render(model, method, layers, bg)

@@ -194,7 +194,12 @@ def test_reconstruction_render_keeps_its_inputs_and_checks_its_arguments():
     for method in ("mlvr", "ldi"):
         assert np.abs(rec.render(cams["c2"], method=method) - in_range(rec.inputs.images["c2"])).max() < 1e-6 * I_INF
     novel = camera(30.0, 5.0)
+    assert len(rec.renderers) == 1 and None in rec.renderers  # one renderer for both methods
+    kept = rec.renderers.get(None, pytest.fail)
     assert rec.render(novel, method="ldi", layers=5).shape == (SIZE[1], SIZE[0])
+    assert rec.renderers.get(None, pytest.fail) is kept  # a turntable builds its layers once
+    assert rec.render(novel, method="ldi", shape=(6, 8, 8)).shape == (SIZE[1], SIZE[0])
+    assert len(rec.renderers) == 1 and (6, 8, 8) in rec.renderers  # another shape replaces it
     for kwargs, text in (
         (dict(method="splat"), "unknown rendering method"),
         (dict(method="ldi", layers=0), "positive"),
