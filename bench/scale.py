@@ -339,7 +339,7 @@ def add_arguments(p) -> None:
         action="append",
         default=[],
         metavar="KEY=VALUE",
-        help="a reconstruct option (VALUE as JSON), repeatable",
+        help="a reconstruct option (VALUE as JSON, else text; checked as firerig process --set), repeatable",
     )
     p.add_argument(
         "--presets",
@@ -375,13 +375,14 @@ def run(args) -> int:
         print(msg, flush=True)
         lines.append(msg)
 
-    options = {}
-    for pair in args.set:
-        key, _, text = pair.partition("=")
-        try:
-            options[key] = json.loads(text)
-        except json.JSONDecodeError:
-            options[key] = text
+    from pipeline.recon_options import parse_set  # here, not at the top: a --one child may run a baseline tree
+    from recon.errors import OptionError
+    from recon.options import SCENE_KEYS
+
+    options = parse_set(args.set)  # the CLI's one --set parser: VALUE as JSON, else text; checked
+    fixed = [k for k in options if k in SCENE_KEYS]
+    if fixed:
+        raise OptionError(f"--set {fixed[0]}: the bench's scenes set {', '.join(SCENE_KEYS)} themselves")
     if args.presets:
         import numba
 
