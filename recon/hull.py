@@ -80,13 +80,14 @@ class VisualHull:
         """(Z, Y, X) bool: contains() of the volume's voxel centres, their pixels cached per camera and volume
         (a take's timesteps share them)."""
         key = (volume.lo, volume.hi, volume.shape)
-        pixels = {
-            n: _voxel_pixel_cache.get(
-                key + model_key(self.cameras[n]) + mask.shape,
-                lambda n=n, mask=mask: pixel_index(self.cameras[n], voxel_centres(volume), mask.shape),
-            )
-            for n, mask in self.masks.items()
-        }
+        pixels = {}
+        for n, mask in self.masks.items():
+            model, shape = self.cameras[n], mask.shape
+
+            def make(model=model, shape=shape) -> np.ndarray:
+                return pixel_index(model, voxel_centres(volume), shape)
+
+            pixels[n] = _voxel_pixel_cache.get(key + model_key(model) + shape, make)
         return self._inside(pixels).reshape(volume.shape)
 
     def _inside(self, pixels: dict) -> np.ndarray:
