@@ -62,9 +62,9 @@ def main(argv=None) -> int:
     except BrokenPipeError:  # `firerig inspect ... | head`: the reader left; say nothing more (Python docs' recipe)
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return 141  # 128 + SIGPIPE, as a shell reports it
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as e:  # Ctrl-C; a command may say what it kept (pipeline.process)
         _finish_progress()
-        print("firerig: interrupted", file=sys.stderr)
+        print(f"firerig: interrupted{f': {e}' if str(e) else ''}", file=sys.stderr)
         return 130
     except FirerigError as e:
         _finish_progress()

@@ -1,19 +1,27 @@
-"""The Dask worker plugin of `firerig process`: every worker of the cluster, also one that joins or is
-restarted later, starts as a local worker does (pipeline.workers.ready: imports, malloc settings), and
-without the worker's statistical profiler.
+"""The Dask side of `firerig process`: the worker plugin every worker gets (also one that joins or is
+restarted later), and the quieter timers of the local clusters it starts.
 
-Dask's profiler wakes the worker's event loop every 10 ms (distributed.worker.profile.interval) to walk the
-stacks of the task threads; with the GIL handed to it and back ~150 times a second (with the event-loop tick
-every 20 ms), a reconstruction task ran 15-25 % longer in a Dask worker than in a local one (issue 22:
-3,500 voluntary context switches in a 10 s task against 30). Its figures are those of Dask's dashboard
-'Profile' page, which firerig does not use; the heartbeats, the memory monitor and work stealing stay.
+A worker starts as a local worker does (pipeline.workers.ready: imports, malloc settings) and with Dask's
+own timers slowed: its statistical profiler (every 10 ms) stopped, the event-loop health tick (20 ms), the
+memory monitor (100 ms) and the system monitor (500 ms) at QUIET_MS. On 2 cores with 2 busy workers each
+wake-up takes a core from a reconstruction: measured on 6 space-time windows of the realistic take (issue
+22), 28,183 involuntary context switches and 74.7 CPU-seconds with Dask's defaults, 3,389 and 68.9 s with
+these, and the parent (scheduler and client) 3.0 -> 0.5 CPU-seconds. Heartbeats, work stealing and the
+memory limits stay; the profile is that of Dask's dashboard, which firerig does not use.
 """
 
 from __future__ import annotations
 
 from distributed.diagnostics.plugin import WorkerPlugin
 
-QUIET = ("profile", "profile-cycle")  # the worker's periodic callbacks stopped
+QUIET_MS = {"tick": 1000, "memory_monitor": 1000, "monitor": 2000}  # worker periodic callbacks slowed to these
+STOPPED = ("profile", "profile-cycle")  # and these stopped
+QUIET_CONFIG = {  # the same for the scheduler and the nannies of a cluster that firerig starts (local-dask:N)
+    "distributed.admin.tick.interval": "1s",
+    "distributed.worker.memory.monitor-interval": "1s",
+    "distributed.admin.system-monitor.interval": "2s",
+    "distributed.worker.profile.enabled": False,
+}
 
 
 class WorkerSetup(WorkerPlugin):
@@ -23,7 +31,10 @@ class WorkerSetup(WorkerPlugin):
         from .workers import ready
 
         ready()
-        for name in QUIET:
-            callback = worker.periodic_callbacks.get(name)
-            if callback is not None:
-                callback.stop()
+        callbacks = worker.periodic_callbacks
+        for name in STOPPED:
+            if name in callbacks:
+                callbacks[name].stop()
+        for name, ms in QUIET_MS.items():
+            if name in callbacks:
+                callbacks[name].callback_time = ms

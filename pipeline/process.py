@@ -20,6 +20,8 @@ import multiprocessing
 import os
 import pathlib
 import re
+import signal
+import socket
 import sys
 import threading
 import time
@@ -32,7 +34,7 @@ from calib.formats import load_camera_models
 from capture.recording import Take
 from capture.safeio import check_log, check_output, replacing
 from recon import presets
-from recon.errors import InputError, OptionError, OutputError
+from recon.errors import InputError, OptionError, OutputError, ResourceError
 from recon.options import ReconOptions
 
 from .blas import one_thread_env
@@ -149,7 +151,9 @@ def voxel_windows(tasks: list, ts: range, params: dict, provenance: dict, take_p
 
 def _exit_with(parent: int) -> None:
     """Worker initializer: leave when the parent dies (a killed parent never closes the task queue); import
-    what a task needs (_ready)."""
+    what a task needs (_ready); leave Ctrl-C to the parent (a terminal sends SIGINT to every process of
+    the job: the parent stops the workers itself, pipeline.process.executor)."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     _ready()
 
     def watch():
@@ -160,11 +164,27 @@ def _exit_with(parent: int) -> None:
     threading.Thread(target=watch, daemon=True).start()
 
 
+SCHEDULER_TIMEOUT_S = 10.0  # a Dask scheduler's address must answer within this (TCP connect, then Dask's handshake)
+
+
 def check_execution(workers: int | None, scheduler: str | None) -> None:
+    """OptionError for a bad --workers or --scheduler; ResourceError when nothing listens at a tcp:// address
+    (checked before any output is written)."""
     if workers is not None and not 1 <= workers <= 1024:
         raise OptionError(f"--workers must be 1..1024, got {workers}")
     if scheduler is not None and not (re.fullmatch(r"local-dask:[1-9][0-9]{0,2}", scheduler) or "://" in scheduler):
         raise OptionError(f"--scheduler {scheduler!r}: expected local-dask:N or tcp://HOST:PORT")
+    if scheduler is not None and scheduler.startswith("tcp://"):
+        host, _, port = scheduler[len("tcp://") :].rpartition(":")
+        if not port.isdigit() or not host:
+            raise OptionError(f"--scheduler {scheduler!r}: expected tcp://HOST:PORT")
+        try:
+            socket.create_connection((host.strip("[]"), int(port)), timeout=SCHEDULER_TIMEOUT_S).close()
+        except OSError as e:
+            raise ResourceError(
+                f"--scheduler {scheduler}: no Dask scheduler answers there ({e.strerror or e}); start one with "
+                "`dask scheduler` or check the address"
+            ) from None
 
 
 @contextlib.contextmanager
@@ -187,13 +207,21 @@ def executor(workers: int, scheduler: str | None):
                         for fut in futures:
                             fut.cancel()
 
-                yield results, f"{workers} local worker process{'es' * (workers > 1)}"
+                try:
+                    yield results, f"{workers} local worker process{'es' * (workers > 1)}"
+                except BaseException:  # Ctrl-C or an error: the running tasks' results are not wanted
+                    _stop_workers(pool)
+                    raise
             return
+        import dask
         import distributed
 
         with contextlib.ExitStack() as stack:
             target = scheduler
+            from .dask_setup import QUIET_CONFIG, WorkerSetup
+
             if scheduler.startswith("local-dask:"):
+                stack.enter_context(dask.config.set(QUIET_CONFIG))  # the nannies pass it on to their workers
                 target = stack.enter_context(
                     distributed.LocalCluster(
                         n_workers=int(scheduler.partition(":")[2]),
@@ -203,9 +231,7 @@ def executor(workers: int, scheduler: str | None):
                         silence_logs=logging.ERROR,
                     )
                 )
-            client = stack.enter_context(distributed.Client(target, timeout="20s"))
-            from .dask_setup import WorkerSetup
-
+            client = stack.enter_context(distributed.Client(target, timeout=f"{SCHEDULER_TIMEOUT_S}s"))
             client.register_plugin(WorkerSetup())  # every worker, also one that joins or restarts later
 
             def results(fn, items):
@@ -218,6 +244,16 @@ def executor(workers: int, scheduler: str | None):
                     client.cancel(futures)
 
             yield results, f"Dask cluster {client.scheduler.address} ({len(client.nthreads())} workers)"
+
+
+def _stop_workers(pool: concurrent.futures.ProcessPoolExecutor) -> None:
+    """End a pool's worker processes now, mid-task (shutdown alone waits for the running tasks)."""
+    processes = list(getattr(pool, "_processes", {}).values())  # CPython's pool keeps them there (3.9-3.13)
+    pool.shutdown(wait=False, cancel_futures=True)
+    for proc in processes:
+        proc.terminate()
+    for proc in processes:
+        proc.join(5)
 
 
 def _logger(path) -> logging.Logger:
@@ -360,6 +396,12 @@ def run(
             plot_summary(out, tmp)
         stats["plot"] = plot_path
         logger.info("done: %d computed, %d resumed, %.1f s", stats["computed"], stats["resumed"], stats["wall_s"])
+    except KeyboardInterrupt:
+        stored = stats.get("resumed", 0) + stats["computed"]
+        logger.error("interrupted: %d of %d timesteps stored", stored, len(times))
+        raise KeyboardInterrupt(
+            f"{stored} of {len(times)} timesteps stored in {out}; run the same command again to resume"
+        ) from None
     except BaseException as e:
         logger.error("failed: %s: %s", e.__class__.__name__, e)
         raise
