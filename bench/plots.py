@@ -139,6 +139,33 @@ def recon_plots(rows, solver_rows, out: pathlib.Path) -> list[pathlib.Path]:
     return written
 
 
+def preset_front_plot(rows, png, targets: dict) -> None:
+    """bench scale --presets: seconds per timestep against held-out error for every candidate, the
+    non-dominated front, the presets as stars and their speed targets (preset -> s) as dotted lines."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    pts = [(v["seconds"], v["heldout_rel_rmse"], v["label"]) for v in rows]
+    front = [p for p in pts if not any(q[0] <= p[0] and q[1] <= p[1] and q[:2] != p[:2] for q in pts)]
+    ax.scatter([p[0] for p in pts], [p[1] for p in pts], c="0.6", s=16, label="candidate")
+    f = sorted(front)
+    ax.plot([p[0] for p in f], [p[1] for p in f], "-", c="C3", lw=1, label="non-dominated front")
+    for t, e, label in pts:
+        if label.startswith("preset "):
+            ax.scatter([t], [e], marker="*", s=110, c="C2", zorder=3)
+            ax.annotate(label[7:], (t, e), fontsize=8, color="C2", xytext=(4, 3), textcoords="offset points")
+    for k, (name, seconds) in enumerate(targets.items()):
+        ax.axvline(seconds, ls=":", c=f"C{k % 10}", lw=1, label=f"{name} target ({seconds:.3g} s)")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("seconds per timestep (one thread, caches warm)")
+    ax.set_ylabel("held-out relative RMSE (4 cameras)")
+    ax.set_title("sim rig plume, 5 cameras at 320x240, 96x64x64: presets on the front", fontsize=9)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(png, dpi=120)
+    plt.close(fig)
+
+
 def pipeline_plot(rows, png) -> None:
     """bench.pipeline's rows: timesteps/s per mode, and seconds per timestep as the take grows."""
     plt = _pyplot()

@@ -224,7 +224,7 @@ def measure(spec: dict) -> dict:
 
 # ---------------------------------------------------------------------------------------------- presets
 
-PRESET_CANDIDATES = [  # (label, options, input binning by the bench): the options this issue adds, around the presets
+PRESET_CANDIDATES = [  # (label, options, input binning by the bench) around the presets (the presets' own rows follow)
     (
         "balanced (before)",
         {
@@ -248,11 +248,6 @@ PRESET_CANDIDATES = [  # (label, options, input binning by the bench): the optio
         1,
     ),
     (
-        "bpr .5 rs 1 ref 15 bin 2",
-        {"blobs_per_ray": 0.5, "resample_steps": 1, "resample_neighbours": True, "refine_iterations": 15, "binning": 2},
-        1,
-    ),
-    (
         "bpr .5 rs 1 ref 5 bin 2",
         {"blobs_per_ray": 0.5, "resample_steps": 1, "resample_neighbours": True, "refine_iterations": 5, "binning": 2},
         1,
@@ -264,13 +259,22 @@ PRESET_CANDIDATES = [  # (label, options, input binning by the bench): the optio
     ),
     ("fast (before)", {"blobs_per_ray": 0.15, "resample_steps": 1, "refine_iterations": 0, "binning": 1}, 1),
     ("bpr .15 rs 1 bin 2", {"blobs_per_ray": 0.15, "resample_steps": 1, "refine_iterations": 0, "binning": 2}, 1),
-    ("bpr .25 rs 1 bin 2", {"blobs_per_ray": 0.25, "resample_steps": 1, "refine_iterations": 0, "binning": 2}, 1),
+    ("bpr .35 rs 1 bin 2", {"blobs_per_ray": 0.35, "resample_steps": 1, "refine_iterations": 0, "binning": 2}, 1),
+    ("bpr .5 rs 1 bin 2", {"blobs_per_ray": 0.5, "resample_steps": 1, "refine_iterations": 0, "binning": 2}, 1),
+    (
+        "bpr .5 rs 1 ref 10 bin 2",
+        {"blobs_per_ray": 0.5, "resample_steps": 1, "resample_neighbours": True, "refine_iterations": 10, "binning": 2},
+        1,
+    ),
     ("bpr .5 rs 0 bin 2", {"blobs_per_ray": 0.5, "resample_steps": 0, "refine_iterations": 0, "binning": 2}, 1),
     ("preview at 80x60", None, 4),
 ]
 
 
-def preset_study(log, repeats: int = 3) -> list[dict]:
+PRESET_TARGETS = {"balanced": 1.5, "fast": 0.25, "preview": 1 / 30}  # s per timestep (issue 22; preview: 30/s)
+
+
+def preset_study(log, repeats: int = 5) -> list[dict]:
     """PRESET_CANDIDATES and the current presets on the sim rig's plume (5 cameras, 4 held out, 320x240): each
     reconstructed `repeats` times, the median of all but the first timed (the caches a recording warms once),
     scored by bench.scenes.score at the held-out cameras' full 320x240."""
@@ -387,13 +391,19 @@ def run(args) -> int:
         import numba
 
         from .harness import limit_blas_threads
+        from .plots import preset_front_plot
 
         limit_blas_threads(1)
         numba.set_num_threads(1)
         log("preset study (sim rig plume, 5 cameras at 320x240, 4 held out; one BLAS and numba thread)")
         rows = preset_study(log)
+        for name, seconds in PRESET_TARGETS.items():
+            got = next(r["seconds"] for r in rows if r["label"] == f"preset {name}")
+            log(f"  target {name} <= {seconds:g} s/timestep: {got:.3f} s  {'PASS' if got <= seconds else 'FAIL'}")
         (out / "presets.json").write_text(json.dumps(rows, indent=1, default=str))
         (out / "summary-presets.txt").write_text("\n".join(lines) + "\n")
+        preset_front_plot(rows, out / "presets.png", PRESET_TARGETS)
+        log(f"bench scale: wrote {out / 'presets.json'}, {out / 'summary-presets.txt'} and {out / 'presets.png'}")
         return 0
     scenes = ("sim", "real") if args.scene == "both" else (args.scene,)
     trees = [("this", ROOT)] + (

@@ -51,7 +51,7 @@ from .errors import OptionError
 from .options import ReconOptions
 
 BALANCED = ReconOptions()  # the defaults: blobs_per_ray 0.5, 1 resample with neighbours, 15 refinement, binning auto:1
-FAST = BALANCED.replace(blobs_per_ray=0.15, refine_iterations=0, binning="auto")
+FAST = BALANCED.replace(blobs_per_ray=0.25, refine_iterations=0)  # binned as balanced (auto:1), no refinement
 ACCURATE = BALANCED.replace(blobs_per_ray=0.5, refine_iterations=30, binning="auto")
 # live use: the thesis's coarse pass alone on 16 slices, for images of ~80x60 pixels
 PREVIEW = BALANCED.replace(blobs_per_ray=0.5, resample_steps=0, refine_iterations=0, n_slices=16, binning="auto")

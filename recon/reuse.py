@@ -9,18 +9,18 @@ changed camera, box or blob set is never served a stale entry.
 
 from __future__ import annotations
 
-import collections
 import hashlib
 
 import mrcal
 import numpy as np
 
 from . import blobs
+from .cache import Cache
 from .geometry import Volume
 
 CACHE_ENTRIES = 4096  # slice matrices kept (about 0.3 MB each on the sim rig; LRU)
-_rays: collections.OrderedDict = collections.OrderedDict()
-_matrices: collections.OrderedDict = collections.OrderedDict()
+_rays = Cache(64)  # per camera, box and slice heights
+_matrices = Cache(CACHE_ENTRIES)
 
 
 def _digest(*arrays) -> bytes:
@@ -42,29 +42,16 @@ def _model_digest(model: mrcal.cameramodel) -> bytes:
     )
 
 
-def _remember(cache: collections.OrderedDict, key, make, limit: int):
-    if key in cache:
-        cache.move_to_end(key)
-        return cache[key]
-    value = cache[key] = make()
-    while len(cache) > limit:
-        cache.popitem(last=False)
-    return value
-
-
 def slice_rays(model: mrcal.cameramodel, volume: Volume, zs, make):
     """make() (recon.slices' rays of `model` at heights `zs` in `volume`), computed once per camera, box and
     heights."""
     key = (_model_digest(model), volume.lo, volume.hi, volume.shape, _digest(np.asarray(zs, float)))
-    return _remember(_rays, key, make, 64)
+    return _rays.get(key, make)
 
 
 def line_matrix(system, centres, sigmas):
     """blobs.line_matrix of a slice system's rays (recon.slices.SliceSystem) and a blob set, cached."""
     key = _digest(system.origins, system.directions, system.scale, centres, sigmas)
-    return _remember(
-        _matrices,
-        key,
-        lambda: blobs.line_matrix(system.origins, system.directions, centres, sigmas, system.scale),
-        CACHE_ENTRIES,
+    return _matrices.get(
+        key, lambda: blobs.line_matrix(system.origins, system.directions, centres, sigmas, system.scale)
     )

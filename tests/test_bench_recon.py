@@ -33,9 +33,9 @@ def test_preset_options():
     assert presets.BALANCED == ReconOptions() and presets.PRESETS["fast"] is presets.FAST
     fast = presets.options("fast", I_inf=240.0)
     assert fast["I_inf"] == 240.0 and {k: v for k, v in fast.items() if k != "I_inf"} == presets.FAST.to_dict()
-    assert fast["blobs_per_ray"] == 0.15 and fast["refine_iterations"] == 0
+    assert fast["blobs_per_ray"] == 0.25 and fast["refine_iterations"] == 0 and fast["binning"] == "auto:1"
     fast["blobs_per_ray"] = -1  # a copy: the registry is untouched
-    assert presets.FAST.blobs_per_ray == 0.15
+    assert presets.FAST.blobs_per_ray == 0.25
     assert presets.options("accurate", blobs_per_ray=0.3)["blobs_per_ray"] == 0.3
     with pytest.raises(ValueError, match="unknown preset 'bogus'.*fast, balanced, accurate, preview, spacetime"):
         presets.options("bogus")
