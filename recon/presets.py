@@ -40,9 +40,25 @@ cores, so read the ratios, not the seconds):
   preview at 80x60 inputs                                0.023       0.2510     0.5472
 
 So balanced now bins to one pixel a voxel ('auto:1': 2x2 on the sim rig's 320x240 cameras) with twice the
-blobs: a lower held-out and 3D error at 0.39 x the time. No binned configuration reached fast's held-out
-error faster, so fast is unchanged. preview (the coarse pass alone on 16 slices, for ~80x60 images:
-the preview preset) ran 43 timesteps per second on one thread.
+blobs: a lower held-out and 3D error at 0.39 x the time.
+
+Issue 22 set speed targets on the sim rig (5 cameras at 320x240, 96x64x64): balanced <= 1.5 s per timestep,
+fast <= 0.25 s, preview >= 30 timesteps per second at 80x60. `firerig bench scale --presets` (each candidate
+5 times, the median of the last 4; one thread; an idle 2-core machine; its presets.png draws the front)
+after this round's kernel work:
+
+  configuration                                      s / timestep   held-out   3D NRMSE
+  balanced (bpr 0.5, 1 resample + nb, ref 15, auto:1)    1.243        0.0873     0.3434   target 1.5: PASS
+  bpr 0.5, ref 10, binning 2                             0.938        0.0891     0.3474
+  fast before (bpr 0.15, 1 resample, auto)               0.292        0.1325     0.3861   target 0.25: missed
+  bpr 0.35, 1 resample, binning 2                        0.252        0.1289     0.3822   (at the target)
+  fast (bpr 0.25, 1 resample, auto:1)                    0.204        0.1429     0.3914   target 0.25: PASS
+  bpr 0.15, 1 resample, binning 2                        0.180        0.1689     0.4242
+  preview at 80x60 inputs                                0.008        0.2510     0.5472   132.8/s: PASS
+
+So fast is now the best held-out error measured safely inside its budget: balanced's binning, a quarter
+of a blob per ray, no refinement (8 % more held-out error than the old fast, at 0.70x its time); bpr 0.35
+sits on the 0.25 s line and run-to-run noise (+-15 % here) would put it over.
 """
 
 from __future__ import annotations
