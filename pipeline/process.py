@@ -26,6 +26,7 @@ import sys
 import threading
 import time
 import warnings
+from typing import Any
 
 import numpy as np
 from tqdm import tqdm
@@ -365,7 +366,7 @@ def run(
     log_path, plot_path = check_outputs(out, provenance, log, force)
     logger = _logger(log_path)
     handler = logger.handlers[-1]
-    stats = {"log": log_path, "computed": 0, "plan_s": plan_s, "startup_s": 0.0, "workers": "none"}
+    stats: dict[str, Any] = {"log": log_path, "computed": 0, "plan_s": plan_s, "startup_s": 0.0, "workers": "none"}
     t_start = time.perf_counter()
     try:
         writer = DensityWriter(out, volume, times, provenance, force, compress)
