@@ -370,6 +370,28 @@ def _child(spec: dict, tree: pathlib.Path) -> dict:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+def run_presets(out: pathlib.Path, log, lines: list[str]) -> int:
+    """`--presets`: the preset study at one thread, its targets' verdicts, presets.json, the summary and the
+    front's plot in `out`."""
+    import numba
+
+    from .harness import limit_blas_threads
+    from .plots import preset_front_plot
+
+    limit_blas_threads(1)
+    numba.set_num_threads(1)
+    log("preset study (sim rig plume, 5 cameras at 320x240, 4 held out; one BLAS and numba thread)")
+    rows = preset_study(log)
+    for name, seconds in PRESET_TARGETS.items():
+        got = next(r["seconds"] for r in rows if r["label"] == f"preset {name}")
+        log(f"  target {name} <= {seconds:g} s/timestep: {got:.3f} s  {'PASS' if got <= seconds else 'FAIL'}")
+    (out / "presets.json").write_text(json.dumps(rows, indent=1, default=str))
+    (out / "summary-presets.txt").write_text("\n".join(lines) + "\n")
+    preset_front_plot(rows, out / "presets.png", PRESET_TARGETS)
+    log(f"bench scale: wrote {out / 'presets.json'}, {out / 'summary-presets.txt'} and {out / 'presets.png'}")
+    return 0
+
+
 def run(args) -> int:
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -388,23 +410,7 @@ def run(args) -> int:
     if fixed:
         raise OptionError(f"--set {fixed[0]}: the bench's scenes set {', '.join(SCENE_KEYS)} themselves")
     if args.presets:
-        import numba
-
-        from .harness import limit_blas_threads
-        from .plots import preset_front_plot
-
-        limit_blas_threads(1)
-        numba.set_num_threads(1)
-        log("preset study (sim rig plume, 5 cameras at 320x240, 4 held out; one BLAS and numba thread)")
-        rows = preset_study(log)
-        for name, seconds in PRESET_TARGETS.items():
-            got = next(r["seconds"] for r in rows if r["label"] == f"preset {name}")
-            log(f"  target {name} <= {seconds:g} s/timestep: {got:.3f} s  {'PASS' if got <= seconds else 'FAIL'}")
-        (out / "presets.json").write_text(json.dumps(rows, indent=1, default=str))
-        (out / "summary-presets.txt").write_text("\n".join(lines) + "\n")
-        preset_front_plot(rows, out / "presets.png", PRESET_TARGETS)
-        log(f"bench scale: wrote {out / 'presets.json'}, {out / 'summary-presets.txt'} and {out / 'presets.png'}")
-        return 0
+        return run_presets(out, log, lines)
     scenes = ("sim", "real") if args.scene == "both" else (args.scene,)
     trees = [("this", ROOT)] + (
         [("baseline", pathlib.Path(args.baseline_tree).resolve())] if args.baseline_tree else []

@@ -329,6 +329,13 @@ def check_outputs(out, provenance: dict, log, force: bool) -> tuple[str, str]:
     return log_path, plot_path
 
 
+def _interrupted(logger, stats: dict, total: int, out) -> KeyboardInterrupt:
+    """Ctrl-C: logged, and the KeyboardInterrupt the CLI prints, saying what was kept."""
+    stored = stats.get("resumed", 0) + stats["computed"]
+    logger.error("interrupted: %d of %d timesteps stored", stored, total)
+    return KeyboardInterrupt(f"{stored} of {total} timesteps stored in {out}; run the same command again to resume")
+
+
 def run(
     take,
     cameras,
@@ -398,11 +405,7 @@ def run(
         stats["plot"] = plot_path
         logger.info("done: %d computed, %d resumed, %.1f s", stats["computed"], stats["resumed"], stats["wall_s"])
     except KeyboardInterrupt:
-        stored = stats.get("resumed", 0) + stats["computed"]
-        logger.error("interrupted: %d of %d timesteps stored", stored, len(times))
-        raise KeyboardInterrupt(
-            f"{stored} of {len(times)} timesteps stored in {out}; run the same command again to resume"
-        ) from None
+        raise _interrupted(logger, stats, len(times), out) from None
     except BaseException as e:
         logger.error("failed: %s: %s", e.__class__.__name__, e)
         raise

@@ -92,3 +92,21 @@ def test_no_product_file_refers_outside_the_repository():
         str(p.relative_to(ROOT)) for p in files if p.is_file() and p.suffix != ".pyc" and pattern.search(p.read_bytes())
     ]
     assert not bad, f"product files that refer to ../shared: {bad}"
+
+
+def test_every_package_face_lists_what_it_exports():
+    """Each package's __init__ says what it is and lists its exports in __all__, every name resolving; capture's
+    and pipeline's resolve on first use, so importing them loads neither numpy nor a camera library
+    (pipeline.cli pins BLAS threads before numpy loads)."""
+    import importlib
+    import subprocess
+    import sys
+
+    for name in LAYERS:
+        pkg = importlib.import_module(name)
+        assert pkg.__doc__ and pkg.__all__, name
+        for attr in pkg.__all__:
+            assert getattr(pkg, attr) is not None, f"{name}.{attr}"
+    code = "import sys, capture, pipeline; print(sorted({'numpy', 'gi', 'h5py'} & set(sys.modules)))"
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
