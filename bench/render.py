@@ -41,6 +41,7 @@ import numpy as np
 from recon.errors import OptionError
 
 from . import harness
+from .scalarflow import scalarflow_box, scalarflow_model
 
 if TYPE_CHECKING:
     from recon.geometry import Volume
@@ -68,7 +69,6 @@ COLUMNS = (
 )
 SCALARFLOW_INPUTS = ("train00", "train01", "train03", "train04")
 SCALARFLOW_HELDOUT = ("train02",)
-_Y_UP_TO_Z_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 
 
 def label(method: str, layers) -> str:
@@ -140,33 +140,6 @@ def sim_scene(kind: str, quick: bool, log=print) -> RenderScene:
 
 
 # ----------------------------------------------------------------------------------------- ScalarFlow
-
-
-def scalarflow_model(camera: dict, size: tuple[int, int]):
-    """Pinhole mrcal model (world z up) of one info.json camera at image size (W, H): NeRF camera-to-world
-    (x right, y up, looking down -z; world y up) turned to mrcal's (x right, y down, z forward)."""
-    import mrcal
-
-    W, H = size
-    c2w = np.asarray(camera["transform_matrix"], float)
-    R = _Y_UP_TO_Z_UP @ c2w[:3, :3] @ np.diag([1.0, -1.0, -1.0])
-    t = _Y_UP_TO_Z_UP @ c2w[:3, 3]
-    f = 0.5 * W / np.tan(0.5 * float(camera["camera_angle_x"]))
-    return mrcal.cameramodel(
-        intrinsics=("LENSMODEL_PINHOLE", np.array([f, f, (W - 1) / 2, (H - 1) / 2])),
-        imagersize=np.array([W, H]),
-        rt_cam_ref=mrcal.rt_from_Rt(np.vstack([R.T, -R.T @ t])),
-    )
-
-
-def scalarflow_box(info: dict) -> tuple[np.ndarray, np.ndarray]:
-    """(lo, hi) of the reconstruction box, world z up: voxel_matrix (columns 0 and 2 swapped, as HyFluid's
-    loader does) applied to the unit cube scaled by voxel_scale."""
-    M = np.asarray(info["voxel_matrix"], float)
-    R = M[:3, :3][:, [2, 1, 0]]
-    s = np.asarray(info["voxel_scale"], float)
-    corners = np.array([R @ (np.array(u) * s) + M[:3, 3] for u in np.ndindex(2, 2, 2)]) @ _Y_UP_TO_Z_UP.T
-    return corners.min(axis=0), corners.max(axis=0)
 
 
 def read_frame(path, frame: int, size: tuple[int, int]) -> np.ndarray:

@@ -38,6 +38,7 @@ import time
 import numpy as np
 
 from bench import harness  # absolute: also run as a script (--one)
+from bench.scalarflow import scalarflow_models, scalarflow_volume
 
 ROOT = harness.ROOT
 SCALARFLOW = harness.SCALARFLOW_DATA
@@ -47,43 +48,9 @@ REAL_FRAMES = (40, 41)
 REAL_SHAPE = (96, 64, 64)
 SIM_FRAMES_SEED = (1, 2)  # the plume's seed for the two timesteps (two different flames, same rig)
 # firerig world (z up) from the NeRF world (+y up): x' = x, y' = -z, z' = y (a rotation, det +1)
-NERF_TO_WORLD = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 
 
 # ------------------------------------------------------------------------------------- ScalarFlow loader
-
-
-def scalarflow_models(info: dict) -> dict:
-    """name -> mrcal pinhole model (1080x1920) in firerig's z-up world, from info.json's NeRF cameras."""
-    import mrcal
-
-    out = {}
-    for cam in info["train_videos"] + info["test_videos"]:
-        H, W = (int(v) for v in cam["camera_hw"])
-        f = 0.5 * W / np.tan(0.5 * float(cam["camera_angle_x"]))
-        T = np.asarray(cam["transform_matrix"], float)
-        R_c2w = NERF_TO_WORLD @ T[:3, :3] @ np.diag([1.0, -1.0, -1.0])  # mrcal: x right, y down, z forward
-        C = NERF_TO_WORLD @ T[:3, 3]
-        Rt = np.vstack([R_c2w.T, -R_c2w.T @ C])
-        out[cam["file_name"].split(".")[0]] = mrcal.cameramodel(
-            intrinsics=("LENSMODEL_PINHOLE", np.array([f, f, (W - 1) / 2.0, (H - 1) / 2.0])),
-            imagersize=np.array([W, H]),
-            rt_cam_ref=mrcal.rt_from_Rt(Rt),
-        )
-    return out
-
-
-def scalarflow_volume(info: dict, shape=REAL_SHAPE):
-    """The data set's reconstruction box (voxel_matrix with columns 0 and 2 swapped, as HyFluid loads it,
-    times voxel_scale) as an axis-aligned recon Volume in firerig's world."""
-    from recon.geometry import Volume
-
-    V = np.asarray(info["voxel_matrix"], float)
-    R = V[:3, [2, 1, 0]]
-    s = np.broadcast_to(np.asarray(info["voxel_scale"], float), (3,))
-    corners = np.array([[i, j, k] for i in (0, 1) for j in (0, 1) for k in (0, 1)], float) * s
-    world = (corners @ R.T + V[:3, 3]) @ NERF_TO_WORLD.T
-    return Volume(tuple(world.min(axis=0)), tuple(world.max(axis=0)), shape)
 
 
 def scalarflow_frames(root: pathlib.Path, name: str, frames) -> list[np.ndarray]:
@@ -117,7 +84,7 @@ def _scenes(spec: dict):
         root = pathlib.Path(spec["root"])
         info = json.loads((root / "info.json").read_text())
         full = scalarflow_models(info)
-        volume = scalarflow_volume(info)
+        volume = scalarflow_volume(info, REAL_SHAPE)
         f = 1080 // int(spec["width"])
         models = {n: binned_model(full[n], f) for n in full}
         frames = {

@@ -17,7 +17,7 @@ pytestmark = pytest.mark.skipif(
 
 def test_scalarflow_cameras_see_the_box_from_its_side_and_below_its_top():
     info = json.loads((S.SCALARFLOW / "info.json").read_text())
-    models, vol = S.scalarflow_models(info), S.scalarflow_volume(info)
+    models, vol = S.scalarflow_models(info), S.scalarflow_volume(info, S.REAL_SHAPE)
     assert set(models) == set(S.REAL_INPUTS) | {S.REAL_HELDOUT} and vol.shape == S.REAL_SHAPE
     assert np.allclose(vol.voxel, vol.voxel[0], rtol=1e-6)  # cubic 7.7 mm voxels
     centre = 0.5 * (np.asarray(vol.lo) + np.asarray(vol.hi))
@@ -34,7 +34,7 @@ def test_scalarflow_smoke_lies_inside_the_projected_box():
     import cv2
 
     info = json.loads((S.SCALARFLOW / "info.json").read_text())
-    m, vol = S.scalarflow_models(info)["train00"], S.scalarflow_volume(info)
+    m, vol = S.scalarflow_models(info)["train00"], S.scalarflow_volume(info, S.REAL_SHAPE)
     img = S.scalarflow_frames(S.SCALARFLOW, "train00", [5])[0]
     assert img.shape == (1920, 1080) and img.dtype == np.uint8
     g = np.stack(np.meshgrid(*[np.linspace(vol.lo[i], vol.hi[i], 6) for i in range(3)], indexing="ij"), -1)
