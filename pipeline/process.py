@@ -188,63 +188,114 @@ def check_execution(workers: int | None, scheduler: str | None) -> None:
             ) from None
 
 
+POLL_S = 0.25  # how often the parent, waiting for results, looks at the Ctrl-C flag
+
+
+class Interrupt:
+    """Ctrl-C while the parent waits for results: SIGINT sets a flag that the result loops check every POLL_S
+    (Python drops a KeyboardInterrupt raised inside a weakref callback or a finaliser - seen under load - so
+    the exception alone can be lost)."""
+
+    def __init__(self):
+        self.flag = threading.Event()
+
+    @contextlib.contextmanager
+    def installed(self):
+        if threading.current_thread() is not threading.main_thread():  # signals reach the main thread only
+            yield self
+            return
+
+        def handler(signum, frame):
+            self.flag.set()
+            raise KeyboardInterrupt
+
+        old = signal.signal(signal.SIGINT, handler)
+        try:
+            yield self
+        finally:
+            signal.signal(signal.SIGINT, old)
+
+    def check(self) -> None:
+        if self.flag.is_set():
+            raise KeyboardInterrupt
+
+
 @contextlib.contextmanager
 def executor(workers: int, scheduler: str | None):
     """Yields (results(fn, items) -> iterator in completion order, description); workers are started and warm."""
     alone = scheduler is None and workers == 1  # one worker alone may run numba's kernels on every core (issue 12)
-    with one_thread_env(numba=not alone):  # inherited by every worker process started in here
-        if scheduler is None:
-            with concurrent.futures.ProcessPoolExecutor(
-                workers, multiprocessing.get_context("spawn"), initializer=_exit_with, initargs=(os.getpid(),)
-            ) as pool:
-                concurrent.futures.wait([pool.submit(_ready) for _ in range(workers)])
+    with one_thread_env(numba=not alone), Interrupt().installed() as interrupt:  # the env: inherited by workers
+        with _local(workers, interrupt) if scheduler is None else _dask(scheduler, interrupt) as ex:
+            yield ex
 
-                def results(fn, items):
-                    futures = [pool.submit(fn, x) for x in items]
-                    try:
-                        for fut in concurrent.futures.as_completed(futures):
-                            yield fut.result()
-                    finally:
-                        for fut in futures:
-                            fut.cancel()
 
-                try:
-                    yield results, f"{workers} local worker process{'es' * (workers > 1)}"
-                except BaseException:  # Ctrl-C or an error: the running tasks' results are not wanted
-                    _stop_workers(pool)
-                    raise
-            return
-        import dask
-        import distributed
+@contextlib.contextmanager
+def _local(workers: int, interrupt: Interrupt):
+    """executor's local worker processes (spawn), stopped at once on Ctrl-C or an error."""
+    with concurrent.futures.ProcessPoolExecutor(
+        workers, multiprocessing.get_context("spawn"), initializer=_exit_with, initargs=(os.getpid(),)
+    ) as pool:
+        concurrent.futures.wait([pool.submit(_ready) for _ in range(workers)])
 
-        with contextlib.ExitStack() as stack:
-            target = scheduler
-            from .dask_setup import QUIET_CONFIG, WorkerSetup
+        def results(fn, items):
+            pending = {pool.submit(fn, x) for x in items}
+            try:
+                while pending:
+                    done, pending = concurrent.futures.wait(pending, POLL_S, concurrent.futures.FIRST_COMPLETED)
+                    interrupt.check()
+                    for fut in done:
+                        yield fut.result()
+            finally:
+                for fut in pending:
+                    fut.cancel()
 
-            if scheduler.startswith("local-dask:"):
-                stack.enter_context(dask.config.set(QUIET_CONFIG))  # the nannies pass it on to their workers
-                target = stack.enter_context(
-                    distributed.LocalCluster(
-                        n_workers=int(scheduler.partition(":")[2]),
-                        threads_per_worker=1,
-                        processes=True,
-                        dashboard_address=None,
-                        silence_logs=logging.ERROR,
-                    )
+        try:
+            yield results, f"{workers} local worker process{'es' * (workers > 1)}"
+        except BaseException:  # Ctrl-C or an error: the running tasks' results are not wanted
+            _stop_workers(pool)
+            raise
+
+
+@contextlib.contextmanager
+def _dask(scheduler: str, interrupt: Interrupt):
+    """executor's Dask client: a local cluster it starts (local-dask:N) or the scheduler at an address."""
+    import dask
+    import distributed
+
+    from .dask_setup import QUIET_CONFIG, WorkerSetup
+
+    with contextlib.ExitStack() as stack:
+        target = scheduler
+        if scheduler.startswith("local-dask:"):
+            stack.enter_context(dask.config.set(QUIET_CONFIG))  # the nannies pass it on to their workers
+            target = stack.enter_context(
+                distributed.LocalCluster(
+                    n_workers=int(scheduler.partition(":")[2]),
+                    threads_per_worker=1,
+                    processes=True,
+                    dashboard_address=None,
+                    silence_logs=logging.ERROR,
                 )
-            client = stack.enter_context(distributed.Client(target, timeout=f"{SCHEDULER_TIMEOUT_S}s"))
-            client.register_plugin(WorkerSetup())  # every worker, also one that joins or restarts later
+            )
+        client = stack.enter_context(distributed.Client(target, timeout=f"{SCHEDULER_TIMEOUT_S}s"))
+        client.register_plugin(WorkerSetup())  # every worker, also one that joins or restarts later
 
-            def results(fn, items):
-                futures = [client.submit(fn, x, pure=False) for x in items]
-                try:
-                    for fut in distributed.as_completed(futures):
+        def results(fn, items):
+            futures = [client.submit(fn, x, pure=False) for x in items]
+            ready = distributed.as_completed(futures)
+            try:
+                while not ready.is_empty():
+                    interrupt.check()
+                    batch = ready.next_batch(block=False)
+                    if not batch:
+                        time.sleep(POLL_S)
+                    for fut in batch:
                         yield fut.result()
                         fut.release()
-                finally:
-                    client.cancel(futures)
+            finally:
+                client.cancel(futures)
 
-            yield results, f"Dask cluster {client.scheduler.address} ({len(client.nthreads())} workers)"
+        yield results, f"Dask cluster {client.scheduler.address} ({len(client.nthreads())} workers)"
 
 
 def _stop_workers(pool: concurrent.futures.ProcessPoolExecutor) -> None:

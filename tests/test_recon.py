@@ -262,9 +262,8 @@ def test_options_round_trip_and_resolve(scene):
     opts = presets.FAST.replace(n_slices=6, resample_steps=0)
     assert recon.ReconOptions.from_dict(opts.to_dict()) == opts and dict(**opts) == opts.to_dict()
     res = run(images, opts)
-    assert (
-        res.resolved.blob_spacing == pytest.approx(res.options["blob_spacing"]) and res.resolved.blobs_per_ray == 0.15
-    )
+    assert res.resolved.blob_spacing == pytest.approx(res.options["blob_spacing"])
+    assert res.resolved.blobs_per_ray == presets.FAST.blobs_per_ray
     again = recon.reconstruct({n: images[n] for n in INPUTS}, MODELS, VOLUME, res.resolved, I_inf=240.0)
     assert np.array_equal(again.density(), res.density())  # the resolved options reproduce the result
     assert recon.ReconOptions.parse_set(["n_slices=24", "solver=fista", "I_inf=200"]) == {
