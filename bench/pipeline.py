@@ -1,6 +1,8 @@
 """Pipeline throughput: timesteps/s on 1 and 2 local workers and on Dask (2 workers); cost as the take grows.
 
 `firerig bench pipeline [--timesteps 8 --preset fast] [--realistic 32] [--real 16] [--repeat 3]`
+`firerig bench pipeline --profile --realistic 32 --timesteps 0 --lengths ""`: where a window's time goes
+(bench.profiling: cProfile in this process, then getrusage per task on local and Dask workers)
 
 Every figure comes from the same run on the same machine; the peer is one local worker. Three kinds of run:
   short      --timesteps of --preset (fast) on a take grown from 2 recorded framesets (today's quick check),
@@ -44,6 +46,11 @@ def add_arguments(p) -> None:
     p.add_argument("--realistic", type=int, default=32, help="timesteps of the default preset (0: skip)")
     p.add_argument("--real", type=int, default=0, help="timesteps of the default preset on ScalarFlow (0: skip)")
     p.add_argument("--repeat", type=int, default=3, help="runs of each configuration (fastest and median kept)")
+    p.add_argument(
+        "--profile",
+        action="store_true",
+        help="instead: where a space-time window of the realistic take spends its time (bench.profiling)",
+    )
 
 
 def grow_take(src, dst, reps: int) -> None:
@@ -140,9 +147,17 @@ def _takes(args, out: pathlib.Path, main) -> tuple[dict, pathlib.Path, list[tupl
 def run(args) -> int:
     from pipeline.cli import main
 
+    if args.profile and args.realistic < 24:
+        raise OptionError("--profile profiles the realistic take: give --realistic N (N >= 24)")
     out = pathlib.Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     kinds, _, growth = _takes(args, out, main)
+    if args.profile:
+        from .profiling import profile
+
+        take, cams, _, n = kinds["realistic"]
+        profile(take, cams, n)
+        return 0
     configs = [
         (kind, label, n, workers, scheduler, take, cams, preset)
         for kind, (take, cams, preset, n) in kinds.items()
