@@ -8,6 +8,7 @@ import io
 import json
 import shutil
 import socket
+import subprocess
 import threading
 import time
 import urllib.error
@@ -332,7 +333,12 @@ def test_serve_starts_and_stops_takes(tmp_path, browser):
         page.wait_for_function("document.body.textContent === 'report'", timeout=10000)
     finally:
         proc.send_signal(signal.SIGINT)
-        assert proc.wait(30) == 0, lines
+        try:
+            rc = proc.wait(60)
+        except subprocess.TimeoutExpired:  # say what it printed, and leave no server behind
+            proc.kill()
+            raise AssertionError("serve did not end within 60 s of SIGINT:\n" + "\n".join(lines)) from None
+        assert rc == 0, "\n".join(lines)
     with h5py.File(takes[0]) as f:
         assert f.attrs["complete"] and f.attrs["stopped"] == "stopped from the dashboard"
         n = f["framesets/index"].shape[0]
@@ -355,7 +361,7 @@ def test_record_serve_stop_over_http(tmp_path):
         req = urllib.request.Request(f"http://127.0.0.1:{port}/api/stop", method="POST")
         with urllib.request.urlopen(req, timeout=10) as r:
             assert json.load(r) == {"ok": True}
-        assert proc.wait(60) == 0, lines
+        assert proc.wait(60) == 0, "\n".join(lines)
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -99,6 +99,7 @@ def test_preview_on_the_dashboard_state(tmp_path, models):
     """`record --serve --live-recon`: the dashboard's state carries the preview's pictures."""
     port = free_port()
     argv = ["record", SMALL, "--seconds", 120, "-o", tmp_path / "t.h5", "--serve", port, "--live-recon", models]
+    argv.append("--allow-drops")  # on 2 loaded cores the recorder may drop frames (exit 1); not this test's subject
     proc, lines = start_cli([*argv, "--live-every", "4"], "dashboard at")
     try:
         deadline = time.monotonic() + 60
@@ -110,7 +111,7 @@ def test_preview_on_the_dashboard_state(tmp_path, models):
         p = state["preview"]
         assert p["done"] >= 1 and p["every"] == 4 and p["max_projection"].startswith("data:image/png")
         urllib.request.urlopen(urllib.request.Request(f"http://127.0.0.1:{port}/api/stop", method="POST"), timeout=10)
-        assert proc.wait(60) == 0, lines
+        assert proc.wait(60) == 0, "\n".join(lines)
     finally:
         if proc.poll() is None:
             proc.kill()
