@@ -144,8 +144,10 @@ def preset_front_plot(rows, png, targets: dict) -> None:
     non-dominated front, the presets as stars and their speed targets (preset -> s) as dotted lines."""
     plt = _pyplot()
     fig, ax = plt.subplots(figsize=(6.5, 4.5))
+    from .harness import pareto_front
+
     pts = [(v["seconds"], v["heldout_rel_rmse"], v["label"]) for v in rows]
-    front = [p for p in pts if not any(q[0] <= p[0] and q[1] <= p[1] and q[:2] != p[:2] for q in pts)]
+    front = [p for p, on in zip(pts, pareto_front([p[0] for p in pts], [p[1] for p in pts])) if on]
     ax.scatter([p[0] for p in pts], [p[1] for p in pts], c="0.6", s=16, label="candidate")
     f = sorted(front)
     ax.plot([p[0] for p in f], [p[1] for p in f], "-", c="C3", lw=1, label="non-dominated front")
