@@ -9,6 +9,8 @@ from __future__ import annotations
 import contextlib
 import os
 import shutil
+import socket
+import struct
 
 import pytest
 
@@ -58,3 +60,23 @@ def streaming(sim_or_address, settings: CameraSettings, **options):
         yield cam
     finally:
         cam.close()
+
+
+def gvcp_read_memory(host: str, address: int, count: int, timeout_s: float = 2.0) -> bytes:
+    """`count` bytes of a GigE Vision device's memory from `address`: GVCP READMEM_CMD (0x0084) on UDP 3956,
+    up to 512 bytes a request (reads need no control privilege, so an open AravisCamera may hold it)."""
+    out = b""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.settimeout(timeout_s)
+        for req_id in range(1, 0xFFFF):
+            if len(out) >= count:
+                return out[:count]
+            n = min(512, -(-(count - len(out)) // 4) * 4)  # whole 32-bit words
+            s.sendto(struct.pack(">BBHHHIHH", 0x42, 1, 0x84, 8, req_id, address + len(out), 0, n), (host, 3956))
+            ack = s.recv(12 + n)
+            status, answer, _, ack_id = struct.unpack(">HHHH", ack[:8])
+            if status or answer != 0x85 or ack_id != req_id:
+                raise CaptureError(f"{host}: READMEM at {address + len(out):#x} answered status {status:#x}")
+            out += ack[12:]
+    raise CaptureError(f"{host}: READMEM of {count} bytes did not finish")
+

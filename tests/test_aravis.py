@@ -22,6 +22,7 @@ from tests.aravis_sim import (
     _aravis,
     fake_rig_text,
     gige_frame_gap,
+    gvcp_read_memory,
     port_free,
     simulators,
     streaming,
@@ -291,17 +292,12 @@ def _simulator_xml(sim, tmp_path, name: str, transform) -> str:
 
 
 def _genicam_document(sim) -> str:
-    """The simulator's GenICam XML as text. get_genicam_xml's buffer can run past the document (stray bytes,
-    seen both as bytes and, through GI, as str with arbitrary characters): only the document is kept, cut at
-    its end tag before any decoding."""
-    with contextlib.closing(AravisCamera("probe", sim.address)) as probe:
-        probe.open()
-        raw = probe._dev.get_genicam_xml()[0]
-    tag = "</RegisterDescription>"
-    if isinstance(raw, str):
-        return raw[: raw.index(tag) + len(tag)]
-    data = bytes(raw)
-    return data[: data.index(tag.encode()) + len(tag)].decode("utf-8")
+    """The simulator's GenICam XML as text, read as bytes with GVCP READMEM from the address and length its
+    first URL register (0x200, "Local:NAME;ADDRESS;LENGTH" in hex) gives. Aravis's get_genicam_xml is not
+    used: PyGObject decodes its buffer as UTF-8 including stray bytes past the document, which can fail."""
+    url = gvcp_read_memory(sim.address, 0x200, 512).split(b"\0")[0].decode("ascii")
+    _, address, length = url.split(";")
+    return gvcp_read_memory(sim.address, int(address, 16), int(length, 16)).decode("utf-8")
 
 
 def test_action_trigger_on_the_plain_simulator_is_a_one_line_error(sims):
