@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
 import sys
-import threading
 
 from recon.errors import OptionError
 
@@ -103,15 +103,27 @@ def run(args) -> int:
     ).start()
     print(f"dashboard of rig {rig.name}: {dash.url}  (Ctrl-C ends)", file=sys.stderr, flush=True)
     try:
-        threading.Event().wait()
-    except KeyboardInterrupt:
+        _wait_for_ctrl_c()
         if dash.live is not None and not dash.live.meta.get("ended"):
+            print("serve: interrupted; ending the take", file=sys.stderr, flush=True)
             dash.live.request_stop("interrupted")
             if starter.thread is not None:
                 starter.thread.join(30)
     finally:
         dash.close()
+    print("serve: stopped", file=sys.stderr, flush=True)
     return 0
+
+
+def _wait_for_ctrl_c() -> None:
+    """Block until SIGINT, through pipeline.process.Interrupt's flag (the KeyboardInterrupt alone can be lost
+    when it is raised inside a finaliser)."""
+    from pipeline.process import POLL_S, Interrupt
+
+    interrupt = Interrupt()
+    with contextlib.suppress(KeyboardInterrupt), interrupt.installed():
+        while not interrupt.flag.wait(POLL_S):
+            pass
 
 
 def start_record_dashboard(args, rig_path: str, take: str):
