@@ -111,7 +111,9 @@ class _Problem:
             assert M is not None  # MATRIX_ALWAYS
             Ph = M[:, self.cols].tocsr()
             rows = np.flatnonzero(np.diff(Ph.indptr))
-            self.P[n] = Ph[rows]
+            # float64 once: scipy multiplies a float32 matrix by a float64 vector by upcasting a copy of its
+            # data on every product (the same sums, ~1.4x slower and 8 bytes a value more traffic each time)
+            self.P[n] = Ph[rows].astype(np.float64)
             self.PT[n] = self.P[n].T.tocsr()  # P^T as rows: the gradient's product ~2x faster than CSC's, same sums
             pix = op.rays[rows]
             bg = np.broadcast_to(np.asarray(background.get(n, 0.0), float), images[n].shape).ravel()[pix]
