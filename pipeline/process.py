@@ -20,6 +20,7 @@ import multiprocessing
 import os
 import pathlib
 import re
+import shutil
 import signal
 import socket
 import sys
@@ -41,7 +42,7 @@ from recon.options import ReconOptions
 from .blas import one_thread_env
 from .density import GREY, RGB, DensityWriter, open_h5, read_figures, sha256
 from .recon_options import check_memory, check_options, parse_set
-from .reconstruct import Task, check_models, run_task, scene_parameters, take_estimates
+from .reconstruct import Task, check_models, run_task, scene_parameters, share_window_geometry, take_estimates
 from .workers import ready as _ready
 
 RUN_DEFAULTS = {
@@ -420,11 +421,22 @@ def run(
     )
     t_plan = time.perf_counter()
     tasks, volume, times, provenance = plan(take, cameras, timesteps, preset, options, n_workers)
-    plan_s = time.perf_counter() - t_plan  # the parent's own start-up (for voxels: poses, model selection)
     log_path, plot_path = check_outputs(out, provenance, log, force)
+    geometry = f"{out}.geometry"  # for the workers, removed at the end (shared_geometry)
+    t_geometry = time.perf_counter()
+    tasks = shared_geometry(tasks, geometry)
+    geometry_s = time.perf_counter() - t_geometry
+    plan_s = time.perf_counter() - t_plan  # the parent's own start-up (for voxels: poses, model selection)
     logger = _logger(log_path)
     handler = logger.handlers[-1]
-    stats: dict[str, Any] = {"log": log_path, "computed": 0, "plan_s": plan_s, "startup_s": 0.0, "workers": "none"}
+    stats: dict[str, Any] = {
+        "log": log_path,
+        "computed": 0,
+        "plan_s": plan_s,
+        "geometry_s": geometry_s,
+        "startup_s": 0.0,
+        "workers": "none",
+    }
     t_start = time.perf_counter()
     try:
         writer = DensityWriter(out, volume, times, provenance, force, compress)
@@ -439,7 +451,10 @@ def run(
             json.dumps(provenance["parameters"]),
         )
         logger.info(
-            "planned in %.1f s (inputs checked and hashed%s)", plan_s, ", poses and model" * ("poses" in provenance)
+            "planned in %.1f s (inputs checked and hashed%s; %.1f s the workers' camera geometry)",
+            plan_s,
+            ", poses and model" * ("poses" in provenance),
+            geometry_s,
         )
         try:
             if writer.todo:
@@ -461,6 +476,23 @@ def run(
         logger.error("failed: %s: %s", e.__class__.__name__, e)
         raise
     finally:
+        shutil.rmtree(geometry, ignore_errors=True)
         logger.removeHandler(handler)
         handler.close()
     return stats
+
+
+def shared_geometry(tasks: list, folder: str) -> list:
+    """Window tasks (method voxels) with the camera geometry they all need built once here and saved in
+    `folder` for the workers (pipeline.reconstruct.share_window_geometry); a worker that cannot see the folder
+    (a cluster without it on a shared filesystem) builds its own. Other tasks as they are."""
+    if not tasks or not tasks[0].window:
+        return tasks
+    shutil.rmtree(folder, ignore_errors=True)
+    os.makedirs(folder)
+    try:
+        share_window_geometry(tasks[0], folder)
+    except BaseException:
+        shutil.rmtree(folder, ignore_errors=True)
+        raise
+    return [dataclasses.replace(t, geometry=os.path.abspath(folder)) for t in tasks]

@@ -12,6 +12,8 @@ import time
 import numpy as np
 
 import recon
+import recon.cache
+import recon.render
 import recon.spacetime
 from calib.formats import load_camera_models
 from capture.recording import Take
@@ -64,6 +66,7 @@ class Task:
     window: tuple = ()  # method voxels: the framesets solved in sequence (the first `warmup` not stored)
     warmup: int = 0
     poses: tuple = ()  # method voxels: (name, rt_cam_ref (6,)) of the refined input cameras
+    geometry: str = ""  # a folder of camera geometry the parent built for the workers (recon.cache.shared_folder)
 
 
 _open = Cache(1, on_evict=lambda entry: entry[0].close())  # per worker: the last take, its models, backgrounds
@@ -165,16 +168,37 @@ def take_estimates(take: Take, models: dict, inputs, framesets, params: dict) ->
     return out
 
 
-def reconstruct_window(task: Task) -> list[dict]:
-    """Reconstruct a window of timesteps in sequence (method voxels, in a worker): index, density, velocity,
-    gains, empty blobs and quality figures for each stored timestep."""
+def window_cameras(task: Task, models: dict) -> dict:
+    """name -> model of the task's input cameras, with the refined poses of a window task."""
     import mrcal
 
-    take, models, backgrounds = _inputs(task)
     cams = {n: models[n] for n in task.inputs}
     for n, rt in task.poses:
         cams[n] = mrcal.cameramodel(cams[n])
         cams[n].rt_cam_ref(np.asarray(rt, float))
+    return cams
+
+
+def share_window_geometry(task: Task, folder) -> None:
+    """Save in `folder` (recon.cache.shared_folder) the camera geometry every window task of this take needs,
+    so that each worker loads it instead of building it: the refined inputs' fit operators and hull pixels
+    (recon.spacetime.fit_geometry) and the held-out cameras' render operators. Run in the parent, whose plan
+    has built most of it already."""
+    take, models, _ = _inputs(task)
+    opts = recon.ReconOptions.from_dict({k: v for k, v in task.options.items() if k in recon.ReconOptions.keys()})
+    held = [h for h in take.holdout_cameras() if h in models]
+    with recon.cache.shared_folder(folder, save=True):
+        recon.spacetime.fit_geometry(window_cameras(task, models), task.volume, opts)
+        for h in held:
+            recon.render.render_operator(task.volume, models[h])
+    _open.clear()  # the parent keeps no take open
+
+
+def reconstruct_window(task: Task) -> list[dict]:
+    """Reconstruct a window of timesteps in sequence (method voxels, in a worker): index, density, velocity,
+    gains, empty blobs and quality figures for each stored timestep."""
+    take, models, backgrounds = _inputs(task)
+    cams = window_cameras(task, models)
     frames = [take.images(f, task.inputs) for f in task.window]
     if not all(frames):
         empty = [f for f, im in zip(task.window, frames) if not im]
@@ -236,7 +260,8 @@ def velocity_error(v, v_true, rho_true) -> float:
 
 def run_task(task: Task) -> list[dict]:
     """A worker's entry: a window (method voxels) or one timestep, as a list of results."""
-    return reconstruct_window(task) if task.window else [reconstruct_timestep(task)]
+    with recon.cache.shared_folder(task.geometry or None):
+        return reconstruct_window(task) if task.window else [reconstruct_timestep(task)]
 
 
 def reconstruct_timestep(task: Task) -> dict:

@@ -18,7 +18,7 @@ from .cache import Cache
 from .geometry import Volume, model_key
 
 VOXEL_PIXEL_CACHE_BYTES = 256 << 20  # per process: the voxel centres' pixels of the cameras a take uses
-_voxel_pixel_cache = Cache(VOXEL_PIXEL_CACHE_BYTES, lambda idx: idx.nbytes)
+_voxel_pixel_cache = Cache(VOXEL_PIXEL_CACHE_BYTES, lambda idx: idx.nbytes, shared="voxel-pixels")
 
 MAD_TO_SIGMA = 1.4826  # sigma of a Gaussian from its median absolute deviation
 
@@ -79,15 +79,7 @@ class VisualHull:
     def contains_voxels(self, volume: Volume) -> np.ndarray:
         """(Z, Y, X) bool: contains() of the volume's voxel centres, their pixels cached per camera and volume
         (a take's timesteps share them)."""
-        key = (volume.lo, volume.hi, volume.shape)
-        pixels = {}
-        for n, mask in self.masks.items():
-            model, shape = self.cameras[n], mask.shape
-
-            def make(model=model, shape=shape) -> np.ndarray:
-                return pixel_index(model, voxel_centres(volume), shape)
-
-            pixels[n] = _voxel_pixel_cache.get(key + model_key(model) + shape, make)
+        pixels = {n: voxel_pixels(volume, self.cameras[n], mask.shape) for n, mask in self.masks.items()}
         return self._inside(pixels).reshape(volume.shape)
 
     def _inside(self, pixels: dict) -> np.ndarray:
@@ -147,3 +139,10 @@ def hull_for(
         blob_sigma_m * m.intrinsics()[1][0] / np.linalg.norm(centre - camera_center(m)) for m in cameras.values()
     )
     return VisualHull.from_depth(depth, cameras, k, margin_px + int(np.ceil(sigma_px)), floor)
+
+
+def voxel_pixels(volume: Volume, model: mrcal.cameramodel, shape: tuple) -> np.ndarray:
+    """pixel_index of the volume's voxel centres in an (H, W) = shape image of `model`, cached per camera
+    and volume (a take's timesteps share them; recon.cache, shared)."""
+    key = (volume.lo, volume.hi, volume.shape, *model_key(model), tuple(shape))
+    return _voxel_pixel_cache.get(key, lambda: pixel_index(model, voxel_centres(volume), tuple(shape)))

@@ -121,7 +121,7 @@ BACKPROJECT_BLOCK_BYTES = 64 << 20  # P^T r's scratch: at most 16 blocks of the 
 RAY_OPERATOR_MATRIX_BYTES = 128 << 20  # a camera's operator keeps its rows as a matrix up to this size
 RAY_OPERATOR_CACHE_BYTES = 2 << 30  # operators (chords and matrices) kept per process
 BYTES_PER_SAMPLE = 14.0  # CSR bytes per midpoint sample (float32 + int32, ~1.7 distinct voxels a sample)
-_ray_operator_cache = Cache(RAY_OPERATOR_CACHE_BYTES, lambda op: op.nbytes)
+_ray_operator_cache = Cache(RAY_OPERATOR_CACHE_BYTES, lambda op: op.nbytes, shared="ray-operator")
 
 
 @dataclasses.dataclass(eq=False)
@@ -218,6 +218,11 @@ def ray_operator(
     return _ray_operator_cache.get(key, lambda: _build_ray_operator(volume, model, step, chunk, cap))
 
 
+def render_operator(volume: Volume, model: mrcal.cameramodel, step: float | None = None) -> RayOperator:
+    """render_image's operator: ray_operator's chords only (matrix-free, any image size)."""
+    return ray_operator(volume, model, step, max_matrix_bytes=0)
+
+
 def _build_ray_operator(volume: Volume, model: mrcal.cameramodel, step: float | None, chunk: int, cap: int):
     W, H = (int(v) for v in model.imagersize())
     origin, dirs, t0, t1, n = _ray_chords(volume, model, step, chunk)
@@ -267,5 +272,5 @@ def render_image(
         )
     if rho.shape != volume.shape:
         raise InputError(f"density shape {rho.shape} does not match the volume's {volume.shape}")
-    L = sigma_t * ray_operator(volume, model, step, max_matrix_bytes=0).image(rho)
+    L = sigma_t * render_operator(volume, model, step).image(rho)
     return forward(L, float(np.mean(I_inf)), background)

@@ -28,10 +28,10 @@ from . import resolution
 from ._kernels.flow import jacobi_iterations
 from .errors import InputError
 from .geometry import Volume
-from .hull import VisualHull
+from .hull import VisualHull, voxel_pixels
 from .lbfgsb import minimize_nonneg
 from .options import ReconOptions
-from .render import ray_operator, render_image
+from .render import RayOperator, ray_operator, render_image
 
 HULL_DN = 3.0  # a pixel is smoke 3 DN above its background (8-bit data: a few quantization steps)
 HULL_DILATE_PX = 2  # masks grown by 2 binned pixels before the hull is carved
@@ -97,6 +97,24 @@ def hull_mask(
     return VisualHull(masks, cameras).contains_voxels(volume)
 
 
+def fit_operator(volume: Volume, model: mrcal.cameramodel) -> RayOperator:
+    """fit_frame's ray operator of a (binned) camera: with its matrix at any size (only the hull's columns of
+    it are kept per timestep)."""
+    return ray_operator(volume, model, max_matrix_bytes=MATRIX_ALWAYS)
+
+
+def fit_geometry(cameras: dict, volume: Volume, options: ReconOptions) -> None:
+    """Build (or find) the camera geometry fit_frame uses on `volume` at options.binning: each binned camera's
+    fit_operator and its voxel centres' pixels (hull_mask), through their caches (recon.cache.shared_folder
+    saves them for other processes)."""
+    fs = resolution.factors(options.binning, cameras, volume)
+    for n, m in cameras.items():
+        b = resolution.binned_model(m, fs[n])
+        fit_operator(volume, b)
+        W, H = (int(v) for v in b.imagersize())
+        voxel_pixels(volume, b, (H, W))
+
+
 class _Problem:
     """The image term on the hull's voxels: per view the ray matrix's columns of the hull, the rays that
     meet it and their recorded intensities."""
@@ -106,7 +124,7 @@ class _Problem:
         self.cols = np.flatnonzero(inside.ravel())
         self.P, self.PT, self.b, self.A = {}, {}, {}, {}
         for n in self.names:
-            op = ray_operator(volume, cameras[n], max_matrix_bytes=MATRIX_ALWAYS)  # only hull columns are kept
+            op = fit_operator(volume, cameras[n])
             M = op.matrix
             assert M is not None  # MATRIX_ALWAYS
             Ph = M[:, self.cols].tocsr()

@@ -79,4 +79,3 @@ def gvcp_read_memory(host: str, address: int, count: int, timeout_s: float = 2.0
                 raise CaptureError(f"{host}: READMEM at {address + len(out):#x} answered status {status:#x}")
             out += ack[12:]
     raise CaptureError(f"{host}: READMEM of {count} bytes did not finish")
-

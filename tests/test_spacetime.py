@@ -186,3 +186,35 @@ def test_windows_resume_to_the_same_file(sim_take, tmp_path):
         assert np.array_equal(a["velocity"][()], b["velocity"][()], equal_nan=True) and np.array_equal(
             a["gains"][()], b["gains"][()]
         )
+
+
+def test_workers_load_the_parents_camera_geometry(sim_take, tmp_path, monkeypatch):
+    """pipeline.process.shared_geometry saves what a window needs of the cameras (fit operators, hull pixels,
+    held-out render operators); a worker with the folder builds none of it, and its results are identical."""
+    import pickle
+
+    from pipeline.process import plan, shared_geometry
+    from pipeline.reconstruct import _open, run_task
+    from recon import hull, render
+
+    take, cams = sim_take
+    quick = {"window": 2, "window_overlap": 1, "pose_rounds": 0, "select": False}
+    tasks, *_ = plan(take, cams, slice(0, 2), "spacetime", quick)
+    shared = shared_geometry(tasks, str(tmp_path / "geometry"))
+    names = sorted(p.name.split("-")[0] for p in (tmp_path / "geometry").iterdir())
+    assert names.count("ray") == 6 and names.count("voxel") == 5  # 5 inputs (fit and hull), 1 held-out render
+    for cache in (render._ray_operator_cache, hull._voxel_pixel_cache):
+        cache.clear()
+    built = run_task(tasks[0])
+    for cache in (render._ray_operator_cache, hull._voxel_pixel_cache):
+        cache.clear()
+    _open.clear()
+
+    def refuse(*args):
+        raise AssertionError("a worker with the parent's folder built camera geometry")
+
+    monkeypatch.setattr(render, "_build_ray_operator", refuse)
+    monkeypatch.setattr(hull, "pixel_index", refuse)
+    loaded = run_task(pickle.loads(pickle.dumps(shared[0])))  # as a worker receives it
+    for a, b in zip(built, loaded, strict=True):
+        assert np.array_equal(a["density"], b["density"]) and np.array_equal(a["velocity"], b["velocity"])
