@@ -12,7 +12,8 @@ Every figure comes from the same run on the same machine; the peer is one local 
   real       --real timesteps of the default preset on the ScalarFlow capture (four views at 270 x 480,
              bench.real's import; skipped with a line when the data is absent).
 Start-up is reported apart from the steady rate: "plan_s" is the parent's own work before any task (checks,
-hashes; for spacetime the pose refinement and model selection once per take), "startup_s" starting the
+hashes; for spacetime the pose refinement and model selection once per take, and "geometry_s" of it saving the
+cameras' geometry for the workers: pipeline.process.shared_geometry), "startup_s" starting the
 workers (processes, imports); "rate" counts timesteps per second once the workers are up (wall time less
 start-up, plan excluded); "end to end" includes all three. Each configuration runs --repeat times,
 interleaved, and the table keeps the fastest (the cores are shared) beside the median. Takes longer than the
@@ -99,6 +100,7 @@ def _row(kind, label, take, n, runs: list[dict]) -> dict:
         "timesteps": best["computed"],
         "runs": len(runs),
         "plan_s": round(best["plan_s"], 2),
+        "geometry_s": round(best["geometry_s"], 2),
         "startup_s": round(best["startup_s"], 2),
         "wall_s": round(best["wall_s"], 2),
         "rate_per_s": round(max(rates), 4),

@@ -410,7 +410,8 @@ def run(
     timestep, or recon.spacetime's windows.
 
     Returns a dict: log, computed and resumed (timesteps), plan_s (checks, hashes, poses and model selection
-    before any task), startup_s, wall_s (after plan_s), workers, complete, figures, plot (summary PNG).
+    before any task; geometry_s of it saving the cameras' geometry for the workers), startup_s, wall_s (after
+    plan_s), workers, complete, figures, plot (summary PNG).
     Bad inputs raise InputError / OptionError (one line, exit 2 from the CLI) before any output is written.
     """
     check_execution(workers, scheduler)
@@ -425,37 +426,16 @@ def run(
     geometry = f"{out}.geometry"  # for the workers, removed at the end (shared_geometry)
     t_geometry = time.perf_counter()
     tasks = shared_geometry(tasks, geometry)
-    geometry_s = time.perf_counter() - t_geometry
-    plan_s = time.perf_counter() - t_plan  # the parent's own start-up (for voxels: poses, model selection)
+    stats: dict[str, Any] = {"log": log_path, "computed": 0, "startup_s": 0.0, "workers": "none"}
+    stats["geometry_s"] = time.perf_counter() - t_geometry
+    stats["plan_s"] = time.perf_counter() - t_plan  # the parent's own start-up (for voxels: poses, model)
     logger = _logger(log_path)
     handler = logger.handlers[-1]
-    stats: dict[str, Any] = {
-        "log": log_path,
-        "computed": 0,
-        "plan_s": plan_s,
-        "geometry_s": geometry_s,
-        "startup_s": 0.0,
-        "workers": "none",
-    }
     t_start = time.perf_counter()
     try:
         writer = DensityWriter(out, volume, times, provenance, force, compress)
         stats["resumed"] = writer.resumed
-        logger.info(
-            "process %s -> %s: %d timesteps, %d stored before, preset %s, parameters %s",
-            take,
-            out,
-            len(times),
-            writer.resumed,
-            preset,
-            json.dumps(provenance["parameters"]),
-        )
-        logger.info(
-            "planned in %.1f s (inputs checked and hashed%s; %.1f s the workers' camera geometry)",
-            plan_s,
-            ", poses and model" * ("poses" in provenance),
-            geometry_s,
-        )
+        _log_start(logger, f"{take} -> {out}", len(times), preset, provenance, stats)
         try:
             if writer.todo:
                 _compute(writer, tasks, workers, scheduler, logger, stats, t_start, progress)
@@ -480,6 +460,23 @@ def run(
         logger.removeHandler(handler)
         handler.close()
     return stats
+
+
+def _log_start(logger, what: str, n: int, preset: str, provenance: dict, stats: dict) -> None:
+    logger.info(
+        "process %s: %d timesteps, %d stored before, preset %s, parameters %s",
+        what,
+        n,
+        stats["resumed"],
+        preset,
+        json.dumps(provenance["parameters"]),
+    )
+    logger.info(
+        "planned in %.1f s (inputs checked and hashed%s; %.1f s the workers' camera geometry)",
+        stats["plan_s"],
+        ", poses and model" * ("poses" in provenance),
+        stats["geometry_s"],
+    )
 
 
 def shared_geometry(tasks: list, folder: str) -> list:
