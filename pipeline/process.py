@@ -193,9 +193,10 @@ POLL_S = 0.25  # how often the parent, waiting for results, looks at the Ctrl-C 
 
 
 class Interrupt:
-    """Ctrl-C while the parent waits for results: SIGINT sets a flag that the result loops check every POLL_S
-    (Python drops a KeyboardInterrupt raised inside a weakref callback or a finaliser - seen under load - so
-    the exception alone can be lost)."""
+    """Ctrl-C while the parent waits for workers: SIGINT only sets a flag, which the waiting loops check every
+    POLL_S and turn into a KeyboardInterrupt. The handler raises nothing itself: a KeyboardInterrupt raised
+    while Python runs a weakref callback or a finaliser is dropped, with a traceback printed on stderr (seen
+    under load)."""
 
     def __init__(self):
         self.flag = threading.Event()
@@ -208,7 +209,6 @@ class Interrupt:
 
         def handler(signum, frame):
             self.flag.set()
-            raise KeyboardInterrupt
 
         old = signal.signal(signal.SIGINT, handler)
         try:
@@ -236,7 +236,10 @@ def _local(workers: int, interrupt: Interrupt):
     with concurrent.futures.ProcessPoolExecutor(
         workers, multiprocessing.get_context("spawn"), initializer=_exit_with, initargs=(os.getpid(),)
     ) as pool:
-        concurrent.futures.wait([pool.submit(_ready) for _ in range(workers)])
+        starting = {pool.submit(_ready) for _ in range(workers)}
+        while starting:
+            _, starting = concurrent.futures.wait(starting, POLL_S)
+            interrupt.check()
 
         def results(fn, items):
             pending = {pool.submit(fn, x) for x in items}

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
 import sys
 
 from recon.errors import OptionError
@@ -116,12 +115,12 @@ def run(args) -> int:
 
 
 def _wait_for_ctrl_c() -> None:
-    """Block until SIGINT, through pipeline.process.Interrupt's flag (the KeyboardInterrupt alone can be lost
-    when it is raised inside a finaliser)."""
+    """Block until SIGINT, through pipeline.process.Interrupt's flag (a KeyboardInterrupt raised inside a
+    finaliser is lost)."""
     from pipeline.process import POLL_S, Interrupt
 
     interrupt = Interrupt()
-    with contextlib.suppress(KeyboardInterrupt), interrupt.installed():
+    with interrupt.installed():
         while not interrupt.flag.wait(POLL_S):
             pass
 
