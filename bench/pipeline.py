@@ -15,7 +15,11 @@ Start-up is reported apart from the steady rate: "plan_s" is the parent's own wo
 hashes; for spacetime the pose refinement and model selection once per take, and "geometry_s" of it saving the
 cameras' geometry for the workers: pipeline.process.shared_geometry), "startup_s" starting the
 workers (processes, imports); "rate" counts timesteps per second once the workers are up (wall time less
-start-up, plan excluded); "end to end" includes all three. Each configuration runs --repeat times,
+start-up, plan excluded); "end to end" includes all three. Where a ratio falls short of the workers' count:
+"task_s_per_timestep" is the workers' own seconds per timestep (the tasks' task_seconds: grows with contention
+for memory bandwidth), "busy" the fraction of the workers' steady time spent in tasks (falls when a worker
+waits for the last window: the take's windows do not split evenly). Exactly: speedup = workers x (busy / the
+peer's busy) x (the peer's task_s_per_timestep / this row's). Each configuration runs --repeat times,
 interleaved, and the table keeps the fastest (the cores are shared) beside the median. Takes longer than the
 recorded one repeat its framesets (grow_take), so their files really grow.
 """
@@ -89,9 +93,10 @@ def grow_take(src, dst, reps: int) -> None:
         a.visititems(copy)
 
 
-def _row(kind, label, take, n, runs: list[dict]) -> dict:
+def _row(kind, label, take, n, runs: list[dict], workers: int) -> dict:
     rates = [r["computed"] / (r["wall_s"] - r["startup_s"]) for r in runs]
     best = runs[int(np.argmax(rates))]
+    steady = best["wall_s"] - best["startup_s"]
     return {
         "kind": kind,
         "mode": label,
@@ -107,6 +112,8 @@ def _row(kind, label, take, n, runs: list[dict]) -> dict:
         "median_rate_per_s": round(float(np.median(rates)), 4),
         "end_to_end_per_s": round(best["computed"] / (best["plan_s"] + best["wall_s"]), 4),
         "s_per_timestep": round(1 / max(rates), 3),
+        "task_s_per_timestep": round(best["task_s"] / max(best["computed"], 1), 3),
+        "busy": round(best["task_s"] / (workers * steady), 3),
     }
 
 
@@ -185,8 +192,9 @@ def run(args) -> int:
             )
     rows = []
     for c in configs:
-        kind, label, n, _, _, take, _, preset = c
-        rows.append({**_row(kind, label, take, n, runs[c]), "preset": preset})
+        kind, label, n, workers, scheduler, take, _, preset = c
+        n_workers = workers or int(str(scheduler).rsplit(":", 1)[1])  # local-dask:N
+        rows.append({**_row(kind, label, take, n, runs[c], n_workers), "preset": preset})
     peers = {r["kind"]: r["rate_per_s"] for r in rows if r["mode"] == MODES[0][0] and r["kind"] != "growth"}
     for r in rows:
         r["speedup"] = round(r["rate_per_s"] / peers[r["kind"]], 2) if r["kind"] in peers else ""

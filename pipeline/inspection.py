@@ -142,7 +142,10 @@ def plot_summary(density_path, png) -> str:
     a.set_ylim(bottom=0)
     a.legend()
     a.set_title(f"{density_path}: {n_stored}/{T} timesteps")
-    for key, label in (("seconds", "reconstruction"), ("task_seconds", "whole task (read, solve, evaluate)")):
+    for key, label in (
+        ("seconds", "reconstruction"),
+        ("task_seconds", "whole task (read, solve, evaluate; a window's shared out)"),
+    ):
         if key in q:
             b.plot(t, q[key], "o-", label=label)
     b.set_ylabel("seconds per timestep")

@@ -356,6 +356,7 @@ def _compute(writer, tasks, workers, scheduler, logger, stats: dict, t_start: fl
                 extra = {k: r[k] for k in ("velocity", "gains") if r.get(k) is not None}
                 for j, q in writer.commit(r["index"], r["density"], r["blobs"], r["quality"], **extra):
                     stats["computed"] += 1
+                    stats["task_s"] += q.get("task_seconds", 0.0)
                     bar.update()
                     logger.info(
                         "timestep %d (frameset %d): %s",
@@ -414,7 +415,8 @@ def run(
 
     Returns a dict: log, computed and resumed (timesteps), plan_s (checks, hashes, poses and model selection
     before any task; geometry_s of it saving the cameras' geometry for the workers), startup_s, wall_s (after
-    plan_s), workers, complete, figures, plot (summary PNG).
+    plan_s), task_s (the computed timesteps' task_seconds summed: the workers' busy seconds), workers,
+    complete, figures, plot (summary PNG).
     Bad inputs raise InputError / OptionError (one line, exit 2 from the CLI) before any output is written.
     """
     check_execution(workers, scheduler)
@@ -429,7 +431,7 @@ def run(
     geometry = f"{out}.geometry"  # for the workers, removed at the end (shared_geometry)
     t_geometry = time.perf_counter()
     tasks = shared_geometry(tasks, geometry)
-    stats: dict[str, Any] = {"log": log_path, "computed": 0, "startup_s": 0.0, "workers": "none"}
+    stats: dict[str, Any] = {"log": log_path, "computed": 0, "startup_s": 0.0, "task_s": 0.0, "workers": "none"}
     stats["geometry_s"] = time.perf_counter() - t_geometry
     stats["plan_s"] = time.perf_counter() - t_plan  # the parent's own start-up (for voxels: poses, model)
     logger = _logger(log_path)

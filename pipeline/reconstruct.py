@@ -196,7 +196,9 @@ def share_window_geometry(task: Task, folder) -> None:
 
 def reconstruct_window(task: Task) -> list[dict]:
     """Reconstruct a window of timesteps in sequence (method voxels, in a worker): index, density, velocity,
-    gains, empty blobs and quality figures for each stored timestep."""
+    gains, empty blobs and quality figures for each stored timestep (task_seconds: the window's whole wall
+    time, warm-up, velocity and evaluation included, shared equally over its stored timesteps)."""
+    t_start = time.perf_counter()
     take, models, backgrounds = _inputs(task)
     cams = window_cameras(task, models)
     frames = [take.images(f, task.inputs) for f in task.window]
@@ -213,13 +215,14 @@ def reconstruct_window(task: Task) -> list[dict]:
         raise InputError(
             f"{task.take}: framesets {task.window[0]}..{task.window[-1]}: {' '.join(str(e).split())}"
         ) from None
-    out = []
+    out, qualities = [], []
     bg = backgrounds_used(take, take.names, options.get("background", 0.0))
     no_blobs = [np.zeros((0, 3)), np.zeros(0), np.zeros(0)]
     for k, res in enumerate(results[task.warmup :]):
         frameset = task.window[task.warmup + k]
         q = voxel_quality(res, take, frameset, models, bg)
-        q.update(seconds=res.seconds, n_blobs=0, input_rmse_dn=res.figures["input_rmse"], task_seconds=res.seconds)
+        q.update(seconds=res.seconds, n_blobs=0, input_rmse_dn=res.figures["input_rmse"])
+        qualities.append(q)
         out.append(
             {
                 "index": task.index + k,
@@ -230,6 +233,9 @@ def reconstruct_window(task: Task) -> list[dict]:
                 "quality": q,
             }
         )
+    share = (time.perf_counter() - t_start) / max(len(out), 1)
+    for q in qualities:
+        q["task_seconds"] = share
     return out
 
 

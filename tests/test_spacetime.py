@@ -218,3 +218,21 @@ def test_workers_load_the_parents_camera_geometry(sim_take, tmp_path, monkeypatc
     loaded = run_task(pickle.loads(pickle.dumps(shared[0])))  # as a worker receives it
     for a, b in zip(built, loaded, strict=True):
         assert np.array_equal(a["density"], b["density"]) and np.array_equal(a["velocity"], b["velocity"])
+
+
+def test_window_task_seconds_are_the_windows_wall_time_shared_out(sim_take, tmp_path):
+    """A window's stored timesteps share its whole wall time (task_seconds, at least the fits' own seconds);
+    process reports their sum as task_s, the workers' busy seconds that bench pipeline's "busy" divides."""
+    import h5py
+    import hdf5plugin  # noqa: F401  (the density is Blosc-compressed)
+
+    from pipeline.process import run
+
+    take, cams = sim_take
+    quick = {"window": 2, "window_overlap": 1, "pose_rounds": 0, "select": False}
+    stats = run(take, cams, tmp_path / "w.h5", slice(0, 2), "spacetime", quick, workers=1, progress=False)
+    with h5py.File(tmp_path / "w.h5", "r") as f:
+        task_s, fit_s = f["quality/task_seconds"][()], f["quality/seconds"][()]
+    assert stats["computed"] == 2 and task_s[0] == task_s[1]  # one window of 2
+    assert task_s.sum() >= fit_s.sum() > 0 and stats["task_s"] == pytest.approx(task_s.sum())
+    assert stats["task_s"] <= stats["wall_s"]
