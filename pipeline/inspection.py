@@ -90,14 +90,22 @@ def calibration_lines(d: DensityFile) -> list[str]:
     return lines
 
 
+def frameset_rate(ts_ns) -> str:
+    """'30.0/s' from frameset timestamps (ns): the median interval's rate; says so when there is no interval
+    or the timestamps do not increase (a damaged take)."""
+    if len(ts_ns) < 2:
+        return "one frameset, no rate"
+    step = float(np.median(np.diff(np.asarray(ts_ns, np.float64))))
+    return f"{1e9 / step:.1f}/s" if step > 0 else "timestamps not increasing, no rate"
+
+
 def take_lines(path) -> list[str]:
     with Take(path) as take:
-        ts = take.frameset_ts
-        rate = 1e9 / np.median(np.diff(ts)) if len(ts) > 1 else float("nan")
+        state = "complete" if take.complete else "INCOMPLETE (not closed cleanly)"
+        ident = f", id {take.take_id}" if take.take_id else ""
         lines = [
             f"{path}: firerig recording of rig {take.rig.name}, {take.n_framesets} framesets "
-            f"({rate:.1f}/s), {'complete' if take.complete else 'INCOMPLETE (not closed cleanly)'}, "
-            f"layout {take.version}" + (f", id {take.take_id}" if take.take_id else "")
+            f"({frameset_rate(take.frameset_ts)}), {state}, layout {take.version}{ident}"
         ]
         for c, n in enumerate(take.names):
             frames, status = take.frames(n), take.column(n, "status")

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import os
 import pathlib
+import re
 import subprocess
 import sys
 
@@ -155,6 +156,21 @@ def test_the_superblock_check_and_a_killed_writer(tmp_path):
     (tmp_path / "junk.h5").write_bytes(b"x" * 5000)
     with pytest.raises(InputError, match="not a readable HDF5 file"):
         open_h5(tmp_path / "junk.h5")
+
+
+def test_inspect_says_a_take_has_no_rate_instead_of_dividing_by_zero(tiny, tmp_path, capsys):
+    """Equal frameset timestamps (a damaged clock) gave numpy's 'divide by zero' warning and 'inf/s'."""
+    capsys.readouterr()
+    take = fx.edited_take(
+        tiny["take"],
+        tmp_path / "t.h5",
+        lambda f: fx.replace_dataset(f, "framesets/timestamp_ns", np.full(f["framesets/timestamp_ns"].shape, 5)),
+    )
+    assert main(["inspect", str(take)]) == 0
+    out, err = capsys.readouterr()
+    assert "timestamps not increasing, no rate" in out and "inf" not in out and err == ""
+    assert main(["inspect", str(tiny["take"])]) == 0
+    assert re.search(r"framesets \([0-9.]+/s\)", capsys.readouterr().out)
 
 
 def test_structure_of_takes_density_files_and_models(tiny, tmp_path, capsys):
