@@ -34,6 +34,7 @@ import hdf5plugin  # noqa: F401  (takes' frames may be Blosc-compressed)
 import numpy as np
 
 from pipeline.process import run as process
+from pipeline.process import worker_count
 from recon.errors import OptionError, ResourceError
 
 from .harness import SCALARFLOW_DATA as SCALARFLOW
@@ -193,8 +194,7 @@ def run(args) -> int:
     rows = []
     for c in configs:
         kind, label, n, workers, scheduler, take, _, preset = c
-        n_workers = workers or int(str(scheduler).rsplit(":", 1)[1])  # local-dask:N
-        rows.append({**_row(kind, label, take, n, runs[c], n_workers), "preset": preset})
+        rows.append({**_row(kind, label, take, n, runs[c], worker_count(workers, scheduler)), "preset": preset})
     peers = {r["kind"]: r["rate_per_s"] for r in rows if r["mode"] == MODES[0][0] and r["kind"] != "growth"}
     for r in rows:
         r["speedup"] = round(r["rate_per_s"] / peers[r["kind"]], 2) if r["kind"] in peers else ""

@@ -221,6 +221,16 @@ class Interrupt:
             raise KeyboardInterrupt
 
 
+def worker_count(workers: int | None, scheduler: str | None) -> int:
+    """The workers a run plans for: `workers`, else N of a 'local-dask:N' scheduler, else this machine's cores
+    (a remote scheduler's workers are not known before it answers)."""
+    if workers:
+        return workers
+    if scheduler and scheduler.startswith("local-dask:"):
+        return int(scheduler.partition(":")[2])
+    return len(os.sched_getaffinity(0))
+
+
 @contextlib.contextmanager
 def executor(workers: int, scheduler: str | None):
     """Yields (results(fn, items) -> iterator in completion order, description); workers are started and warm."""
@@ -274,7 +284,7 @@ def _dask(scheduler: str, interrupt: Interrupt):
             stack.enter_context(dask.config.set(QUIET_CONFIG))  # the nannies pass it on to their workers
             target = stack.enter_context(
                 distributed.LocalCluster(
-                    n_workers=int(scheduler.partition(":")[2]),
+                    n_workers=worker_count(None, scheduler),
                     threads_per_worker=1,
                     processes=True,
                     dashboard_address=None,
@@ -420,11 +430,7 @@ def run(
     Bad inputs raise InputError / OptionError (one line, exit 2 from the CLI) before any output is written.
     """
     check_execution(workers, scheduler)
-    n_workers = workers or (
-        int(scheduler.partition(":")[2])
-        if scheduler and scheduler.startswith("local-dask:")
-        else len(os.sched_getaffinity(0))
-    )
+    n_workers = worker_count(workers, scheduler)
     t_plan = time.perf_counter()
     tasks, volume, times, provenance = plan(take, cameras, timesteps, preset, options, n_workers)
     log_path, plot_path = check_outputs(out, provenance, log, force)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from typing import Any
 
 import numpy as np
 
@@ -215,14 +216,13 @@ def reconstruct_window(task: Task) -> list[dict]:
         raise InputError(
             f"{task.take}: framesets {task.window[0]}..{task.window[-1]}: {' '.join(str(e).split())}"
         ) from None
-    out, qualities = [], []
+    out: list[dict[str, Any]] = []
     bg = backgrounds_used(take, take.names, options.get("background", 0.0))
     no_blobs = [np.zeros((0, 3)), np.zeros(0), np.zeros(0)]
     for k, res in enumerate(results[task.warmup :]):
         frameset = task.window[task.warmup + k]
         q = voxel_quality(res, take, frameset, models, bg)
         q.update(seconds=res.seconds, n_blobs=0, input_rmse_dn=res.figures["input_rmse"])
-        qualities.append(q)
         out.append(
             {
                 "index": task.index + k,
@@ -234,8 +234,8 @@ def reconstruct_window(task: Task) -> list[dict]:
             }
         )
     share = (time.perf_counter() - t_start) / max(len(out), 1)
-    for q in qualities:
-        q["task_seconds"] = share
+    for r in out:
+        r["quality"]["task_seconds"] = share
     return out
 
 
