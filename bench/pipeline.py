@@ -14,8 +14,9 @@ Every figure comes from the same run on the same machine; the peer is one local 
 Start-up is reported apart from the steady rate: "plan_s" is the parent's own work before any task (checks,
 hashes; for spacetime the pose refinement and model selection once per take, and "geometry_s" of it saving the
 cameras' geometry for the workers: pipeline.process.shared_geometry), "startup_s" starting the
-workers (processes, imports); "rate" counts timesteps per second once the workers are up (wall time less
-start-up, plan excluded); "end to end" includes all three. Where a ratio falls short of the workers' count:
+workers (processes, imports) and "shutdown_s" stopping them after the last result; "rate" counts timesteps
+per second from the workers being up to the last result stored (wall time less start-up and shut-down, plan
+excluded); "end to end" includes all four. Where a ratio falls short of the workers' count:
 "task_s_per_timestep" is the workers' own seconds per timestep (the tasks' task_seconds: grows with contention
 for memory bandwidth), "busy" the fraction of the workers' steady time spent in tasks (falls when a worker
 waits for the last window: the take's windows do not split evenly). Exactly: speedup = workers x (busy / the
@@ -95,9 +96,9 @@ def grow_take(src, dst, reps: int) -> None:
 
 
 def _row(kind, label, take, n, runs: list[dict], workers: int) -> dict:
-    rates = [r["computed"] / (r["wall_s"] - r["startup_s"]) for r in runs]
+    rates = [r["computed"] / (r["wall_s"] - r["startup_s"] - r["shutdown_s"]) for r in runs]
     best = runs[int(np.argmax(rates))]
-    steady = best["wall_s"] - best["startup_s"]
+    steady = best["wall_s"] - best["startup_s"] - best["shutdown_s"]
     return {
         "kind": kind,
         "mode": label,
@@ -108,6 +109,7 @@ def _row(kind, label, take, n, runs: list[dict], workers: int) -> dict:
         "plan_s": round(best["plan_s"], 2),
         "geometry_s": round(best["geometry_s"], 2),
         "startup_s": round(best["startup_s"], 2),
+        "shutdown_s": round(best["shutdown_s"], 2),
         "wall_s": round(best["wall_s"], 2),
         "rate_per_s": round(max(rates), 4),
         "median_rate_per_s": round(float(np.median(rates)), 4),

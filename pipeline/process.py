@@ -39,6 +39,7 @@ from recon import presets
 from recon.errors import InputError, OptionError, OutputError, ResourceError
 from recon.options import ReconOptions
 
+from . import handover
 from .blas import one_thread_env
 from .density import GREY, RGB, DensityWriter, open_h5, read_figures, sha256
 from .recon_options import check_memory, check_options, parse_set
@@ -242,23 +243,27 @@ def executor(workers: int, scheduler: str | None):
 
 @contextlib.contextmanager
 def _local(workers: int, interrupt: Interrupt):
-    """executor's local worker processes (spawn), stopped at once on Ctrl-C or an error."""
-    with concurrent.futures.ProcessPoolExecutor(
-        workers, multiprocessing.get_context("spawn"), initializer=_exit_with, initargs=(os.getpid(),)
-    ) as pool:
+    """executor's local worker processes (spawn), stopped at once on Ctrl-C or an error. Their results'
+    arrays come back through a file each (pipeline.handover), not the pool's pipe."""
+    with (
+        handover.results_folder() as folder,
+        concurrent.futures.ProcessPoolExecutor(
+            workers, multiprocessing.get_context("spawn"), initializer=_exit_with, initargs=(os.getpid(),)
+        ) as pool,
+    ):
         starting = {pool.submit(_ready) for _ in range(workers)}
         while starting:
             _, starting = concurrent.futures.wait(starting, POLL_S)
             interrupt.check()
 
         def results(fn, items):
-            pending = {pool.submit(fn, x) for x in items}
+            pending = {pool.submit(_spilled, fn, folder, x) for x in items}
             try:
                 while pending:
                     done, pending = concurrent.futures.wait(pending, POLL_S, concurrent.futures.FIRST_COMPLETED)
                     interrupt.check()
                     for fut in done:
-                        yield fut.result()
+                        yield handover.load(fut.result())
             finally:
                 for fut in pending:
                     fut.cancel()
@@ -268,6 +273,11 @@ def _local(workers: int, interrupt: Interrupt):
         except BaseException:  # Ctrl-C or an error: the running tasks' results are not wanted
             _stop_workers(pool)
             raise
+
+
+def _spilled(fn, folder: str, x):
+    """In a local worker: fn(x) with its results' arrays in a file in `folder` (pipeline.handover)."""
+    return handover.spill(fn(x), folder)
 
 
 @contextlib.contextmanager
@@ -374,6 +384,8 @@ def _compute(writer, tasks, workers, scheduler, logger, stats: dict, t_start: fl
                         frameset[j],
                         json.dumps({k: round(v, 6) for k, v in q.items()}),
                     )
+            t_last = time.perf_counter()
+    stats["shutdown_s"] = time.perf_counter() - t_last  # stopping the workers after the last result
 
 
 def check_outputs(out, provenance: dict, log, force: bool) -> tuple[str, str]:
@@ -425,8 +437,9 @@ def run(
 
     Returns a dict: log, computed and resumed (timesteps), plan_s (checks, hashes, poses and model selection
     before any task; geometry_s of it saving the cameras' geometry for the workers), startup_s, wall_s (after
-    plan_s), task_s (the computed timesteps' task_seconds summed: the workers' busy seconds), workers,
-    complete, figures, plot (summary PNG).
+    plan_s: startup_s, the tasks until the last result is stored, then shutdown_s stopping the workers),
+    task_s (the computed timesteps' task_seconds summed: the workers' busy seconds), workers, complete,
+    figures, plot (summary PNG).
     Bad inputs raise InputError / OptionError (one line, exit 2 from the CLI) before any output is written.
     """
     check_execution(workers, scheduler)
@@ -437,7 +450,14 @@ def run(
     geometry = f"{out}.geometry"  # for the workers, removed at the end (shared_geometry)
     t_geometry = time.perf_counter()
     tasks = shared_geometry(tasks, geometry)
-    stats: dict[str, Any] = {"log": log_path, "computed": 0, "startup_s": 0.0, "task_s": 0.0, "workers": "none"}
+    stats: dict[str, Any] = {
+        "log": log_path,
+        "computed": 0,
+        "startup_s": 0.0,
+        "shutdown_s": 0.0,
+        "task_s": 0.0,
+        "workers": "none",
+    }
     stats["geometry_s"] = time.perf_counter() - t_geometry
     stats["plan_s"] = time.perf_counter() - t_plan  # the parent's own start-up (for voxels: poses, model)
     logger = _logger(log_path)

@@ -2,6 +2,7 @@
 resumes to the same data, mismatched or corrupt inputs are refused in one line, inspect and render work."""
 
 import json
+import os
 import pathlib
 import re
 import shutil
@@ -16,6 +17,7 @@ import pytest
 from PIL import Image
 
 from capture.recording import Take
+from pipeline import handover
 from pipeline.cli import main
 from pipeline.density import sha256
 from pipeline.rendering import turntable_cameras
@@ -90,6 +92,8 @@ def test_workers_and_dask_write_identical_complete_files(runs, sim_take):
     log = pathlib.Path(f"{runs['w2']}.log").read_text()
     assert "timestep 0 (frameset 0)" in log and "timestep 1 (frameset 1)" in log and "done: 2 computed" in log
     assert runs["w2"].with_suffix(".summary.png").stat().st_size > 10_000
+    mine = f"{handover.PREFIX}{os.getpid()}-"  # the local workers' results' files: removed with their folder
+    assert not [n for n in os.listdir(handover.base_folder()) if n.startswith(mine)]
 
 
 def test_resume_after_kill_gives_the_uninterrupted_data(runs, sim_take, tmp_path, capsys):

@@ -1,0 +1,103 @@
+"""Results from local worker processes to the parent through a file in shared memory, not the pool's pipe.
+
+A space-time window's results (8 timesteps of density (Z, Y, X) and velocity (Z, Y, X, 3) float32: 50 MB
+at 96 x 64 x 64) pickled through ProcessPoolExecutor's pipe held the worker about 0.2 s after each window
+and cost the parent 0.12 CPU-s, on 2 cores with the other one busy (issue 22). Written to one file in a
+tmpfs folder and mapped by the parent: 0.06 s and 0.04 CPU-s. Only arrays of at least MIN_BYTES go there;
+the rest of a result is pickled as before.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import os
+import re
+import shutil
+import tempfile
+
+import numpy as np
+
+MIN_BYTES = 1 << 16
+PREFIX = "firerig-results-"
+
+
+@dataclasses.dataclass(frozen=True)
+class Spilled:
+    """Where spill() put an array: `path`, byte `offset`, numpy dtype string and shape."""
+
+    path: str
+    offset: int
+    dtype: str
+    shape: tuple
+
+
+@contextlib.contextmanager
+def results_folder():
+    """A folder for one run's spilled results, in /dev/shm where it can be written; removed at the end.
+    Folders left by a run whose process no longer exists (killed outright) are removed first."""
+    base = base_folder()
+    for name in os.listdir(base):
+        if (m := re.fullmatch(PREFIX + r"(\d+)-\w+", name)) and not _alive(int(m.group(1))):
+            shutil.rmtree(os.path.join(base, name), ignore_errors=True)
+    with tempfile.TemporaryDirectory(prefix=f"{PREFIX}{os.getpid()}-", dir=base) as folder:
+        yield folder
+
+
+def base_folder() -> str:
+    """Where results_folder() makes its folders: /dev/shm (tmpfs) where writable, else the temp folder."""
+    return "/dev/shm" if os.access("/dev/shm", os.W_OK) else tempfile.gettempdir()
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def spill(results: list[dict], folder: str) -> list[dict]:
+    """Worker side: results (dicts) with each ndarray value of >= MIN_BYTES written to one new file in
+    `folder` and replaced by its Spilled place. The file appears complete or not at all (renamed)."""
+    if not isinstance(results, list) or not all(isinstance(r, dict) for r in results):
+        return results  # not a list of results: passed on as it is
+    big = [(i, k) for i, r in enumerate(results) for k, v in r.items() if _big(v)]
+    if not big:
+        return results
+    out = [dict(r) for r in results]
+    fd, part = tempfile.mkstemp(dir=folder, suffix=".part")
+    path, offset = part[: -len(".part")], 0
+    with os.fdopen(fd, "wb") as f:
+        for i, k in big:
+            a = np.ascontiguousarray(results[i][k])
+            f.write(a.data)
+            out[i][k] = Spilled(path, offset, a.dtype.str, a.shape)
+            offset += a.nbytes
+    os.replace(part, path)
+    return out
+
+
+def load(results: list[dict]) -> list[dict]:
+    """Parent side: spill()'s results with their arrays mapped (copy-on-write) from their file, which is
+    removed at once (the mappings stay valid)."""
+    if not isinstance(results, list) or not all(isinstance(r, dict) for r in results):
+        return results
+    paths = set()
+    out = []
+    for r in results:
+        r = dict(r)
+        for k, v in r.items():
+            if isinstance(v, Spilled):
+                r[k] = np.memmap(v.path, dtype=np.dtype(v.dtype), mode="c", offset=v.offset, shape=v.shape)
+                paths.add(v.path)
+        out.append(r)
+    for p in paths:
+        os.unlink(p)
+    return out
+
+
+def _big(v) -> bool:
+    return isinstance(v, np.ndarray) and v.nbytes >= MIN_BYTES
