@@ -1,6 +1,6 @@
 """The optical-flow kernel of recon.spacetime's velocity estimate: Horn-Schunck's Jacobi iterations.
 
-One iteration replaces each component of the displacement du (3, Z, Y, X) float64 by its 3 x 3 x 3 box
+One iteration replaces each component of the displacement du (3, Z, Y, X) by its 3 x 3 x 3 box
 mean (edges repeated, as scipy.ndimage.uniform_filter(size=3, mode='nearest')) less the brightness-
 constancy correction: du = avg - grad * (grad . avg + I_t) / denom. Compiled with numba (cache=True) in
 one thread; the box mean is separable (3-point means along z, y and x), taken plane by plane.
@@ -34,12 +34,13 @@ def _box_mean_plane(src, z, zm, ym, out):
 @numba.njit(cache=True, nogil=True)
 def jacobi_iterations(du, grads, It, denom, iterations):
     """`iterations` Horn-Schunck updates of du (3, Z, Y, X) in place; grads (3, Z, Y, X), It and denom
-    (Z, Y, X) float64 (the temporal difference and alpha^2 + |grad|^2). Each iteration is one sweep over the
+    (Z, Y, X) (the temporal difference and alpha^2 + |grad|^2), all of du's dtype (float32 from
+    recon.spacetime: half the memory traffic of float64). Each iteration is one sweep over the
     planes z from the previous iterate into a second buffer: the box means of a plane come from three planes
     of the previous iterate, so the grid is read and written once an iteration (not once per pass)."""
     C, Z, Y, X = du.shape
     src, dst = du, np.empty_like(du)
-    zm, ym, avg = np.empty((Y, X)), np.empty((Y, X)), np.empty((C, Y, X))
+    zm, ym, avg = np.empty((Y, X), du.dtype), np.empty((Y, X), du.dtype), np.empty((C, Y, X), du.dtype)
     for _ in range(iterations):
         for z in range(Z):
             for c in range(C):
