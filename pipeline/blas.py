@@ -29,10 +29,10 @@ def pin_env(n: int = 1) -> None:
 
 
 @contextlib.contextmanager
-def one_thread_env(n: int = 1, numba: bool = False):
+def one_thread_env(n: int = 1, numba: bool = False, extra: dict[str, str] | None = None):
     """The BLAS variables set to n inside (inherited by every process started there), restored after; with
-    numba, NUMBA_NUM_THREADS too (several workers: numba's parallel kernels one thread each)."""
-    values = {**env_values(n), **({"NUMBA_NUM_THREADS": str(n)} if numba else {})}
+    numba, NUMBA_NUM_THREADS too (several workers: numba's parallel kernels one thread each); and `extra`."""
+    values = {**env_values(n), **({"NUMBA_NUM_THREADS": str(n)} if numba else {}), **(extra or {})}
     saved = {k: os.environ.get(k) for k in values}
     os.environ.update(values)
     try:

@@ -44,6 +44,7 @@ from .blas import one_thread_env
 from .density import GREY, RGB, DensityWriter, open_h5, read_figures, sha256
 from .recon_options import check_memory, check_options, parse_set
 from .reconstruct import Task, check_models, run_task, scene_parameters, share_window_geometry, take_estimates
+from .workers import WORKER_MALLOC_ENV
 from .workers import ready as _ready
 
 RUN_DEFAULTS = {
@@ -236,7 +237,8 @@ def worker_count(workers: int | None, scheduler: str | None) -> int:
 def executor(workers: int, scheduler: str | None):
     """Yields (results(fn, items) -> iterator in completion order, description); workers are started and warm."""
     alone = scheduler is None and workers == 1  # one worker alone may run numba's kernels on every core (issue 12)
-    with one_thread_env(numba=not alone), Interrupt().installed() as interrupt:  # the env: inherited by workers
+    env = {"numba": not alone, "extra": WORKER_MALLOC_ENV}  # inherited by the workers
+    with one_thread_env(**env), Interrupt().installed() as interrupt:
         with _local(workers, interrupt) if scheduler is None else _dask(scheduler, interrupt) as ex:
             yield ex
 

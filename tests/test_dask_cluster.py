@@ -18,6 +18,7 @@ import pytest
 from bench.pipeline import grow_take
 from pipeline.cli import main
 from pipeline.process import plan
+from pipeline.workers import WORKER_MALLOC_ENV
 from tests.test_pipeline import assert_same_data, process_argv
 
 distributed = pytest.importorskip("distributed")
@@ -47,6 +48,7 @@ def cluster():
     no nanny: a killed worker stays dead)."""
     addr = f"tcp://127.0.0.1:{_free_port()}"
     env = {**os.environ, "PYTHONPATH": str(ROOT), "OPENBLAS_NUM_THREADS": "1", "NUMBA_NUM_THREADS": "1"}
+    env.update(WORKER_MALLOC_ENV)  # as docs/batch.md gives it to `dask worker`
     quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL, "env": env}
     procs = [
         subprocess.Popen(
