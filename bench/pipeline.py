@@ -1,6 +1,6 @@
 """Pipeline throughput: timesteps/s on 1 and 2 local workers and on Dask (2 workers); cost as the take grows.
 
-`firerig bench pipeline [--timesteps 8 --preset fast] [--realistic 32] [--real 16] [--repeat 3]`
+`firerig bench pipeline [--timesteps 8 --preset fast] [--realistic 64] [--real 16] [--repeat 3]`
 `firerig bench pipeline --profile --realistic 32 --timesteps 0 --lengths ""`: where a window's time goes
 (bench.profiling: cProfile in this process, then getrusage per task on local and Dask workers)
 
@@ -50,7 +50,9 @@ def add_arguments(p) -> None:
     p.add_argument("--timesteps", type=int, default=8, help="timesteps per short run (a multiple of 2; 0: none)")
     p.add_argument("--lengths", default="4,8,16", help="take lengths, in framesets, for the growth runs ('': none)")
     p.add_argument("--preset", default="fast", help="the short runs' preset")
-    p.add_argument("--realistic", type=int, default=32, help="timesteps of the default preset (0: skip)")
+    p.add_argument(
+        "--realistic", type=int, default=64, help="timesteps of the default preset on a recorded take (0: skip)"
+    )
     p.add_argument("--real", type=int, default=0, help="timesteps of the default preset on ScalarFlow (0: skip)")
     p.add_argument("--repeat", type=int, default=3, help="runs of each configuration (fastest and median kept)")
     p.add_argument(
