@@ -61,22 +61,30 @@ def _alive(pid: int) -> bool:
 
 def spill(results: list[dict], folder: str) -> list[dict]:
     """Worker side: results (dicts) with each ndarray value of >= MIN_BYTES written to one new file in
-    `folder` and replaced by its Spilled place. The file appears complete or not at all (renamed)."""
+    `folder` and replaced by its Spilled place. The file appears complete or not at all (renamed); where it
+    cannot be written the results are returned as they are (pickled as before)."""
     if not isinstance(results, list) or not all(isinstance(r, dict) for r in results):
         return results  # not a list of results: passed on as it is
     big = [(i, k) for i, r in enumerate(results) for k, v in r.items() if _big(v)]
     if not big:
         return results
     out = [dict(r) for r in results]
-    fd, part = tempfile.mkstemp(dir=folder, suffix=".part")
-    path, offset = part[: -len(".part")], 0
-    with os.fdopen(fd, "wb") as f:
-        for i, k in big:
-            a = np.ascontiguousarray(results[i][k])
-            f.write(a.data)
-            out[i][k] = Spilled(path, offset, a.dtype.str, a.shape)
-            offset += a.nbytes
-    os.replace(part, path)
+    part = None
+    try:
+        fd, part = tempfile.mkstemp(dir=folder, suffix=".part")
+        path, offset = part[: -len(".part")], 0
+        with os.fdopen(fd, "wb") as f:
+            for i, k in big:
+                a = np.ascontiguousarray(results[i][k])
+                f.write(a.data)
+                out[i][k] = Spilled(path, offset, a.dtype.str, a.shape)
+                offset += a.nbytes
+        os.replace(part, path)
+    except OSError:  # e.g. a full /dev/shm (64 MB in a default Docker container): through the pipe instead
+        if part is not None:
+            with contextlib.suppress(OSError):
+                os.unlink(part)
+        return results
     return out
 
 

@@ -237,8 +237,7 @@ def worker_count(workers: int | None, scheduler: str | None) -> int:
 def executor(workers: int, scheduler: str | None):
     """Yields (results(fn, items) -> iterator in completion order, description); workers are started and warm."""
     alone = scheduler is None and workers == 1  # one worker alone may run numba's kernels on every core (issue 12)
-    env = {"numba": not alone, "extra": WORKER_MALLOC_ENV}  # inherited by the workers
-    with one_thread_env(**env), Interrupt().installed() as interrupt:
+    with one_thread_env(numba=not alone, extra=WORKER_MALLOC_ENV), Interrupt().installed() as interrupt:
         with _local(workers, interrupt) if scheduler is None else _dask(scheduler, interrupt) as ex:
             yield ex
 

@@ -50,6 +50,12 @@ def test_results_without_big_arrays_or_not_results_pass_unchanged(tmp_path):
     assert list(tmp_path.iterdir()) == []
 
 
+def test_results_that_cannot_be_written_there_pass_unchanged(tmp_path):
+    results = _results()
+    assert handover.spill(results, str(tmp_path / "missing")) is results  # as a full /dev/shm would
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_a_killed_runs_folder_is_removed_by_the_next_run_and_each_run_removes_its_own():
     dead = subprocess.Popen([sys.executable, "-c", "pass"])
     dead.wait()
