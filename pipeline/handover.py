@@ -51,11 +51,11 @@ def base_folder() -> str:
 
 def _alive(pid: int) -> bool:
     try:
-        os.kill(pid, 0)
+        os.kill(pid, 0)  # signal 0: only whether the process exists (PermissionError: it does, another user's)
     except ProcessLookupError:
         return False
     except PermissionError:
-        return True
+        pass
     return True
 
 
@@ -63,8 +63,8 @@ def spill(results: list[dict], folder: str) -> list[dict]:
     """Worker side: results (dicts) with each ndarray value of >= MIN_BYTES written to one new file in
     `folder` and replaced by its Spilled place. The file appears complete or not at all (renamed); where it
     cannot be written the results are returned as they are (pickled as before)."""
-    if not isinstance(results, list) or not all(isinstance(r, dict) for r in results):
-        return results  # not a list of results: passed on as it is
+    if not _are_results(results):
+        return results
     big = [(i, k) for i, r in enumerate(results) for k, v in r.items() if _big(v)]
     if not big:
         return results
@@ -91,7 +91,7 @@ def spill(results: list[dict], folder: str) -> list[dict]:
 def load(results: list[dict]) -> list[dict]:
     """Parent side: spill()'s results with their arrays mapped (copy-on-write) from their file, which is
     removed at once (the mappings stay valid)."""
-    if not isinstance(results, list) or not all(isinstance(r, dict) for r in results):
+    if not _are_results(results):
         return results
     paths = set()
     out = []
@@ -105,6 +105,11 @@ def load(results: list[dict]) -> list[dict]:
     for p in paths:
         os.unlink(p)
     return out
+
+
+def _are_results(x) -> bool:
+    """A task's results (a list of dicts); anything else passes spill() and load() as it is."""
+    return isinstance(x, list) and all(isinstance(r, dict) for r in x)
 
 
 def _big(v) -> bool:

@@ -7,9 +7,9 @@ import os
 
 M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3  # glibc mallopt parameters
 # Every thread of a worker allocates from glibc's main arena. A Dask worker runs its tasks in a thread, whose
-# own arena (heaps of at most 64 MB, unmapped when empty) cost 80,000 minor page faults a space-time window
-# against 13,000 in the main arena (measured on one window, issue 22). Set in the environment of the workers
-# that firerig starts (pipeline.process.executor); docs/batch.md gives it to `dask worker`.
+# own arena (heaps of at most 64 MB, unmapped when empty) cost 55,000-124,000 minor page faults a space-time
+# window against 13,000-16,000 in the main arena (measured on local-dask:1, issue 22). Set in the environment
+# of the workers that firerig starts (pipeline.process.executor); docs/batch.md gives it to `dask worker`.
 WORKER_MALLOC_ENV = {"MALLOC_ARENA_MAX": "1"}
 
 
