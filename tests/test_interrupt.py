@@ -45,13 +45,19 @@ def test_ctrl_c_stops_the_workers_keeps_what_was_stored_and_resumes(sim_take, tm
         stderr=subprocess.PIPE,
         text=True,
         start_new_session=True,  # its own process group: the signal reaches the parent and its workers
+        env={**os.environ, "PYTHONFAULTHANDLER": "1"},  # SIGABRT: every thread's stack on stderr
     )
     try:
         while _stored_lines(f"{out}.log") == 0 and proc.poll() is None:
             time.sleep(0.05)
         seen = _stored_lines(f"{out}.log")
         os.killpg(proc.pid, signal.SIGINT)
-        _, err = proc.communicate(timeout=120)
+        try:
+            _, err = proc.communicate(timeout=120)
+        except subprocess.TimeoutExpired:  # say where it waits, then fail
+            os.kill(proc.pid, signal.SIGABRT)
+            stacks = proc.communicate(timeout=30)[1]
+            raise AssertionError(f"no exit 120 s after Ctrl-C; its stacks:\n{stacks}") from None
     finally:
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
