@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import itertools
 import os
 import re
 import shutil
@@ -18,8 +19,11 @@ import tempfile
 
 import numpy as np
 
+from capture.safeio import replacing
+
 MIN_BYTES = 1 << 16
 PREFIX = "firerig-results-"
+_serial = itertools.count()  # this process's spill files: pid-serial.bin
 
 
 @dataclasses.dataclass(frozen=True)
@@ -61,29 +65,24 @@ def _alive(pid: int) -> bool:
 
 def spill(results: list[dict], folder: str) -> list[dict]:
     """Worker side: results (dicts) with each ndarray value of >= MIN_BYTES written to one new file in
-    `folder` and replaced by its Spilled place. The file appears complete or not at all (renamed); where it
-    cannot be written the results are returned as they are (pickled as before)."""
+    `folder` and replaced by its Spilled place. The file appears complete or not at all
+    (capture.safeio.replacing); where it cannot be written the results are returned as they are (pickled
+    as before)."""
     if not _are_results(results):
         return results
     big = [(i, k) for i, r in enumerate(results) for k, v in r.items() if _big(v)]
     if not big:
         return results
     out = [dict(r) for r in results]
-    part = None
+    path, offset = os.path.join(folder, f"{os.getpid()}-{next(_serial)}.bin"), 0
     try:
-        fd, part = tempfile.mkstemp(dir=folder, suffix=".part")
-        path, offset = part[: -len(".part")], 0
-        with os.fdopen(fd, "wb") as f:
+        with replacing(path) as tmp, open(tmp, "wb") as f:
             for i, k in big:
                 a = np.ascontiguousarray(results[i][k])
                 f.write(a.data)
                 out[i][k] = Spilled(path, offset, a.dtype.str, a.shape)
                 offset += a.nbytes
-        os.replace(part, path)
     except OSError:  # e.g. a full /dev/shm (64 MB in a default Docker container): through the pipe instead
-        if part is not None:
-            with contextlib.suppress(OSError):
-                os.unlink(part)
         return results
     return out
 
