@@ -36,6 +36,9 @@ from .render import RayOperator, ray_operator, render_image
 HULL_DN = 3.0  # a pixel is smoke 3 DN above its background (8-bit data: a few quantization steps)
 HULL_DILATE_PX = 2  # masks grown by 2 binned pixels before the hull is carved
 MATRIX_ALWAYS = 1 << 40  # ray_operator keeps its matrix at any size (the binned images keep it small)
+# L-BFGS-B's memory: 5 corrections (2 x 5 x 8 bytes a hull voxel, 6 MB at 78,000 voxels) where 10 took 12 MB
+# and 1.5x the time in setulb; the realistic take's windows give the same held-out errors to 1e-4 (issue 22)
+LBFGS_MEMORY = 5
 POSE_TOLERANCE_PX = 0.3  # refine_poses stops when no view moves by more (pixels of the given images)
 
 __all__ = ["VoxelResult", "fit_frame", "estimate_velocity", "advect", "reconstruct_sequence", "estimate_gains"]
@@ -240,7 +243,7 @@ def fit_frame(
     rounds = 3 if estimate else 1
     for _ in range(rounds):
         f = _objective(problem, g, pairs, options.smoothness, p, transport)
-        x, _ = minimize_nonneg(f, x, max(options.voxel_iterations // rounds, 1), maxcor=10)
+        x, _ = minimize_nonneg(f, x, max(options.voxel_iterations // rounds, 1), maxcor=LBFGS_MEMORY)
         if estimate:
             g = estimate_gains(problem, x)
     residual = np.concatenate([g[n] * problem.predict(x, n)[0] - problem.b[n] for n in problem.names])
