@@ -21,7 +21,9 @@ excluded); "end to end" includes all four. Where a ratio falls short of the work
 for memory bandwidth), "busy" the fraction of the workers' steady time spent in tasks (falls when a worker
 waits for the last window: the take's windows do not split evenly). Exactly: speedup = workers x (busy / the
 peer's busy) x (the peer's task_s_per_timestep / this row's). Each configuration runs --repeat times,
-interleaved, and the table keeps the fastest (the cores are shared) beside the median. Takes longer than the
+interleaved, and the table keeps the fastest (the cores are shared) beside the median; "speedup_each_repeat"
+gives each repeat's rate against the peer's in the same repeat (the runs nearest in time: this VM's speed
+drifts by 10-25 % over minutes, which the fastest-of-N ratio does not cancel). Takes longer than the
 recorded one repeat its framesets (grow_take), so their files really grow.
 """
 
@@ -97,8 +99,13 @@ def grow_take(src, dst, reps: int) -> None:
         a.visititems(copy)
 
 
+def _rates(runs: list[dict]) -> list[float]:
+    """Each run's steady rate: timesteps per second from the workers being up to the last result stored."""
+    return [r["computed"] / (r["wall_s"] - r["startup_s"] - r["shutdown_s"]) for r in runs]
+
+
 def _row(kind, label, take, n, runs: list[dict], workers: int) -> dict:
-    rates = [r["computed"] / (r["wall_s"] - r["startup_s"] - r["shutdown_s"]) for r in runs]
+    rates = _rates(runs)
     best = runs[int(np.argmax(rates))]
     steady = best["wall_s"] - best["startup_s"] - best["shutdown_s"]
     return {
@@ -200,8 +207,11 @@ def run(args) -> int:
         kind, label, n, workers, scheduler, take, _, preset = c
         rows.append({**_row(kind, label, take, n, runs[c], worker_count(workers, scheduler)), "preset": preset})
     peers = {r["kind"]: r["rate_per_s"] for r in rows if r["mode"] == MODES[0][0] and r["kind"] != "growth"}
-    for r in rows:
+    peer_runs = {c[0]: _rates(runs[c]) for c in configs if c[1] == MODES[0][0] and c[0] != "growth"}
+    for c, r in zip(configs, rows):
         r["speedup"] = round(r["rate_per_s"] / peers[r["kind"]], 2) if r["kind"] in peers else ""
+        pairs = [a / b for a, b in zip(_rates(runs[c]), peer_runs.get(c[0], []))]
+        r["speedup_each_repeat"] = " ".join(f"{v:.2f}" for v in pairs)  # run i against the peer's run i
     with open(out / "bench.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
