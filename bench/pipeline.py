@@ -206,12 +206,11 @@ def run(args) -> int:
     for c in configs:
         kind, label, n, workers, scheduler, take, _, preset = c
         rows.append({**_row(kind, label, take, n, runs[c], worker_count(workers, scheduler)), "preset": preset})
-    peers = {r["kind"]: r["rate_per_s"] for r in rows if r["mode"] == MODES[0][0] and r["kind"] != "growth"}
-    peer_runs = {c[0]: _rates(runs[c]) for c in configs if c[1] == MODES[0][0] and c[0] != "growth"}
+    peers = {c[0]: _rates(runs[c]) for c in configs if c[1] == MODES[0][0] and c[0] != "growth"}  # kind -> rates
     for c, r in zip(configs, rows):
-        r["speedup"] = round(r["rate_per_s"] / peers[r["kind"]], 2) if r["kind"] in peers else ""
-        pairs = [a / b for a, b in zip(_rates(runs[c]), peer_runs.get(c[0], []))]
-        r["speedup_each_repeat"] = " ".join(f"{v:.2f}" for v in pairs)  # run i against the peer's run i
+        peer, rates = peers.get(c[0], []), _rates(runs[c])
+        r["speedup"] = round(max(rates) / max(peer), 2) if peer else ""
+        r["speedup_each_repeat"] = " ".join(f"{a / b:.2f}" for a, b in zip(rates, peer))  # run i against peer run i
     with open(out / "bench.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()

@@ -36,8 +36,8 @@ from .render import RayOperator, ray_operator, render_image
 HULL_DN = 3.0  # a pixel is smoke 3 DN above its background (8-bit data: a few quantization steps)
 HULL_DILATE_PX = 2  # masks grown by 2 binned pixels before the hull is carved
 MATRIX_ALWAYS = 1 << 40  # ray_operator keeps its matrix at any size (the binned images keep it small)
-# L-BFGS-B's memory: 5 corrections (2 x 5 x 8 bytes a hull voxel, 6 MB at 78,000 voxels) where 10 took 12 MB
-# and 1.5x the time in setulb; the realistic take's windows give the same held-out errors to 1e-4 (issue 22)
+# L-BFGS-B's memory: 5 corrections (2 x 5 x 8 bytes a hull voxel, 6 MB at 78,000 voxels; 10 took 12 MB): a
+# realistic window 5-9 % faster, a cold timestep's solves 1.02 -> 0.69 s, held-out errors equal to 1e-4 (issue 22)
 LBFGS_MEMORY = 5
 POSE_TOLERANCE_PX = 0.3  # refine_poses stops when no view moves by more (pixels of the given images)
 
