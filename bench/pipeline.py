@@ -99,15 +99,20 @@ def grow_take(src, dst, reps: int) -> None:
         a.visititems(copy)
 
 
+def _steady_s(run: dict) -> float:
+    """A run's steady seconds: from the workers being up to the last result stored."""
+    return run["wall_s"] - run["startup_s"] - run["shutdown_s"]
+
+
 def _rates(runs: list[dict]) -> list[float]:
-    """Each run's steady rate: timesteps per second from the workers being up to the last result stored."""
-    return [r["computed"] / (r["wall_s"] - r["startup_s"] - r["shutdown_s"]) for r in runs]
+    """Each run's steady rate, timesteps per second."""
+    return [r["computed"] / _steady_s(r) for r in runs]
 
 
 def _row(kind, label, take, n, runs: list[dict], workers: int) -> dict:
     rates = _rates(runs)
     best = runs[int(np.argmax(rates))]
-    steady = best["wall_s"] - best["startup_s"] - best["shutdown_s"]
+    steady = _steady_s(best)
     return {
         "kind": kind,
         "mode": label,
