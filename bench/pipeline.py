@@ -24,7 +24,9 @@ peer's busy) x (the peer's task_s_per_timestep / this row's). Each configuration
 interleaved, and the table keeps the fastest (the cores are shared) beside the median; "speedup_each_repeat"
 gives each repeat's rate against the peer's in the same repeat (the runs nearest in time: this VM's speed
 drifts by 10-25 % over minutes, which the fastest-of-N ratio does not cancel). Takes longer than the
-recorded one repeat its framesets (grow_take), so their files really grow.
+recorded one repeat its framesets (grow_take), so their files really grow. Before each repeat bench.ceiling
+times kernels without pipeline code (a dgemm, array sweeps) in 1 process and 2 at once: the speedup this
+machine gives two processes at that time (ceiling.csv, and lines on the plot).
 """
 
 from __future__ import annotations
@@ -40,6 +42,7 @@ from pipeline.process import run as process
 from pipeline.process import worker_count
 from recon.errors import OptionError, ResourceError
 
+from . import ceiling
 from .harness import SCALARFLOW_DATA as SCALARFLOW
 from .harness import SIM_RIG
 from .plots import pipeline_plot
@@ -191,7 +194,10 @@ def run(args) -> int:
     ]
     configs += [(*g, args.preset) for g in growth]
     runs: dict[tuple, list[dict]] = {c: [] for c in configs}
+    ceilings: list[dict] = []  # per repeat: kernel -> the machine's 2-process speedup (bench.ceiling)
     for _ in range(args.repeat):
+        if kinds:
+            ceilings.append(ceiling.measure())
         for c in configs:
             kind, _, n, workers, scheduler, take, cams, preset = c
             runs[c].append(
@@ -220,9 +226,34 @@ def run(args) -> int:
         w = csv.DictWriter(f, fieldnames=list(rows[0]))
         w.writeheader()
         w.writerows(rows)
+    _print(rows)
+    machine = _ceiling_rows(ceilings)
+    if machine:
+        print("the machine's own 2-process speedup in the same run (bench.ceiling: no pipeline code):")
+        _print(machine)
+        with open(out / "ceiling.csv", "w", newline="") as f:
+            w = csv.DictWriter(f, fieldnames=list(machine[0]))
+            w.writeheader()
+            w.writerows(machine)
+    pipeline_plot(rows, out / "bench.png", machine)
+    print(f"bench pipeline: wrote {out / 'bench.csv'}{', ceiling.csv' if machine else ''} and {out / 'bench.png'}")
+    return 0
+
+
+def _ceiling_rows(ceilings: list[dict]) -> list[dict]:
+    """One row per bench.ceiling kernel: its 2-process speedup, the fastest and median of the repeats."""
+    return [
+        {
+            "kernel": name,
+            "speedup": round(max(c[name] for c in ceilings), 2),
+            "median_speedup": round(float(np.median([c[name] for c in ceilings])), 2),
+            "speedup_each_repeat": " ".join(f"{c[name]:.2f}" for c in ceilings),
+        }
+        for name in (ceilings[0] if ceilings else ())
+    ]
+
+
+def _print(rows: list[dict]) -> None:
     width = {c: max(len(c), *(len(str(r[c])) for r in rows)) for c in rows[0]}
     for r in [dict(zip(width, width))] + rows:
         print("  ".join(f"{str(r[c]):>{width[c]}}" for c in width))
-    pipeline_plot(rows, out / "bench.png")
-    print(f"bench pipeline: wrote {out / 'bench.csv'} and {out / 'bench.png'}")
-    return 0

@@ -168,8 +168,9 @@ def preset_front_plot(rows, png, targets: dict) -> None:
     plt.close(fig)
 
 
-def pipeline_plot(rows, png) -> None:
-    """bench.pipeline's rows: timesteps/s per mode, and seconds per timestep as the take grows."""
+def pipeline_plot(rows, png, machine=()) -> None:
+    """bench.pipeline's rows: timesteps/s per mode (with `machine`'s rows, bench.ceiling's 2-process speedups,
+    as lines), and seconds per timestep as the take grows."""
     plt = _pyplot()
 
     scaling = [r for r in rows if r["kind"] != "growth"]
@@ -183,6 +184,8 @@ def pipeline_plot(rows, png) -> None:
         color="tab:blue",
         label="end to end (plan and start-up included)",
     )
+    for m, style in zip(machine, ("--", ":", "-.")):
+        a.axhline(m["median_speedup"], color="gray", ls=style, lw=1, label=f"machine: {m['kernel']}, 2 processes")
     a.set_ylabel("timesteps per second / one local worker's")
     a.tick_params(axis="x", labelsize=7)
     a.legend(fontsize=8)
