@@ -88,7 +88,7 @@ class ReconOptions:
         'voxels' over a sequence: weight of |rho_t - advect(rho_t-1, u)|^2 (same units); 0 solves every
         timestep alone. >= 0.
     voxel_iterations : int
-        'voxels': L-BFGS-B iterations per timestep (over three rounds of fit and gain). >= 1.
+        'voxels': projected L-BFGS iterations per timestep (over three rounds of fit and gain). >= 1.
     gains : bool
         'voxels': estimate a photometric gain per input view (geometric mean 1) from the take.
     pose_rounds : int

@@ -7,7 +7,8 @@ voxel density per timestep directly to the images, coupled to its predecessor by
        + smoothness * sum |grad x|^2                      (x = sigma_t rho, 1/m; voxel differences)
        + transport * sum |x - A(x_prev, u)|^2              the previous density advected by the velocity
 
-over x >= 0 inside the visual hull of the input views (L-BFGS-B, warm-started from the prediction).
+over x >= 0 inside the visual hull of the input views (projected L-BFGS, recon.lbfgsb; warm-started from the
+prediction).
 g_v are per-view photometric gains (geometric mean 1) estimated from the input views only. The velocity u
 (m/s, on the grid) between consecutive densities is a coarse-to-fine Horn-Schunck flow. A sequence is
 solved forwards in windows (reconstruct_sequence); each window starts from a per-timestep solution, so
@@ -29,15 +30,15 @@ from ._kernels.flow import jacobi_iterations
 from .errors import InputError
 from .geometry import Volume
 from .hull import VisualHull, voxel_pixels
-from .lbfgsb import minimize_nonneg
+from .lbfgsb import projected_lbfgs
 from .options import ReconOptions
 from .render import RayOperator, ray_operator, render_image
 
 HULL_DN = 3.0  # a pixel is smoke 3 DN above its background (8-bit data: a few quantization steps)
 HULL_DILATE_PX = 2  # masks grown by 2 binned pixels before the hull is carved
 MATRIX_ALWAYS = 1 << 40  # ray_operator keeps its matrix at any size (the binned images keep it small)
-# L-BFGS-B's memory: 5 corrections (2 x 5 x 8 bytes a hull voxel, 6 MB at 78,000 voxels; 10 took 12 MB): a
-# realistic window 5-9 % faster, a cold timestep's solves 1.02 -> 0.69 s, held-out errors equal to 1e-4 (issue 22)
+# L-BFGS memory: 5 corrections (2 x 5 x 8 bytes a hull voxel, 6 MB at 78,000 voxels; 10 took 12 MB): with scipy's
+# L-BFGS-B a realistic window 5-9 % faster, a cold timestep's solves 1.02 -> 0.69 s, held-out equal to 1e-4 (issue 22)
 LBFGS_MEMORY = 5
 POSE_TOLERANCE_PX = 0.3  # refine_poses stops when no view moves by more (pixels of the given images)
 
@@ -243,7 +244,7 @@ def fit_frame(
     rounds = 3 if estimate else 1
     for _ in range(rounds):
         f = _objective(problem, g, pairs, options.smoothness, p, transport)
-        x, _ = minimize_nonneg(f, x, max(options.voxel_iterations // rounds, 1), maxcor=LBFGS_MEMORY)
+        x, _ = projected_lbfgs(f, x, max(options.voxel_iterations // rounds, 1), maxcor=LBFGS_MEMORY)
         if estimate:
             g = estimate_gains(problem, x)
     residual = np.concatenate([g[n] * problem.predict(x, n)[0] - problem.b[n] for n in problem.names])

@@ -218,3 +218,35 @@ def test_minimize_nonneg_matches_scipy_lbfgsb_bit_for_bit(n, m, iterations):
     assert np.array_equal(x, ref.x)
     assert (info["nit"], info["nfev"], info["status"]) == (ref.nit, ref.nfev, ref.status)
     assert x.min() >= 0 and (x == 0).any()
+
+
+@pytest.mark.parametrize("n, m", [(40, 200), (3000, 2000)])
+def test_projected_lbfgs_reaches_the_nonnegative_least_squares_minimum(n, m):
+    """recon.lbfgsb.projected_lbfgs on min |A x - b|^2, x >= 0: the minimum scipy's NNLS finds (to 1e-6), with
+    some bounds active; its iterates (maxiter k = the k-th) never raise f, and maxiter stops it with status 1."""
+    import scipy.optimize
+
+    from recon.lbfgsb import projected_lbfgs
+
+    A = scipy.sparse.random(m, n, density=0.05, random_state=1, format="csr")
+    b = np.random.default_rng(0).random(m) - 0.3  # some components want to go negative
+
+    def value(x):
+        r = A @ x - b
+        return float(r @ r)
+
+    def f(x):
+        return value(x), 2 * (A.T @ (A @ x - b))
+
+    x0 = np.full(n, 0.1)
+    x, info = projected_lbfgs(f, x0, 5000)
+    exact = scipy.optimize.nnls(A.toarray(), b, maxiter=50 * n)[0]
+    assert info["status"] == 0 and x.min() >= 0 and (x == 0).any()
+    assert value(x) == pytest.approx(value(exact), rel=1e-6)
+    path = [value(x0)]
+    for k in range(1, 8):
+        xk, info_k = projected_lbfgs(f, x0, k)
+        assert (info_k["nit"], info_k["status"]) == (k, 1) and xk.min() >= 0
+        path.append(value(xk))
+    assert all(b <= a for a, b in zip(path, path[1:])) and path[-1] < path[0]
+    assert value(x) <= path[-1]
