@@ -1,4 +1,5 @@
-"""Results from local worker processes to the parent through a file in shared memory, not the pool's pipe.
+"""Results from worker processes to the parent through a file in shared memory, not the pool's pipe or Dask's
+connection (local workers, and Dask workers on the parent's machine; one elsewhere cannot see the folder).
 
 A space-time window's results (8 timesteps of density (Z, Y, X) and velocity (Z, Y, X, 3) float32: 50 MB
 at 96 x 64 x 64) pickled through ProcessPoolExecutor's pipe held the worker about 0.2 s after each window

@@ -277,19 +277,22 @@ def _local(workers: int, interrupt: Interrupt):
 
 
 def _spilled(fn, folder: str, x):
-    """In a local worker: fn(x) with its results' arrays in a file in `folder` (pipeline.handover)."""
+    """In a worker: fn(x) with its results' arrays in a file in `folder` (pipeline.handover). A Dask worker on
+    another machine has no such folder: its results are returned as they are, through Dask."""
     return handover.spill(fn(x), folder)
 
 
 @contextlib.contextmanager
 def _dask(scheduler: str, interrupt: Interrupt):
-    """executor's Dask client: a local cluster it starts (local-dask:N) or the scheduler at an address."""
+    """executor's Dask client: a local cluster it starts (local-dask:N) or the scheduler at an address. Workers
+    on this machine hand their results' arrays over through a file (pipeline.handover), the others through Dask."""
     import dask
     import distributed
 
     from .dask_setup import QUIET_CONFIG, WorkerSetup
 
     with contextlib.ExitStack() as stack:
+        folder = stack.enter_context(handover.results_folder())  # removed after the cluster and client have gone
         target = scheduler
         if scheduler.startswith("local-dask:"):
             stack.enter_context(dask.config.set(QUIET_CONFIG))  # the nannies pass it on to their workers
@@ -306,7 +309,7 @@ def _dask(scheduler: str, interrupt: Interrupt):
         client.register_plugin(WorkerSetup())  # every worker, also one that joins or restarts later
 
         def results(fn, items):
-            futures = [client.submit(fn, x, pure=False) for x in items]
+            futures = [client.submit(_spilled, fn, folder, x, pure=False) for x in items]
             ready = distributed.as_completed(futures)
             try:
                 while not ready.is_empty():
@@ -315,7 +318,7 @@ def _dask(scheduler: str, interrupt: Interrupt):
                     if not batch:
                         time.sleep(POLL_S)
                     for fut in batch:
-                        yield fut.result()
+                        yield handover.load(fut.result())
                         fut.release()
             finally:
                 client.cancel(futures)

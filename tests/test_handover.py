@@ -1,4 +1,4 @@
-"""pipeline.handover: a local worker's result arrays reach the parent through a file, whole and only once."""
+"""pipeline.handover: a worker's result arrays reach the parent through a file, whole and only once."""
 
 import os
 import subprocess
@@ -70,3 +70,15 @@ def test_a_killed_runs_folder_is_removed_by_the_next_run_and_each_run_removes_it
             assert not os.path.exists(stale)
         assert not os.path.exists(second)
     assert not os.path.exists(first)
+
+
+def test_a_worker_spills_where_the_clients_folder_exists_and_returns_arrays_elsewhere(tmp_path):
+    """pipeline.process._spilled, as local and Dask workers run it: the client's folder on this machine gets
+    the file; a Dask worker on another machine, where that folder does not exist, returns the arrays."""
+    from pipeline.process import _spilled
+
+    here = _spilled(lambda k: _results(), str(tmp_path), 0)
+    assert isinstance(here[0]["velocity"], handover.Spilled) and len(list(tmp_path.iterdir())) == 1
+    elsewhere = _spilled(lambda k: _results(), str(tmp_path / "the-clients-folder"), 0)
+    assert isinstance(elsewhere[0]["velocity"], np.ndarray) and not (tmp_path / "the-clients-folder").exists()
+    handover.load(here)
