@@ -5,7 +5,9 @@ as arrays. scipy.optimize.minimize(..., method="L-BFGS-B", bounds=Bounds(0, inf)
 Python list of n pairs and back, and then classifies them in a Python loop over the n variables: on ~10^5
 variables that took about 0.6 s a call (profile of issue 22). This driver makes the same setulb calls with the
 same arguments and evaluates the objective at the same points, so its iterates are bit-identical to
-minimize's (tests/test_solvers.py checks it). The exact-ray refinement (recon.refine) uses it.
+minimize's (tests/test_solvers.py checks it). The exact-ray refinement (recon.refine) keeps it: its 3-15
+iterations end elsewhere under projected_lbfgs (14 of `firerig bench reference`'s 413 figures move, by up to
+6 %), and the blob presets' measured figures are L-BFGS-B's.
 
 projected_lbfgs: projected L-BFGS, for the space-time fit's ~10^5 hull voxels (recon.spacetime). Each
 iteration keeps the variables held at the bound (x = 0, the gradient pushing outwards) fixed, takes the
