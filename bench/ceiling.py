@@ -59,7 +59,7 @@ def measure(scale: float = 1.0) -> dict[str, float]:
     """Kernel name -> speedup of 2 processes at once over 1 (2.0: the two cores do not slow each other)."""
     out = {}
     for name, mb in KERNELS.items():
-        alone = [e - s for s, e in timed(mb, 1, scale)][0]
-        pair = [e - s for s, e in timed(mb, 2, scale)]
-        out[name] = 2 * alone / (sum(pair) / len(pair))
+        ((s, e),) = timed(mb, 1, scale)
+        pair = [e2 - s2 for s2, e2 in timed(mb, 2, scale)]
+        out[name] = 2 * (e - s) / (sum(pair) / len(pair))
     return out

@@ -31,7 +31,6 @@ machine gives two processes at that time (ceiling.csv, and lines on the plot).
 
 from __future__ import annotations
 
-import csv
 import pathlib
 
 import h5py
@@ -44,7 +43,7 @@ from recon.errors import OptionError, ResourceError
 
 from . import ceiling
 from .harness import SCALARFLOW_DATA as SCALARFLOW
-from .harness import SIM_RIG
+from .harness import SIM_RIG, write_csv
 from .plots import pipeline_plot
 
 MODES = (("1 local worker", 1, None), ("2 local workers", 2, None), ("Dask, 2 workers", None, "local-dask:2"))
@@ -222,19 +221,13 @@ def run(args) -> int:
         peer, rates = peers.get(c[0], []), _rates(runs[c])
         r["speedup"] = round(max(rates) / max(peer), 2) if peer else ""
         r["speedup_each_repeat"] = " ".join(f"{a / b:.2f}" for a, b in zip(rates, peer))  # run i against peer run i
-    with open(out / "bench.csv", "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
-        w.writeheader()
-        w.writerows(rows)
+    write_csv(out / "bench.csv", rows, list(rows[0]))
     _print(rows)
     machine = _ceiling_rows(ceilings)
     if machine:
         print("the machine's own 2-process speedup in the same run (bench.ceiling: no pipeline code):")
         _print(machine)
-        with open(out / "ceiling.csv", "w", newline="") as f:
-            w = csv.DictWriter(f, fieldnames=list(machine[0]))
-            w.writeheader()
-            w.writerows(machine)
+        write_csv(out / "ceiling.csv", machine, list(machine[0]))
     pipeline_plot(rows, out / "bench.png", machine)
     print(f"bench pipeline: wrote {out / 'bench.csv'}{', ceiling.csv' if machine else ''} and {out / 'bench.png'}")
     return 0

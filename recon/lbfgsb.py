@@ -116,9 +116,8 @@ def _direction(pg: np.ndarray, memory: list, free: np.ndarray) -> np.ndarray | N
         a = r * float(s @ q)
         alphas.append(a)
         q -= a * y
-    if memory:
-        s, y, _ = memory[-1]
-        q *= float(s @ y) / float(y @ y)
+    s, y, _ = memory[-1]  # the caller passes a non-empty memory
+    q *= float(s @ y) / float(y @ y)
     for (s, y, r), a in zip(memory, reversed(alphas)):
         q += (a - r * float(y @ q)) * s
     q[~free] = 0.0
