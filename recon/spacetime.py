@@ -120,65 +120,77 @@ def fit_geometry(cameras: dict, volume: Volume, options: ReconOptions) -> None:
 
 
 class _Problem:
-    """The image term on the hull's voxels: per view the ray matrix's columns of the hull, the rays that
-    meet it and their recorded intensities."""
+    """The image term on the hull's voxels, all views stacked: the ray matrix's columns of the hull for the
+    rays that meet it (P, (m, n) float64 CSR, and its transpose), their recorded intensities less the
+    background (b, (m,) DN), I_inf less the background (A, (m,) DN) and each view's rows (views, name -> slice)."""
 
     def __init__(self, images: dict, cameras: dict, volume: Volume, inside: np.ndarray, I_inf: float, background):
         self.names = list(images)
         self.cols = np.flatnonzero(inside.ravel())
-        self.P, self.PT, self.b, self.A = {}, {}, {}, {}
+        blocks, b, A, self.views, m = [], [], [], {}, 0
         for n in self.names:
             op = fit_operator(volume, cameras[n])
             M = op.matrix
             assert M is not None  # MATRIX_ALWAYS
             Ph = M[:, self.cols].tocsr()
             rows = np.flatnonzero(np.diff(Ph.indptr))
-            # float64 once: scipy multiplies a float32 matrix by a float64 vector by upcasting a copy of its
-            # data on every product (the same sums, ~1.4x slower and 8 bytes a value more traffic each time)
-            self.P[n] = Ph[rows].astype(np.float64)
-            self.PT[n] = self.P[n].T.tocsr()  # P^T as rows: the gradient's product ~2x faster than CSC's, same sums
+            blocks.append(Ph[rows])
             pix = op.rays[rows]
             bg = np.broadcast_to(np.asarray(background.get(n, 0.0), float), images[n].shape).ravel()[pix]
-            self.b[n] = images[n].ravel()[pix].astype(float) - bg  # Eq. 5.5 less the background
-            self.A[n] = float(I_inf) - bg
-        self.npix = max(sum(len(b) for b in self.b.values()), 1)
+            b.append(images[n].ravel()[pix].astype(float) - bg)  # Eq. 5.5 less the background
+            A.append(float(I_inf) - bg)
+            self.views[n], m = slice(m, m + len(rows)), m + len(rows)
+        # float64 once: scipy multiplies a float32 matrix by a float64 vector by upcasting a copy of its
+        # data on every product (the same sums, ~1.4x slower and 8 bytes a value more traffic each time)
+        self.P = scipy.sparse.vstack(blocks, format="csr", dtype=np.float64)
+        self.PT = self.P.T.tocsr()  # P^T as rows: the gradient's product ~2x faster than CSC's, same sums
+        self.b, self.A = np.concatenate(b), np.concatenate(A)
+        self.npix = max(m, 1)
 
-    def predict(self, x: np.ndarray, n: str) -> tuple[np.ndarray, np.ndarray]:
-        """(F - I_bg (m,) DN, dF/dL (m,)) of view n for hull densities x (sigma_t rho, 1/m) (Eq. 5.5)."""
-        e = np.exp(-(self.P[n] @ x))
-        return self.A[n] * (1.0 - e), self.A[n] * e
+    def predict(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(F - I_bg (m,) DN, dF/dL (m,)) of every ray for hull densities x (sigma_t rho, 1/m) (Eq. 5.5)."""
+        e = np.exp(-(self.P @ x))
+        return self.A * (1.0 - e), self.A * e
 
-
-def _neighbour_pairs(inside: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Index pairs (a, b) into the hull's voxel list of face neighbours that are both in the hull."""
-    index = -np.ones(inside.shape, np.int64)
-    index[inside] = np.arange(int(inside.sum()))
-    a_all, b_all = [], []
-    for axis in range(3):
-        lo = [slice(None)] * 3
-        hi = [slice(None)] * 3
-        lo[axis], hi[axis] = slice(None, -1), slice(1, None)
-        a, b = index[tuple(lo)].ravel(), index[tuple(hi)].ravel()
-        keep = (a >= 0) & (b >= 0)
-        a_all.append(a[keep])
-        b_all.append(b[keep])
-    return np.concatenate(a_all), np.concatenate(b_all)
+    def ray_gains(self, gains: dict) -> np.ndarray:
+        """(m,) each ray's view gain."""
+        return np.concatenate([np.full(sl.stop - sl.start, float(gains[n])) for n, sl in self.views.items()])
 
 
-def _objective(problem: _Problem, gains: dict, pairs, smoothness: float, prior, transport: float):
-    a, b = pairs
+def _laplacian(inside: np.ndarray) -> scipy.sparse.csr_matrix:
+    """(n, n) CSR L over the hull's voxel list (inside (Z, Y, X) bool, in C order) with x.L x = the sum over
+    face neighbours both in the hull of their squared difference: one product gives the smoothness term's
+    value and gradient. Built row by row from the 7-point stencil, whose columns are in order already."""
+    n = int(inside.sum())
+    numbered = np.cumsum(inside, dtype=np.int32).reshape(inside.shape) - 1  # C order: the hull list's order
+    index = np.pad(np.where(inside, numbered, -1), 1, constant_values=-1)
+    Z, Y, X = inside.shape
+
+    def shifted(dz, dy, dx):
+        return index[1 + dz : 1 + dz + Z, 1 + dy : 1 + dy + Y, 1 + dx : 1 + dx + X][inside]
+
+    steps = [(-1, 0, 0), (0, -1, 0), (0, 0, -1), (0, 0, 0), (0, 0, 1), (0, 1, 0), (1, 0, 0)]  # ascending columns
+    cols = np.stack([shifted(*d) for d in steps], axis=1).astype(np.int32)  # (n, 7), -1 outside the hull
+    valid = cols >= 0
+    counts = np.count_nonzero(valid, axis=1)
+    data = np.full(cols.shape, -1.0)
+    data[:, 3] = counts - 1  # the diagonal: each voxel's number of neighbours in the hull
+    indptr = np.zeros(n + 1, np.int32)
+    np.cumsum(counts, out=indptr[1:])
+    return scipy.sparse.csr_matrix((data[valid], cols[valid], indptr), shape=(n, n))
+
+
+def _objective(problem: _Problem, gains: dict, laplacian, smoothness: float, prior, transport: float):
+    g = problem.ray_gains(gains)
 
     def f(x):
-        val, grad = 0.0, np.zeros_like(x)
-        for n in problem.names:
-            F, dF = problem.predict(x, n)
-            r = gains[n] * F - problem.b[n]
-            val += float(r @ r) / problem.npix
-            grad += problem.PT[n] @ (2.0 / problem.npix * gains[n] * r * dF)
-        d = x[b] - x[a]
-        val += smoothness * float(d @ d)
-        gd = np.bincount(b, d, len(x)) - np.bincount(a, d, len(x))
-        grad += 2.0 * smoothness * gd
+        F, dF = problem.predict(x)
+        r = g * F - problem.b
+        val = float(r @ r) / problem.npix
+        grad = problem.PT @ (2.0 / problem.npix * g * r * dF)
+        Lx = laplacian @ x
+        val += smoothness * float(x @ Lx)
+        grad += 2.0 * smoothness * Lx
         if prior is not None and transport > 0:
             dp = x - prior
             val += transport * float(dp @ dp)
@@ -190,10 +202,11 @@ def _objective(problem: _Problem, gains: dict, pairs, smoothness: float, prior, 
 
 def estimate_gains(problem: _Problem, x: np.ndarray) -> dict:
     """name -> least-squares gain of view n's render against its image, normalised to geometric mean 1."""
+    F, _ = problem.predict(x)
     g = {}
-    for n in problem.names:
-        F, _ = problem.predict(x, n)
-        g[n] = float(F @ problem.b[n] / max(float(F @ F), 1e-12)) if F.any() else 1.0
+    for n, sl in problem.views.items():
+        Fn, bn = F[sl], problem.b[sl]
+        g[n] = float(Fn @ bn / max(float(Fn @ Fn), 1e-12)) if Fn.any() else 1.0
     mean = float(np.exp(np.mean(np.log(np.clip(list(g.values()), 1e-3, None)))))
     return {n: v / mean for n, v in g.items()}
 
@@ -238,16 +251,16 @@ def fit_frame(
             rho, None, g, {"input_rmse": 0.0, "hull_voxels": 0, "seconds": 0.0}, options=options.to_dict()
         )
     problem = _Problem(ims, mods, volume, inside, I_inf, bgs)
-    pairs = _neighbour_pairs(inside)
+    laplacian = _laplacian(inside)
     p = None if prior is None else sigma_t * np.asarray(prior, float)[inside]
     x = np.zeros(len(problem.cols)) if p is None else p.copy()
     rounds = 3 if estimate else 1
     for _ in range(rounds):
-        f = _objective(problem, g, pairs, options.smoothness, p, transport)
+        f = _objective(problem, g, laplacian, options.smoothness, p, transport)
         x, _ = projected_lbfgs(f, x, max(options.voxel_iterations // rounds, 1), maxcor=LBFGS_MEMORY)
         if estimate:
             g = estimate_gains(problem, x)
-    residual = np.concatenate([g[n] * problem.predict(x, n)[0] - problem.b[n] for n in problem.names])
+    residual = problem.ray_gains(g) * problem.predict(x)[0] - problem.b
     rho.ravel()[problem.cols] = x / sigma_t
     figures = {
         "input_rmse": float(np.sqrt(np.mean(residual**2))),

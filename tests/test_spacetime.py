@@ -236,3 +236,21 @@ def test_window_task_seconds_are_the_windows_wall_time_shared_out(sim_take, tmp_
     assert stats["computed"] == 2 and task_s[0] == task_s[1]  # one window of 2
     assert task_s.sum() >= fit_s.sum() > 0 and stats["task_s"] == pytest.approx(task_s.sum())
     assert stats["task_s"] <= stats["wall_s"]
+
+
+def test_laplacian_is_the_sum_of_squared_neighbour_differences_in_the_hull():
+    rng = np.random.default_rng(3)
+    for shape in [(6, 5, 4), (1, 7, 3), (4, 1, 1)]:
+        inside = rng.random(shape) < 0.6
+        inside.flat[0] = True
+        L = spacetime._laplacian(inside)
+        x = np.zeros(shape)
+        x[inside] = rng.random(int(inside.sum()))
+        expected = 0.0  # brute force over every face-neighbour pair with both voxels in the hull
+        for axis in range(3):
+            a, b = np.moveaxis(x, axis, 0), np.moveaxis(inside, axis, 0)
+            both = b[1:] & b[:-1]
+            expected += float((((a[1:] - a[:-1]) ** 2)[both]).sum())
+        v = x[inside]
+        assert L.has_sorted_indices and (L != L.T).nnz == 0
+        assert float(v @ (L @ v)) == pytest.approx(expected, rel=1e-12, abs=1e-15)
