@@ -125,10 +125,9 @@ class _Problem:
     background (b, (m,) DN), I_inf less the background (A, (m,) DN) and each view's rows (views, name -> slice)."""
 
     def __init__(self, images: dict, cameras: dict, volume: Volume, inside: np.ndarray, I_inf: float, background):
-        self.names = list(images)
         self.cols = np.flatnonzero(inside.ravel())
         blocks, b, A, self.views, m = [], [], [], {}, 0
-        for n in self.names:
+        for n in images:
             op = fit_operator(volume, cameras[n])
             M = op.matrix
             assert M is not None  # MATRIX_ALWAYS
