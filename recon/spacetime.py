@@ -153,13 +153,13 @@ class _Problem:
 
     def ray_gains(self, gains: dict) -> np.ndarray:
         """(m,) each ray's view gain."""
-        return np.concatenate([np.full(sl.stop - sl.start, float(gains[n])) for n, sl in self.views.items()])
+        return np.repeat([float(gains[n]) for n in self.views], [sl.stop - sl.start for sl in self.views.values()])
 
 
 def _laplacian(inside: np.ndarray) -> scipy.sparse.csr_matrix:
     """(n, n) CSR L over the hull's voxel list (inside (Z, Y, X) bool, in C order) with x.L x = the sum over
     face neighbours both in the hull of their squared difference: one product gives the smoothness term's
-    value and gradient. Built row by row from the 7-point stencil, whose columns are in order already."""
+    value and gradient. Built directly as CSR from the 7-point stencil, whose columns are in ascending order."""
     n = int(inside.sum())
     numbered = np.cumsum(inside, dtype=np.int32).reshape(inside.shape) - 1  # C order: the hull list's order
     index = np.pad(np.where(inside, numbered, -1), 1, constant_values=-1)
