@@ -68,14 +68,16 @@ def minimize_nonneg(fun, x0, maxiter: int, maxcor: int = 10) -> tuple[np.ndarray
     return x, {"nit": nit, "nfev": nfev, "status": status}
 
 
-def projected_lbfgs(fun, x0, maxiter: int, maxcor: int = 5) -> tuple[np.ndarray, dict]:
+def projected_lbfgs(fun, x0, maxiter: int, maxcor: int = 5, memory: list | None = None) -> tuple[np.ndarray, dict]:
     """argmin fun(x) over x >= 0 from x0 (n,): fun(x) -> (f float, gradient (n,)); at most maxiter iterations.
+    memory: the curvature pairs (s, y, 1 / s.y), oldest first, to start from and updated in place (a later
+    call on a slightly changed fun can go on from them); None starts without.
 
     Returns (x (n,) float64, {'nit', 'nfev', 'status'}: status 0 converged, 1 maxiter reached, 2 no step
     decreased f (even along the projected gradient))."""
     x = np.clip(np.asarray(x0, dtype=np.float64).ravel(), 0.0, np.inf)
     f, g = _evaluate(fun, x)
-    memory: list[tuple[np.ndarray, np.ndarray, float]] = []  # (s, y, 1 / s.y), oldest first
+    memory = [] if memory is None else memory
     nit, nfev, status = 0, 1, 1
     while nit < maxiter:
         if np.max(np.abs(x - np.maximum(x - g, 0.0)), initial=0.0) <= GTOL:

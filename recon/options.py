@@ -126,7 +126,7 @@ class ReconOptions:
     binning: int | str | dict = "auto:1"
     smoothness: float = 1e-4
     transport: float = 1e-3
-    voxel_iterations: int = 60
+    voxel_iterations: int = 45
     gains: bool = True
     pose_rounds: int = 3
     window: int = 8

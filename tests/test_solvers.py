@@ -250,3 +250,9 @@ def test_projected_lbfgs_reaches_the_nonnegative_least_squares_minimum(n, m):
         path.append(value(xk))
     assert all(b <= a for a, b in zip(path, path[1:])) and path[-1] < path[0]
     assert value(x) <= path[-1]
+    memory: list = []  # two calls of 4 iterations, the second from the first's corrections: the same 8 iterations
+    x4, _ = projected_lbfgs(f, x0, 4, memory=memory)
+    assert len(memory) == 4 and all(len(p) == 3 for p in memory)
+    x8, _ = projected_lbfgs(f, x4, 4, memory=memory)
+    assert np.array_equal(x8, projected_lbfgs(f, x0, 8)[0])
+    assert not np.array_equal(projected_lbfgs(f, x4, 4)[0], x8)  # afresh, it takes other steps
