@@ -25,12 +25,17 @@ QUIET_CONFIG = {  # the same for the scheduler and the nannies of a cluster that
 
 
 class WorkerSetup(WorkerPlugin):
+    """pipeline.workers.ready on every worker, with the run's first task (None: imports and malloc only)."""
+
     name = "firerig-worker-setup"
+
+    def __init__(self, first=None):
+        self.first = first
 
     def setup(self, worker) -> None:
         from .workers import ready
 
-        ready()
+        ready(self.first)
         callbacks = worker.periodic_callbacks
         for name in STOPPED:
             if name in callbacks:

@@ -153,12 +153,12 @@ def voxel_windows(tasks: list, ts: range, params: dict, provenance: dict, take_p
     return out
 
 
-def _exit_with(parent: int) -> None:
+def _exit_with(parent: int, first) -> None:
     """Worker initializer: leave when the parent dies (a killed parent never closes the task queue); import
-    what a task needs (_ready); leave Ctrl-C to the parent (a terminal sends SIGINT to every process of
-    the job: the parent stops the workers itself, pipeline.process.executor)."""
+    and load what a task needs (_ready, with the run's first task or None); leave Ctrl-C to the parent (a
+    terminal sends SIGINT to every process of the job: the parent stops the workers itself, executor)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    _ready()
+    _ready(first)
 
     def watch():
         while os.getppid() == parent:
@@ -234,25 +234,26 @@ def worker_count(workers: int | None, scheduler: str | None) -> int:
 
 
 @contextlib.contextmanager
-def executor(workers: int, scheduler: str | None):
-    """Yields (results(fn, items) -> iterator in completion order, description); workers are started and warm."""
+def executor(workers: int, scheduler: str | None, first=None):
+    """Yields (results(fn, items) -> iterator in completion order, description); workers are started and warm:
+    imports done and, given the run's first task (a Task), its take and shared geometry loaded."""
     alone = scheduler is None and workers == 1  # one worker alone may run numba's kernels on every core (issue 12)
     with one_thread_env(numba=not alone, extra=WORKER_MALLOC_ENV), Interrupt().installed() as interrupt:
-        with _local(workers, interrupt) if scheduler is None else _dask(scheduler, interrupt) as ex:
+        with _local(workers, interrupt, first) if scheduler is None else _dask(scheduler, interrupt, first) as ex:
             yield ex
 
 
 @contextlib.contextmanager
-def _local(workers: int, interrupt: Interrupt):
+def _local(workers: int, interrupt: Interrupt, first):
     """executor's local worker processes (spawn), stopped at once on Ctrl-C or an error. Their results'
     arrays come back through a file each (pipeline.handover), not the pool's pipe."""
     with (
         handover.results_folder() as folder,
         concurrent.futures.ProcessPoolExecutor(
-            workers, multiprocessing.get_context("spawn"), initializer=_exit_with, initargs=(os.getpid(),)
+            workers, multiprocessing.get_context("spawn"), initializer=_exit_with, initargs=(os.getpid(), first)
         ) as pool,
     ):
-        starting = {pool.submit(_ready) for _ in range(workers)}
+        starting = {pool.submit(os.getpid) for _ in range(workers)}  # returns once workers have started
         while starting:
             _, starting = concurrent.futures.wait(starting, POLL_S)
             interrupt.check()
@@ -283,7 +284,7 @@ def _spilled(fn, folder: str, x):
 
 
 @contextlib.contextmanager
-def _dask(scheduler: str, interrupt: Interrupt):
+def _dask(scheduler: str, interrupt: Interrupt, first):
     """executor's Dask client: a local cluster it starts (local-dask:N) or the scheduler at an address. Workers
     on this machine hand their results' arrays over through a file (pipeline.handover), the others through Dask."""
     import dask
@@ -306,7 +307,7 @@ def _dask(scheduler: str, interrupt: Interrupt):
                 )
             )
         client = stack.enter_context(distributed.Client(target, timeout=f"{SCHEDULER_TIMEOUT_S}s"))
-        client.register_plugin(WorkerSetup())  # every worker, also one that joins or restarts later
+        client.register_plugin(WorkerSetup(first))  # every worker, also one that joins or restarts later
 
         def results(fn, items):
             futures = [client.submit(_spilled, fn, folder, x, pure=False) for x in items]
@@ -356,7 +357,9 @@ def _logger(path) -> logging.Logger:
 def _compute(writer, tasks, workers, scheduler, logger, stats: dict, t_start: float, progress: bool) -> None:
     """Fan writer.todo out to the workers; store (and log) results as they arrive."""
     n = workers or min(len(os.sched_getaffinity(0)), len(writer.todo))
-    with executor(n, scheduler) as (results, where):
+    todo = set(writer.todo)
+    pending = [t for t in tasks if todo & set(range(t.index, t.index + max(len(t.window) - t.warmup, 1)))]
+    with executor(n, scheduler, pending[0] if pending else None) as (results, where):
         stats["workers"], stats["startup_s"] = where, time.perf_counter() - t_start
         logger.info("started %s in %.1f s", where, stats["startup_s"])
         with tqdm(
@@ -372,8 +375,6 @@ def _compute(writer, tasks, workers, scheduler, logger, stats: dict, t_start: fl
             for t in tasks:
                 for k, f in enumerate(t.window[t.warmup :] or (t.frameset,)):
                     frameset[t.index + k] = f
-            todo = set(writer.todo)
-            pending = [t for t in tasks if todo & set(range(t.index, t.index + max(len(t.window) - t.warmup, 1)))]
             for r in (x for batch in results(run_task, pending) for x in batch):
                 if r["index"] not in todo:
                     continue  # a window's timestep stored before an interruption

@@ -6,7 +6,9 @@ A Task carries paths and indices, never data: the worker opens the take and the 
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
+import os
 import time
 from typing import Any
 
@@ -182,17 +184,32 @@ def window_cameras(task: Task, models: dict) -> dict:
 
 def share_window_geometry(task: Task, folder) -> None:
     """Save in `folder` (recon.cache.shared_folder) the camera geometry every window task of this take needs,
-    so that each worker loads it instead of building it: the refined inputs' fit operators and hull pixels
-    (recon.spacetime.fit_geometry) and the held-out cameras' render operators. Run in the parent, whose plan
+    so that each worker loads it instead of building it (load_window_geometry). Run in the parent, whose plan
     has built most of it already."""
+    _window_geometry(task, folder, save=True)
+    _open.clear()  # the parent keeps no take open
+
+
+def load_window_geometry(task: Task) -> None:
+    """A worker's start-up for window tasks (pipeline.workers.ready): open the task's take and load the
+    geometry that share_window_geometry saved in task.geometry into this process's caches, so that the first
+    timestep pays for neither (0.08-0.2 s of the demo's first). Nothing where that folder is not visible;
+    a take or model that cannot be read is left to the task itself to report (InputError, OSError)."""
+    if task.window and task.geometry and os.path.isdir(task.geometry):
+        with contextlib.suppress(OSError, ValueError):
+            _window_geometry(task, task.geometry, save=False)
+
+
+def _window_geometry(task: Task, folder, save: bool) -> None:
+    """The refined inputs' fit operators and hull pixels (recon.spacetime.fit_geometry) and the held-out
+    cameras' render operators, through the caches of recon.cache.shared_folder(folder, save)."""
     take, models, _ = _inputs(task)
     opts = recon.ReconOptions.from_dict({k: v for k, v in task.options.items() if k in recon.ReconOptions.keys()})
     held = [h for h in take.holdout_cameras() if h in models]
-    with recon.cache.shared_folder(folder, save=True):
+    with recon.cache.shared_folder(folder, save=save):
         recon.spacetime.fit_geometry(window_cameras(task, models), task.volume, opts)
         for h in held:
             recon.render.render_operator(task.volume, models[h])
-    _open.clear()  # the parent keeps no take open
 
 
 def reconstruct_window(task: Task) -> list[dict]:

@@ -13,9 +13,11 @@ M_TRIM_THRESHOLD, M_MMAP_THRESHOLD = -1, -3  # glibc mallopt parameters
 WORKER_MALLOC_ENV = {"MALLOC_ARENA_MAX": "1"}
 
 
-def ready() -> int:
-    """A worker's start-up: the reconstruction's imports (recon, numba, scipy, mrcal), paid before its first
-    task so that they count as start-up, not as the first timestep; and glibc's malloc set to reuse freed
+def ready(first=None) -> int:
+    """A worker's start-up: the reconstruction's imports (recon, numba, scipy, mrcal) and, given the run's
+    first task (pipeline.reconstruct.Task), its take opened and its shared camera geometry loaded
+    (load_window_geometry), paid before the first task so that they count as start-up, not as the first
+    timestep; and glibc's malloc set to reuse freed
     memory. Dask's nanny starts workers with MALLOC_TRIM_THRESHOLD_=65536, which also pins glibc's mmap
     threshold at 128 kB: every large numpy temporary is then a fresh mmap, paid in page faults (measured on
     one space-time window: 2.3 million minor faults, +47 % time in the kernel; the main cause of Dask's
@@ -23,10 +25,12 @@ def ready() -> int:
     Returns the worker's pid."""
     import ctypes
 
-    from . import reconstruct  # noqa: F401
+    from . import reconstruct
 
     with contextlib.suppress(OSError, AttributeError):  # not glibc: nothing to undo
         libc = ctypes.CDLL("libc.so.6")
         libc.mallopt(M_MMAP_THRESHOLD, 32 << 20)
         libc.mallopt(M_TRIM_THRESHOLD, 64 << 20)
+    if first is not None:
+        reconstruct.load_window_geometry(first)
     return os.getpid()

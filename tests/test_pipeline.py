@@ -1,6 +1,7 @@
 """`firerig process` and friends on the simulated take: workers and Dask agree bit for bit, a killed run
 resumes to the same data, mismatched or corrupt inputs are refused in one line, inspect and render work."""
 
+import dataclasses
 import json
 import os
 import pathlib
@@ -253,3 +254,34 @@ def test_the_takes_background_is_used(runs, sim_take, tmp_path):
             "val0",
         ]
         assert not np.array_equal(f["density"][0], g["density"][0])  # Eq. 5.6 instead of 5.4
+
+
+def test_a_worker_loads_the_window_geometry_at_start_up(sim_take, tmp_path, monkeypatch):
+    """pipeline.workers.ready(first task) opens the take and loads the camera geometry that the parent shared
+    into the worker's caches, so that its first window reads no geometry file; without it the window loads
+    them itself. A folder the worker cannot see is skipped (the task then builds its own)."""
+    import recon.cache
+    from pipeline import process, reconstruct, workers
+    from recon import hull, render
+
+    take, cams = sim_take
+    options = {"pose_rounds": 0, "select": False, "voxel_iterations": 6, "window": 2}
+    tasks, *_ = process.plan(str(take), str(cams), None, "spacetime", options, 1)
+    tasks = process.shared_geometry(tasks, str(tmp_path / "geometry"))
+    loads: list[str] = []
+    load = recon.cache._load
+    monkeypatch.setattr(recon.cache, "_load", lambda name, key: loads.append(name) or load(name, key))
+
+    def first_window_loads(first) -> tuple[int, int]:
+        for cache in (render._ray_operator_cache, hull._voxel_pixel_cache, reconstruct._open):
+            cache.clear()
+        loads.clear()
+        workers.ready(first)
+        at_start = len(loads)
+        reconstruct.run_task(tasks[0])
+        return at_start, len(loads) - at_start
+
+    at_start, in_task = first_window_loads(tasks[0])
+    assert at_start >= 6 and in_task == 0  # 5 fit operators, their hull pixels and the held-out camera's
+    assert first_window_loads(None) == (0, at_start)
+    assert first_window_loads(dataclasses.replace(tasks[0], geometry=str(tmp_path / "elsewhere")))[0] == 0
