@@ -153,7 +153,7 @@ def voxel_windows(tasks: list, ts: range, params: dict, provenance: dict, take_p
     return out
 
 
-def _exit_with(parent: int, first) -> None:
+def _exit_with(parent: int, first: Task | None) -> None:
     """Worker initializer: leave when the parent dies (a killed parent never closes the task queue); import
     and load what a task needs (_ready, with the run's first task or None); leave Ctrl-C to the parent (a
     terminal sends SIGINT to every process of the job: the parent stops the workers itself, executor)."""
@@ -234,7 +234,7 @@ def worker_count(workers: int | None, scheduler: str | None) -> int:
 
 
 @contextlib.contextmanager
-def executor(workers: int, scheduler: str | None, first=None):
+def executor(workers: int, scheduler: str | None, first: Task | None = None):
     """Yields (results(fn, items) -> iterator in completion order, description); workers are started and warm:
     imports done and, given the run's first task (a Task), its take and shared geometry loaded."""
     alone = scheduler is None and workers == 1  # one worker alone may run numba's kernels on every core (issue 12)
@@ -244,7 +244,7 @@ def executor(workers: int, scheduler: str | None, first=None):
 
 
 @contextlib.contextmanager
-def _local(workers: int, interrupt: Interrupt, first):
+def _local(workers: int, interrupt: Interrupt, first: Task | None):
     """executor's local worker processes (spawn), stopped at once on Ctrl-C or an error. Their results'
     arrays come back through a file each (pipeline.handover), not the pool's pipe."""
     with (
@@ -284,7 +284,7 @@ def _spilled(fn, folder: str, x):
 
 
 @contextlib.contextmanager
-def _dask(scheduler: str, interrupt: Interrupt, first):
+def _dask(scheduler: str, interrupt: Interrupt, first: Task | None):
     """executor's Dask client: a local cluster it starts (local-dask:N) or the scheduler at an address. Workers
     on this machine hand their results' arrays over through a file (pipeline.handover), the others through Dask."""
     import dask

@@ -17,12 +17,11 @@ def ready(first=None) -> int:
     """A worker's start-up: the reconstruction's imports (recon, numba, scipy, mrcal) and, given the run's
     first task (pipeline.reconstruct.Task), its take opened and its shared camera geometry loaded
     (load_window_geometry), paid before the first task so that they count as start-up, not as the first
-    timestep; and glibc's malloc set to reuse freed
-    memory. Dask's nanny starts workers with MALLOC_TRIM_THRESHOLD_=65536, which also pins glibc's mmap
-    threshold at 128 kB: every large numpy temporary is then a fresh mmap, paid in page faults (measured on
-    one space-time window: 2.3 million minor faults, +47 % time in the kernel; the main cause of Dask's
-    poor scaling in issue 22). Blocks below 32 MB come from the heap and up to 64 MB of free heap is kept.
-    Returns the worker's pid."""
+    timestep; and glibc's malloc set to reuse freed memory. Dask's nanny starts workers with
+    MALLOC_TRIM_THRESHOLD_=65536, which also pins glibc's mmap threshold at 128 kB: every large numpy
+    temporary is then a fresh mmap, paid in page faults (measured on one space-time window: 2.3 million minor
+    faults, +47 % time in the kernel; the main cause of Dask's poor scaling in issue 22). Blocks below 32 MB
+    come from the heap and up to 64 MB of free heap is kept. Returns the worker's pid."""
     import ctypes
 
     from . import reconstruct

@@ -42,8 +42,9 @@ MATRIX_ALWAYS = 1 << 40  # ray_operator keeps its matrix at any size (the binned
 LBFGS_MEMORY = 5
 # A gain round stopped at its iteration cap hands its L-BFGS pairs to the next (the gains move by a few per
 # cent, the pairs still describe the objective); one that converged hands none. A cold timestep (no prior) is
-# then one 45-iteration descent, as good as three fresh 20-iteration ones; carrying them after converged
-# rounds too stopped warm timesteps early (3D NRMSE 0.2703 against 0.2683 on the realistic take; issue 22).
+# then one 45-iteration descent, as good as the three fresh 20-iteration rounds of 60 were; carrying them
+# after converged rounds too stopped warm timesteps early (3D NRMSE 0.2703 against 0.2683 on the realistic
+# take; issue 22).
 POSE_TOLERANCE_PX = 0.3  # refine_poses stops when no view moves by more (pixels of the given images)
 
 __all__ = ["VoxelResult", "fit_frame", "estimate_velocity", "advect", "reconstruct_sequence", "estimate_gains"]
