@@ -40,11 +40,6 @@ MATRIX_ALWAYS = 1 << 40  # ray_operator keeps its matrix at any size (the binned
 # L-BFGS memory: 5 corrections (2 x 5 x 8 bytes a hull voxel, 6 MB at 78,000 voxels; 10 took 12 MB): with scipy's
 # L-BFGS-B a realistic window 5-9 % faster, a cold timestep's solves 1.02 -> 0.69 s, held-out equal to 1e-4 (issue 22)
 LBFGS_MEMORY = 5
-# A gain round stopped at its iteration cap hands its L-BFGS pairs to the next (the gains move by a few per
-# cent, the pairs still describe the objective); one that converged hands none. A cold timestep (no prior) is
-# then one 45-iteration descent, as good as the three fresh 20-iteration rounds of 60 were; carrying them
-# after converged rounds too stopped warm timesteps early (3D NRMSE 0.2703 against 0.2683 on the realistic
-# take; issue 22).
 POSE_TOLERANCE_PX = 0.3  # refine_poses stops when no view moves by more (pixels of the given images)
 
 __all__ = ["VoxelResult", "fit_frame", "estimate_velocity", "advect", "reconstruct_sequence", "estimate_gains"]
@@ -259,12 +254,17 @@ def fit_frame(
     p = None if prior is None else sigma_t * np.asarray(prior, float)[inside]
     x = np.zeros(len(problem.cols)) if p is None else p.copy()
     rounds = 3 if estimate else 1
+    cap = max(options.voxel_iterations // rounds, 1)
+    # A round stopped at its cap hands its L-BFGS pairs to the next (the gains move by a few per cent, the pairs
+    # still describe the objective); one that converged hands none. A cold timestep is then one 45-iteration
+    # descent, as good as the three fresh 20-iteration rounds of 60 were; carrying them after converged rounds
+    # too stopped warm timesteps early (3D NRMSE 0.2703 against 0.2683 on the realistic take; issue 22).
     memory: list = []
     for _ in range(rounds):
         f = _objective(problem, g, laplacian, options.smoothness, p, transport)
-        x, info = projected_lbfgs(f, x, max(options.voxel_iterations // rounds, 1), LBFGS_MEMORY, memory)
-        if info["status"] != 1:  # converged: the next round's gains start it afresh (LBFGS_MEMORY)
-            memory = []
+        x, info = projected_lbfgs(f, x, cap, maxcor=LBFGS_MEMORY, memory=memory)
+        if info["status"] != 1:
+            memory.clear()
         if estimate:
             g = estimate_gains(problem, x)
     residual = problem.ray_gains(g) * problem.predict(x)[0] - problem.b
