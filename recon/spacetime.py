@@ -26,6 +26,7 @@ import scipy.ndimage
 import scipy.sparse
 
 from . import resolution
+from ._kernels.fit import image_term, ray_depths
 from ._kernels.flow import jacobi_iterations
 from .errors import InputError
 from .geometry import Volume
@@ -121,7 +122,7 @@ def fit_geometry(cameras: dict, volume: Volume, options: ReconOptions) -> None:
 
 class _Problem:
     """The image term on the hull's voxels, all views stacked: the ray matrix's columns of the hull for the
-    rays that meet it (P, (m, n) float64 CSR, and its transpose), their recorded intensities less the
+    rays that meet it (P, (m, n) float32 CSR, read by recon._kernels.fit), their recorded intensities less the
     background (b, (m,) DN), I_inf less the background (A, (m,) DN) and each view's rows (views, name -> slice)."""
 
     def __init__(self, images: dict, cameras: dict, volume: Volume, inside: np.ndarray, I_inf: float, background):
@@ -139,16 +140,13 @@ class _Problem:
             b.append(images[n].ravel()[pix].astype(float) - bg)  # Eq. 5.5 less the background
             A.append(float(I_inf) - bg)
             self.views[n], m = slice(m, m + len(rows)), m + len(rows)
-        # float64 once: scipy multiplies a float32 matrix by a float64 vector by upcasting a copy of its
-        # data on every product (the same sums, ~1.4x slower and 8 bytes a value more traffic each time)
-        self.P = scipy.sparse.vstack(blocks, format="csr", dtype=np.float64)
-        self.PT = self.P.T.tocsr()  # P^T as rows: the gradient's product ~2x faster than CSC's, same sums
+        self.P = scipy.sparse.vstack(blocks, format="csr", dtype=np.float32)
         self.b, self.A = np.concatenate(b), np.concatenate(A)
         self.npix = max(m, 1)
 
     def predict(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(F - I_bg (m,) DN, dF/dL (m,)) of every ray for hull densities x (sigma_t rho, 1/m) (Eq. 5.5)."""
-        e = np.exp(-(self.P @ x))
+        e = np.exp(-ray_depths(self.P.indptr, self.P.indices, self.P.data, x))
         return self.A * (1.0 - e), self.A * e
 
     def ray_gains(self, gains: dict) -> np.ndarray:
@@ -182,11 +180,11 @@ def _laplacian(inside: np.ndarray) -> scipy.sparse.csr_matrix:
 def _objective(problem: _Problem, gains: dict, laplacian, smoothness: float, prior, transport: float):
     g = problem.ray_gains(gains)
 
+    P = problem.P
+
     def f(x):
-        F, dF = problem.predict(x)
-        r = g * F - problem.b
-        val = float(r @ r) / problem.npix
-        grad = problem.PT @ (2.0 / problem.npix * g * r * dF)
+        rr, grad = image_term(P.indptr, P.indices, P.data, x, problem.A, g, problem.b, 2.0 / problem.npix)
+        val = rr / problem.npix
         Lx = laplacian @ x
         val += smoothness * float(x @ Lx)
         grad += 2.0 * smoothness * Lx

@@ -254,3 +254,26 @@ def test_laplacian_is_the_sum_of_squared_neighbour_differences_in_the_hull():
         v = x[inside]
         assert L.has_sorted_indices and (L != L.T).nnz == 0
         assert float(v @ (L @ v)) == pytest.approx(expected, rel=1e-12, abs=1e-15)
+
+
+def test_the_fits_objective_is_the_image_misfit_and_its_gradient():
+    """The fused kernel (recon._kernels.fit) against the misfit written out with scipy's products, and its
+    gradient against central differences, on the sim rig's hull."""
+    images = images_of(plume())
+    ims, mods, bgs, _ = resolution.match(images, {n: CAMS[n] for n in INPUTS}, VOL, 1, {})
+    inside = spacetime.hull_mask(ims, mods, VOL, spacetime.HULL_DN, spacetime.HULL_DILATE_PX, bgs)
+    problem = spacetime._Problem(ims, mods, VOL, inside, 256.0, bgs)
+    gains = {n: 1.0 + 0.05 * k for k, n in enumerate(INPUTS)}
+    f = spacetime._objective(problem, gains, spacetime._laplacian(inside), 1e-3, None, 0.0)
+    rng = np.random.default_rng(5)
+    x = rng.random(len(problem.cols)) * 2.0
+    value, grad = f(x)
+    P = problem.P.astype(np.float64)
+    r = problem.ray_gains(gains) * problem.A * (1.0 - np.exp(-(P @ x))) - problem.b
+    L = spacetime._laplacian(inside)
+    assert value == pytest.approx(float(r @ r) / problem.npix + 1e-3 * float(x @ (L @ x)), rel=1e-12)
+    h = 1e-5
+    for _ in range(3):
+        d = rng.standard_normal(len(x))
+        numeric = (f(x + h * d)[0] - f(x - h * d)[0]) / (2 * h)
+        assert float(grad @ d) == pytest.approx(numeric, rel=1e-6)

@@ -4,6 +4,7 @@
     rays     the exact-ray operator of recon.render (ray_matrix, RayOperator's project / backproject)
     blobs    the blob-to-voxel operator of recon.refine (blob_voxel_matrix, BlobVoxelOperator)
     splats   the volumetric LDI billboards of recon.ibr
+    fit      the image term of recon.spacetime's fit (value and gradient from one pass over the ray matrix)
     flow     the Horn-Schunck iterations of recon.spacetime's velocity estimate
 
 They are numba-compiled with cache=True: numba writes the machine code into recon/_kernels/__pycache__ (or
