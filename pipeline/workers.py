@@ -21,10 +21,18 @@ def ready(first=None) -> int:
     MALLOC_TRIM_THRESHOLD_=65536, which also pins glibc's mmap threshold at 128 kB: every large numpy
     temporary is then a fresh mmap, paid in page faults (measured on one space-time window: 2.3 million minor
     faults, +47 % time in the kernel; the main cause of Dask's poor scaling in issue 22). Blocks below 32 MB
-    come from the heap and up to 64 MB of free heap is kept. Returns the worker's pid."""
+    come from the heap and up to 64 MB of free heap is kept. numba's first kernel call in a process starts its
+    runtime and code loader (0.24 s, the fit's kernel since it replaced scipy's products): one empty call here.
+    Returns the worker's pid."""
     import ctypes
 
+    import numpy as np
+
+    from recon._kernels.fit import ray_depths
+
     from . import reconstruct
+
+    ray_depths(np.zeros(1, np.int32), np.zeros(0, np.int32), np.zeros(0, np.float32), np.zeros(0))
 
     with contextlib.suppress(OSError, AttributeError):  # not glibc: nothing to undo
         libc = ctypes.CDLL("libc.so.6")
