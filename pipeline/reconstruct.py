@@ -99,13 +99,15 @@ def heldout_renders(
     rho, volume: Volume, models: dict, images: dict, backgrounds: dict, sigma_t: float, I_inf: float, renderer=None
 ) -> dict:
     """name -> (rendered (H, W) DN, relative RMSE against images[name]) for every camera of `images`:
-    the one held-out figure of `process` (quality/heldout_rel_rmse) and `evaluate`. renderer(model,
-    background) -> image replaces ray tracing (e.g. recon.ibr's warps)."""
+    the one held-out figure of `process` (quality/heldout_rel_rmse) and `evaluate`. Each camera keeps its ray
+    matrix (render_image(matrix=True): on the realistic take's 320 x 240 view 63 MB, built once in 1.5 s, then
+    12 ms a render against 94 ms for the kernels on one thread). renderer(model, background) -> image replaces
+    ray tracing (e.g. recon.ibr's warps)."""
     out = {}
     for h, recorded in images.items():
         bg = backgrounds.get(h, 0.0)
         rendered = (
-            recon.render.render_image(rho, volume, models[h], sigma_t, I_inf, bg)
+            recon.render.render_image(rho, volume, models[h], sigma_t, I_inf, bg, matrix=True)
             if renderer is None
             else renderer(models[h], bg)
         )
@@ -209,7 +211,7 @@ def _window_geometry(task: Task, folder, save: bool) -> None:
     with recon.cache.shared_folder(folder, save=save):
         recon.spacetime.fit_geometry(window_cameras(task, models), task.volume, opts)
         for h in held:
-            recon.render.render_operator(task.volume, models[h])
+            recon.render.render_operator(task.volume, models[h], matrix=True)
 
 
 def reconstruct_window(task: Task) -> list[dict]:

@@ -218,9 +218,12 @@ def ray_operator(
     return _ray_operator_cache.get(key, lambda: _build_ray_operator(volume, model, step, chunk, cap))
 
 
-def render_operator(volume: Volume, model: mrcal.cameramodel, step: float | None = None) -> RayOperator:
-    """render_image's operator: ray_operator's chords only (matrix-free, any image size)."""
-    return ray_operator(volume, model, step, max_matrix_bytes=0)
+def render_operator(
+    volume: Volume, model: mrcal.cameramodel, step: float | None = None, matrix: bool = False
+) -> RayOperator:
+    """render_image's operator: ray_operator's chords only (matrix-free, any image size), or with matrix its
+    ray matrix too where that fits RAY_OPERATOR_MATRIX_BYTES."""
+    return ray_operator(volume, model, step, max_matrix_bytes=None if matrix else 0)
 
 
 def _build_ray_operator(volume: Volume, model: mrcal.cameramodel, step: float | None, chunk: int, cap: int):
@@ -249,13 +252,16 @@ def render_image(
     I_inf: float | np.ndarray,
     background=0.0,
     step: float | None = None,
+    matrix: bool = False,
 ) -> np.ndarray:
     """Noise-free image (H, W) float64 in intensity units (Eq. 5.5) of `density` (Z, Y, X) seen by `model`;
     (H, W, C) for a colour density (Z, Y, X, C), channel by channel (thesis section 5.3.7), with I_inf
     scalar or (C,) and background scalar, (H, W) or (H, W, C).
 
     Any image size: the line integrals are ray_operator's matrix-free kernels (its chords cached per
-    camera), equal to ray_line_integrals' to float rounding."""
+    camera), equal to ray_line_integrals' to float rounding. matrix: a camera rendered again and again (a
+    held-out view, every timestep) keeps its ray matrix where it fits, one single-threaded sparse product a
+    render instead of the kernels' ray marching (render_operator)."""
     rho = np.asarray(density, dtype=np.float32)
     if rho.ndim == 4 and rho.shape[:3] == volume.shape:
         n = rho.shape[3]
@@ -264,7 +270,7 @@ def render_image(
         return np.stack(
             [
                 render_image(
-                    rho[..., c], volume, model, sigma_t, float(I_c[c]), bg[..., c] if bg.ndim == 3 else bg, step
+                    rho[..., c], volume, model, sigma_t, float(I_c[c]), bg[..., c] if bg.ndim == 3 else bg, step, matrix
                 )
                 for c in range(n)
             ],
@@ -272,5 +278,5 @@ def render_image(
         )
     if rho.shape != volume.shape:
         raise InputError(f"density shape {rho.shape} does not match the volume's {volume.shape}")
-    L = sigma_t * render_operator(volume, model, step).image(rho)
+    L = sigma_t * render_operator(volume, model, step, matrix).image(rho)
     return forward(L, float(np.mean(I_inf)), background)

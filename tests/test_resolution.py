@@ -196,3 +196,17 @@ def test_refinement_in_float32_is_float64_to_1e4th(slice_solution):
         figures[dt] = refine.refine_weights(sl, depth, {n: CAMS[n] for n in images}, VOL, 0, dtype=dt)
     a, b = figures[np.float32]["exact_rms_before"][0], figures[np.float64]["exact_rms_before"][0]
     assert abs(a - b) <= 1e-4 * b
+
+
+def test_render_image_with_the_matrix_is_the_kernels_render(monkeypatch):
+    """render_image(matrix=True) (the held-out renders of every timestep) keeps the camera's ray matrix and
+    draws the kernels' image to float rounding; beyond RAY_OPERATOR_MATRIX_BYTES it stays matrix-free."""
+    rho = (np.random.default_rng(6).random(VOL.shape) * 4.0).astype(np.float32)
+    model = CAMS["val0"]
+    kernels = render.render_image(rho, VOL, model, 2.0, 240.0, 10.0)
+    product = render.render_image(rho, VOL, model, 2.0, 240.0, 10.0, matrix=True)
+    assert render.render_operator(VOL, model, matrix=True).matrix is not None
+    assert np.abs(product - kernels).max() <= 1e-4 and np.abs(kernels - 10.0).max() > 50.0  # DN
+    monkeypatch.setattr(render, "RAY_OPERATOR_MATRIX_BYTES", 1024)
+    render._ray_operator_cache.clear()
+    assert render.render_operator(VOL, model, matrix=True).matrix is None
