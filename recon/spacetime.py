@@ -178,9 +178,7 @@ def _laplacian(inside: np.ndarray) -> scipy.sparse.csr_matrix:
 
 
 def _objective(problem: _Problem, gains: dict, laplacian, smoothness: float, prior, transport: float):
-    g = problem.ray_gains(gains)
-
-    P = problem.P
+    g, P = problem.ray_gains(gains), problem.P
 
     def f(x):
         rr, grad = image_term(P.indptr, P.indices, P.data, x, problem.A, g, problem.b, 2.0 / problem.npix)

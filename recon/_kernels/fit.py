@@ -17,16 +17,23 @@ import numba
 import numpy as np
 
 
+@numba.njit(cache=True, nogil=True, inline="always")
+def _row_depth(indices, data, x, lo, hi):
+    """Row lo:hi of P times x, in float64 (int64 bounds and unsigned indices: no negative-index wrap, which
+    made the gather 1.5x slower than scipy's)."""
+    s = 0.0
+    for k in range(lo, hi):
+        s += np.float64(data[k]) * x[np.uint64(indices[k])]
+    return s
+
+
 @numba.njit(cache=True, nogil=True)
 def ray_depths(indptr, indices, data, x):
     """(m,) float64 P @ x for x (n,) float64."""
     m = len(indptr) - 1
     out = np.empty(m)
     for i in range(m):
-        s = 0.0
-        for k in range(np.int64(indptr[i]), np.int64(indptr[i + 1])):
-            s += np.float64(data[k]) * x[np.uint64(indices[k])]
-        out[i] = s
+        out[i] = _row_depth(indices, data, x, np.int64(indptr[i]), np.int64(indptr[i + 1]))
     return out
 
 
@@ -39,10 +46,7 @@ def image_term(indptr, indices, data, x, A, g, b, scale):
     total = 0.0
     for i in range(m):
         lo, hi = np.int64(indptr[i]), np.int64(indptr[i + 1])
-        s = 0.0
-        for k in range(lo, hi):
-            s += np.float64(data[k]) * x[np.uint64(indices[k])]
-        e = math.exp(-s)
+        e = math.exp(-_row_depth(indices, data, x, lo, hi))
         r = g[i] * (A[i] * (1.0 - e)) - b[i]
         total += r * r
         w = scale * g[i] * r * (A[i] * e)
