@@ -77,6 +77,31 @@ def test_velocity_of_a_rising_plume_and_prediction_beats_persistence():
     assert np.abs(predicted - rho1).mean() < 0.2 * np.abs(rho0 - rho1).mean()
 
 
+def test_fused_jacobi_sweeps_are_horn_schunck_iterations():
+    """recon._kernels.flow fuses SWEEP iterations per pass: against a plain float64 Jacobi loop on
+    scipy's box mean, and split runs give the same bits as one run across the sweeps' boundaries."""
+    import scipy.ndimage
+
+    from recon._kernels.flow import SWEEP, jacobi_iterations
+
+    rng = np.random.default_rng(3)
+    shape = (13, 7, 9)  # odd sizes: the edges and the rings' z % 3 slots at every phase
+    grads = (0.3 * rng.standard_normal((3, *shape))).astype(np.float32)
+    It = (0.1 * rng.standard_normal(shape)).astype(np.float32)
+    denom = 0.05**2 + (grads.astype(float) ** 2).sum(axis=0)
+    du = np.zeros((3, *shape))
+    n = SWEEP + 3
+    for _ in range(n):
+        avg = np.stack([scipy.ndimage.uniform_filter(c, size=3, mode="nearest") for c in du])
+        du = avg - grads * ((grads * avg).sum(axis=0) + It) / denom
+    args = (grads, It, denom.astype(np.float32))
+    fused = jacobi_iterations(np.zeros((3, *shape), np.float32), *args, n)
+    assert np.abs(fused - du).max() < 1e-5 * np.abs(du).max()
+    split = jacobi_iterations(jacobi_iterations(np.zeros((3, *shape), np.float32), *args, 5), *args, n - 5)
+    assert np.array_equal(split, fused)
+    assert np.array_equal(jacobi_iterations(np.ones((3, *shape), np.float32), *args, 0), np.ones((3, *shape)))
+
+
 def test_sequence_at_the_extremes():
     empty = {n: np.zeros((60, 80), np.uint8) for n in INPUTS}
     saturated = images_of(plume())
