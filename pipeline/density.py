@@ -266,6 +266,7 @@ class DensityWriter:
         self.f: h5py.File | None = None
         self.todo: list[int] = []
         self._pending: dict[int, tuple] = {}
+        self._datasets: dict[str, h5py.Dataset] = {}  # name -> the open file's dataset (_store)
         if old is not None and old.attrs.get("complete", False):
             old.close()
             self.resumed = T  # nothing left to do
@@ -392,24 +393,27 @@ class DensityWriter:
         return n
 
     def _store(self, t: int, density, blobs, quality: dict, velocity=None, gains: dict | None = None) -> None:
-        f = self.f
+        f, ds = self.f, self._datasets
         assert f is not None  # only called between _create and close
-        f["density"][t] = density
-        if velocity is not None and "velocity" in f:
-            f["velocity"][t] = velocity
-        if gains and "gains" in f:
-            f["gains"][t] = [gains.get(n, np.nan) for n in f["gains"].attrs["cameras"]]
+        if not ds:  # looked up once: h5py's lookup costs 0.1-0.2 ms, and a timestep writes 18 datasets
+            ds.update((name, f[name]) for name in ("density", "done", "blobs/offsets", "velocity", "gains") if name in f)
+            ds.update((f"quality/{key}", f["quality"][key]) for key in QUALITY)
+        ds["density"][t] = density
+        if velocity is not None and "velocity" in ds:
+            ds["velocity"][t] = velocity
+        if gains and "gains" in ds:
+            ds["gains"][t] = [gains.get(n, np.nan) for n in ds["gains"].attrs["cameras"]]
         for key in QUALITY:
-            f["quality"][key][t] = quality.get(key, np.nan)
-        a = int(f["blobs/offsets"][t])
+            ds[f"quality/{key}"][t] = quality.get(key, np.nan)
+        a = int(ds["blobs/offsets"][t])
         b = a + len(blobs[0])
         for name, values in zip(BLOBS, blobs if b > a else ()):  # voxel methods: no blobs
-            ds = f["blobs"][name]
-            ds.resize(b, axis=0)
-            ds[a:b] = values
-        f["blobs/offsets"][t + 1] = b
+            blob = f["blobs"][name]
+            blob.resize(b, axis=0)
+            blob[a:b] = values
+        ds["blobs/offsets"][t + 1] = b
         f.flush()  # the data first, then the flag that says it is there
-        f["done"][t] = True
+        ds["done"][t] = True
         f.flush()
 
     def commit(self, t: int, density, blobs, quality: dict, **extra) -> list[tuple[int, dict]]:
