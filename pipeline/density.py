@@ -396,7 +396,9 @@ class DensityWriter:
         f, ds = self.f, self._datasets
         assert f is not None  # only called between _create and close
         if not ds:  # looked up once: h5py's lookup costs 0.1-0.2 ms, and a timestep writes 18 datasets
-            ds.update((name, f[name]) for name in ("density", "done", "blobs/offsets", "velocity", "gains") if name in f)
+            ds.update(
+                (name, f[name]) for name in ("density", "done", "blobs/offsets", "velocity", "gains") if name in f
+            )
             ds.update((f"quality/{key}", f["quality"][key]) for key in QUALITY)
         ds["density"][t] = density
         if velocity is not None and "velocity" in ds:

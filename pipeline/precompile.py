@@ -1,13 +1,13 @@
 """Compile every numba kernel into its on-disk cache ahead of use: `python -m pipeline.precompile`.
 
 scripts/setup.sh runs it, so that a fresh install's first timestep does not wait for numba (issue 22: 24 to 38
-s before). The kernels (recon/_kernels: nnls, rays, blobs, splats, fit, flow) are `cache=True`: numba writes them beside
-their modules (recon/_kernels/__pycache__, or NUMBA_CACHE_DIR when that is set) and every process that imports
-the same files loads them from there in a fraction of a second (local workers, Dask workers that see the same
-tree). The work is a small scene through every entry that reaches a kernel with the argument types a take
-gives them: each preset (blob slices, the Lawson-Hanson solver, exact-ray refinement, voxels), the space-time
-window (poses, velocity) and the image-based renderers. compiled_signatures() counts what is compiled, for the
-test that a take needs no more.
+s before). The kernels (recon/_kernels: nnls, rays, blobs, splats, fit, flow, grid) are `cache=True`: numba
+writes them beside their modules (recon/_kernels/__pycache__, or NUMBA_CACHE_DIR when that is set) and every
+process that imports the same files loads them from there in a fraction of a second (local workers, Dask
+workers that see the same tree). The work is a small scene through every entry that reaches a kernel with the
+argument types a take gives them: each preset (blob slices, the Lawson-Hanson solver, exact-ray refinement,
+voxels), the space-time window (poses, velocity) and the image-based renderers. compiled_signatures() counts
+what is compiled, for the test that a take needs no more.
 """
 
 from __future__ import annotations
@@ -25,9 +25,9 @@ BIN = 4  # depend on sizes
 
 def kernel_modules() -> list:
     """The modules that hold numba kernels (recon._kernels; their callers only import them)."""
-    from recon._kernels import blobs, fit, flow, nnls, rays, splats
+    from recon._kernels import blobs, fit, flow, grid, nnls, rays, splats
 
-    return [blobs, fit, flow, nnls, rays, splats]
+    return [blobs, fit, flow, grid, nnls, rays, splats]
 
 
 def compiled_signatures() -> dict[str, int]:

@@ -28,6 +28,7 @@ import scipy.sparse
 from . import resolution
 from ._kernels.fit import image_term, ray_depths
 from ._kernels.flow import jacobi_iterations
+from ._kernels.grid import resample, warp
 from .errors import InputError
 from .geometry import Volume
 from .hull import VisualHull, voxel_pixels
@@ -72,8 +73,12 @@ class VoxelResult:
         """rho (Z, Y, X) float32 on the volume's grid, or trilinearly resampled onto `shape`."""
         if shape is None or tuple(shape) == self.rho.shape:
             return self.rho
-        factors = [a / b for a, b in zip(shape, self.rho.shape)] + [1.0] * (self.rho.ndim - 3)
-        return np.clip(scipy.ndimage.zoom(self.rho, factors, order=1), 0, None).astype(np.float32)
+        rho = np.asarray(self.rho, float)
+        parts = [
+            resample(np.ascontiguousarray(c), tuple(shape))
+            for c in (np.moveaxis(rho, -1, 0) if rho.ndim == 4 else [rho])
+        ]
+        return np.clip(np.stack(parts, axis=-1) if rho.ndim == 4 else parts[0], 0, None).astype(np.float32)
 
     def render(self, model: mrcal.cameramodel, background=None) -> np.ndarray:
         """(H, W) float64 image of the density in `model` (recon.render.render_image, Eq. 5.5)."""
@@ -274,17 +279,11 @@ def fit_frame(
 
 
 # ------------------------------------------------------------------------------------------- velocity
-def _warp(a: np.ndarray, disp: np.ndarray) -> np.ndarray:
-    """a (Z, Y, X) sampled at p - disp (disp (3, Z, Y, X) in voxels, z y x order): a moved by disp."""
-    grid = np.indices(a.shape, dtype=np.float64) - disp
-    return scipy.ndimage.map_coordinates(a, grid, order=1, mode="nearest")
-
-
 def _horn_schunck(a, b, disp, alpha: float, iterations: int) -> np.ndarray:
     """Refine disp (3, Z, Y, X) voxels so that a moved by disp matches b (linearised, Jacobi updates). The
     iterations run in float32 (their arrays, 35 MB at 96 x 64 x 64 in float64, then fit a 32 MB L3 cache):
     measured 25 % faster, the velocity within 5e-8 (relative) of float64's."""
-    aw = _warp(a, disp)
+    aw = warp(a, disp, True)  # a moved by disp, edges repeated
     grads = np.stack(np.gradient(0.5 * (aw + b))).astype(np.float32)
     It = (b - aw).astype(np.float32)
     denom = alpha**2 + (grads**2).sum(axis=0, dtype=np.float32)
@@ -303,13 +302,14 @@ def estimate_velocity(
     a0, a1 = np.asarray(rho0, float) / scale, np.asarray(rho1, float) / scale
     pyramid = [(a0, a1)]
     for _ in range(levels - 1):
-        a0, a1 = (scipy.ndimage.zoom(v, 0.5, order=1) for v in (a0, a1))
+        half = tuple(int(round(n * 0.5)) for n in a0.shape)  # scipy.ndimage.zoom's size for a factor 0.5
+        a0, a1 = resample(a0, half), resample(a1, half)
         pyramid.append((a0, a1))
     disp = np.zeros((3, *pyramid[-1][0].shape))
     for a, b in reversed(pyramid):
         if disp.shape[1:] != a.shape:
             factors = [s / d for s, d in zip(a.shape, disp.shape[1:])]
-            disp = np.stack([scipy.ndimage.zoom(c, factors, order=1) * f for c, f in zip(disp, factors)])
+            disp = np.stack([resample(c, a.shape) * f for c, f in zip(disp, factors)])
         disp = _horn_schunck(a, b, disp, alpha, 40)
     voxel_zyx = np.asarray(volume.voxel, float)[::-1]
     v_zyx = disp * voxel_zyx[:, None, None, None] / dt
@@ -320,8 +320,7 @@ def advect(rho: np.ndarray, velocity: np.ndarray, volume: Volume, dt: float) -> 
     """Semi-Lagrangian transport of rho (Z, Y, X) by velocity (Z, Y, X, 3) m/s (x, y, z) over dt s."""
     voxel_zyx = np.asarray(volume.voxel, float)[::-1]
     disp = np.moveaxis(np.asarray(velocity, float)[..., ::-1], -1, 0) * dt / voxel_zyx[:, None, None, None]
-    grid = np.indices(rho.shape, dtype=np.float64) - disp
-    return scipy.ndimage.map_coordinates(np.asarray(rho, float), grid, order=1, mode="constant").astype(np.float32)
+    return warp(np.asarray(rho, float), np.ascontiguousarray(disp), False).astype(np.float32)
 
 
 # ----------------------------------------------------------------------------------- pose refinement

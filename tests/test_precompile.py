@@ -15,7 +15,15 @@ def test_a_take_needs_no_kernel_signature_beyond_the_precompiled_ones(sim_take):
     take, cams = sim_take
     after_warm = precompile.warm()
     assert sum(after_warm.values()) >= 10  # it did reach the kernels (recon._kernels)
-    assert {k.split(".")[2] for k, v in after_warm.items() if v} == {"blobs", "fit", "flow", "nnls", "rays", "splats"}
+    assert {k.split(".")[2] for k, v in after_warm.items() if v} == {
+        "blobs",
+        "fit",
+        "flow",
+        "grid",
+        "nnls",
+        "rays",
+        "splats",
+    }
     spacetime = {"window": 2, "window_overlap": 0, "pose_rounds": 0, "select": False}  # poses: fit_frame's kernels
     for preset, options, n in (("spacetime", spacetime, 2), ("balanced", {}, 1), ("preview", {}, 1)):
         tasks, *_ = process.plan(take, cams, slice(0, n), preset, options)

@@ -102,6 +102,27 @@ def test_fused_jacobi_sweeps_are_horn_schunck_iterations():
     assert np.array_equal(jacobi_iterations(np.ones((3, *shape), np.float32), *args, 0), np.ones((3, *shape)))
 
 
+def test_grid_kernels_sample_as_scipy_does():
+    """recon._kernels.grid against scipy.ndimage: resample as zoom(order=1) (down, up, odd sizes, an axis of
+    one sample), warp as map_coordinates(order=1) at np.indices - disp, edges repeated or zero beyond them."""
+    import scipy.ndimage
+
+    from recon._kernels.grid import resample, warp
+
+    rng = np.random.default_rng(5)
+    for shape, target in (((12, 8, 10), (6, 4, 5)), ((6, 4, 5), (12, 8, 10)), ((7, 1, 5), (3, 4, 9))):
+        a = rng.random(shape)
+        zoomed = scipy.ndimage.zoom(a, [t / s for t, s in zip(target, shape)], order=1)
+        assert np.allclose(resample(a, target), zoomed, rtol=0, atol=1e-12)
+    a = rng.random((9, 7, 8))
+    disp = 3.0 * rng.standard_normal((3, *a.shape))  # many points beyond the edges
+    disp[:, 0, 0, :3] = [[0.0, -1e-9, 1e-9]] * 3  # on, just outside and just inside the edge
+    grid = np.indices(a.shape, dtype=float) - disp
+    for clamp, mode in ((True, "nearest"), (False, "constant")):
+        want = scipy.ndimage.map_coordinates(a, grid, order=1, mode=mode)
+        assert np.allclose(warp(a, disp, clamp), want, rtol=0, atol=1e-12), mode
+
+
 def test_sequence_at_the_extremes():
     empty = {n: np.zeros((60, 80), np.uint8) for n in INPUTS}
     saturated = images_of(plume())
