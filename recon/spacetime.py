@@ -74,11 +74,9 @@ class VoxelResult:
         if shape is None or tuple(shape) == self.rho.shape:
             return self.rho
         rho = np.asarray(self.rho, float)
-        parts = [
-            resample(np.ascontiguousarray(c), tuple(shape))
-            for c in (np.moveaxis(rho, -1, 0) if rho.ndim == 4 else [rho])
-        ]
-        return np.clip(np.stack(parts, axis=-1) if rho.ndim == 4 else parts[0], 0, None).astype(np.float32)
+        channels = np.moveaxis(rho, -1, 0) if rho.ndim == 4 else rho[None]  # colour: (Z, Y, X, C)
+        out = np.stack([resample(np.ascontiguousarray(c), tuple(shape)) for c in channels], axis=-1)
+        return np.clip(out if rho.ndim == 4 else out[..., 0], 0, None).astype(np.float32)
 
     def render(self, model: mrcal.cameramodel, background=None) -> np.ndarray:
         """(H, W) float64 image of the density in `model` (recon.render.render_image, Eq. 5.5)."""
