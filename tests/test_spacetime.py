@@ -121,6 +121,11 @@ def test_grid_kernels_sample_as_scipy_does():
     for clamp, mode in ((True, "nearest"), (False, "constant")):
         want = scipy.ndimage.map_coordinates(a, grid, order=1, mode=mode)
         assert np.allclose(warp(a, disp, clamp), want, rtol=0, atol=1e-12), mode
+    disp[:, 4, 3, 2] = [np.nan, 0.0, np.inf]  # e.g. a velocity read from an incomplete file
+    assert (
+        np.isnan(warp(a, disp, True)[4, 3, 2])
+        and np.isfinite(np.delete(warp(a, disp, True).ravel(), 4 * 56 + 3 * 8 + 2)).all()
+    )
 
 
 def test_sequence_at_the_extremes():

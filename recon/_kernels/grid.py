@@ -57,13 +57,17 @@ def resample(a, shape):
 @numba.njit(cache=True, nogil=True)
 def warp(a, disp, clamp):
     """(Z, Y, X) float64: a (Z, Y, X) at p - disp[:, p] for each voxel p (disp (3, Z, Y, X), z y x, voxels).
-    A point outside the grid takes the nearest edge's value (clamp) or 0 (not clamp)."""
+    A point outside the grid takes the nearest edge's value (clamp) or 0 (not clamp); a non-finite
+    displacement gives NaN (and never an index off the grid)."""
     Z, Y, X = a.shape
     out = np.empty((Z, Y, X))
     for k in range(Z):
         for j in range(Y):
             for i in range(X):
                 cz, cy, cx = k - disp[0, k, j, i], j - disp[1, k, j, i], i - disp[2, k, j, i]
+                if not (math.isfinite(cz) and math.isfinite(cy) and math.isfinite(cx)):
+                    out[k, j, i] = np.nan
+                    continue
                 inside = 0 <= cz <= Z - 1 and 0 <= cy <= Y - 1 and 0 <= cx <= X - 1
                 if inside or clamp:
                     cz, cy, cx = min(max(cz, 0.0), Z - 1.0), min(max(cy, 0.0), Y - 1.0), min(max(cx, 0.0), X - 1.0)
