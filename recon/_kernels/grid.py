@@ -32,11 +32,11 @@ def _sample(a, cz, cy, cx):
     y, wy = _tap(cy, Y)
     x, wx = _tap(cx, X)
     z1, y1, x1 = min(z + 1, Z - 1), min(y + 1, Y - 1), min(x + 1, X - 1)
-    lower = (a[z, y, x] * (1 - wx) + a[z, y, x1] * wx) * (1 - wy) + (a[z, y1, x] * (1 - wx) + a[z, y1, x1] * wx) * wy
-    upper = (a[z1, y, x] * (1 - wx) + a[z1, y, x1] * wx) * (1 - wy) + (
-        a[z1, y1, x] * (1 - wx) + a[z1, y1, x1] * wx
-    ) * wy
-    return lower * (1 - wz) + upper * wz
+    c00 = a[z, y, x] * (1 - wx) + a[z, y, x1] * wx  # along x on the cell's four edges, then y, then z
+    c01 = a[z, y1, x] * (1 - wx) + a[z, y1, x1] * wx
+    c10 = a[z1, y, x] * (1 - wx) + a[z1, y, x1] * wx
+    c11 = a[z1, y1, x] * (1 - wx) + a[z1, y1, x1] * wx
+    return (c00 * (1 - wy) + c01 * wy) * (1 - wz) + (c10 * (1 - wy) + c11 * wy) * wz
 
 
 @numba.njit(cache=True, nogil=True)
