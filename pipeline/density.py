@@ -266,7 +266,7 @@ class DensityWriter:
         self.f: h5py.File | None = None
         self.todo: list[int] = []
         self._pending: dict[int, tuple] = {}
-        self._datasets: dict[str, h5py.Dataset] = {}  # name -> the open file's dataset (_store)
+        self._datasets: dict[str, h5py.Dataset] = {}  # name -> the open file's dataset (_create, for _store)
         if old is not None and old.attrs.get("complete", False):
             old.close()
             self.resumed = T  # nothing left to do
@@ -368,6 +368,9 @@ class DensityWriter:
                 **hdf5plugin.Blosc(cname="lz4", clevel=5),
                 **CHECKSUM,
             )
+        # what _store writes, looked up once: h5py's lookup costs 0.1-0.2 ms, and a timestep writes 18 datasets
+        names = ["density", "done", "blobs/offsets", "velocity", "gains"] + [f"quality/{k}" for k in QUALITY]
+        self._datasets = {name: f[name] for name in names if name in f}
         return f
 
     def _copy_stored(self, old: h5py.File) -> int:
@@ -395,11 +398,6 @@ class DensityWriter:
     def _store(self, t: int, density, blobs, quality: dict, velocity=None, gains: dict | None = None) -> None:
         f, ds = self.f, self._datasets
         assert f is not None  # only called between _create and close
-        if not ds:  # looked up once: h5py's lookup costs 0.1-0.2 ms, and a timestep writes 18 datasets
-            ds.update(
-                (name, f[name]) for name in ("density", "done", "blobs/offsets", "velocity", "gains") if name in f
-            )
-            ds.update((f"quality/{key}", f["quality"][key]) for key in QUALITY)
         ds["density"][t] = density
         if velocity is not None and "velocity" in ds:
             ds["velocity"][t] = velocity
