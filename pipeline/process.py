@@ -131,10 +131,25 @@ def plan(take_path, cameras_dir, timesteps=None, preset="spacetime", options=Non
     return tasks, volume, times, provenance
 
 
+def window_sizes(n: int, window: int, overlap: int) -> list[int]:
+    """Stored timesteps of each window of an n-timestep take: ceil(n / window) windows whose solved framesets
+    (stored + `overlap` warm-up, none before the first) differ by at most one, the larger first. Window 0,
+    which has no warm-up, then stores `overlap` more than the others, and workers taking windows in turn finish
+    together (64 timesteps, window 8, overlap 2: 10 8 8 8 8 8 7 7, every window solving 9-10 framesets, where
+    8 10 10 10 10 10 10 10 left one of 2 workers idle for two framesets). Where that would leave a window
+    empty (window <= overlap), the plain split: `window` each, the last shorter."""
+    count = -(-n // window)
+    solved = n + overlap * (count - 1)
+    each = [solved // count + (k < solved % count) for k in range(count)]
+    sizes = each[:1] + [c - overlap for c in each[1:]]
+    if min(sizes) < 1:
+        return [min(window, n - a) for a in range(0, n, window)]
+    return sizes
+
+
 def voxel_windows(tasks: list, ts: range, params: dict, provenance: dict, take_path, models, inputs) -> list:
-    """Method voxels: the cameras' refined poses (recorded in the provenance) and one Task per window of
-    `window` timesteps, each solved in sequence after `window_overlap` earlier framesets (warm-up, not
-    stored). Window k stores timesteps k*window .. (k+1)*window - 1."""
+    """Method voxels: the cameras' refined poses (recorded in the provenance) and one Task per window
+    (window_sizes), each solved in sequence after `window_overlap` earlier framesets (warm-up, not stored)."""
     opts = ReconOptions.from_dict({k: v for k, v in params.items() if k in ReconOptions.keys()})
     with Take(take_path) as take:
         est = take_estimates(take, models, inputs, list(ts), params)
@@ -145,11 +160,12 @@ def voxel_windows(tasks: list, ts: range, params: dict, provenance: dict, take_p
     params["smoothness"] = est["smoothness"]  # the chosen value: every window solves with it
     tasks = [dataclasses.replace(t, options=dict(params)) for t in tasks]
     pose_items = tuple((n, tuple(p["rt_cam_ref"])) for n, p in poses.items())
-    out = []
-    for a in range(0, len(tasks), opts.window):
-        stored = [t.frameset for t in tasks[a : a + opts.window]]
+    out, a = [], 0
+    for size in window_sizes(len(tasks), opts.window, opts.window_overlap):
+        stored = [t.frameset for t in tasks[a : a + size]]
         warm = list(range(max(ts.start, stored[0] - opts.window_overlap), stored[0]))
         out.append(dataclasses.replace(tasks[a], window=tuple(warm + stored), warmup=len(warm), poses=pose_items))
+        a += size
     return out
 
 

@@ -214,6 +214,23 @@ def test_process_render_export_and_predict_through_the_cli(sim_take, tmp_path, c
     assert "Estimated from the take" in page and "pose turned by" in page
 
 
+@pytest.mark.parametrize("window,overlap", [(8, 2), (8, 0), (4, 3), (3, 3), (1, 1), (5, 1)])
+def test_windows_store_every_timestep_once_and_solve_equal_shares(window, overlap):
+    """window_sizes: ceil(n / window) windows storing n timesteps in all; where no window is left empty their
+    solved framesets (stored + warm-up) differ by at most one, the larger first, and none solves more than
+    window + overlap (a window's memory); else `window` each, the last shorter."""
+    from pipeline.process import window_sizes
+
+    for n in range(1, 70):
+        sizes = window_sizes(n, window, overlap)
+        assert sum(sizes) == n and len(sizes) == -(-n // window) and min(sizes) >= 1
+        solved = sizes[:1] + [s + overlap for s in sizes[1:]]
+        plain = [min(window, n - a) for a in range(0, n, window)]
+        assert sizes == plain or (max(solved) - min(solved) <= 1 and solved == sorted(solved, reverse=True))
+        assert max(solved) <= window + overlap
+    assert window_sizes(64, 8, 2) == [10, 8, 8, 8, 8, 8, 7, 7] and window_sizes(32, 8, 2) == [10, 8, 7, 7]
+
+
 def test_windows_resume_to_the_same_file(sim_take, tmp_path):
     import shutil
 
