@@ -41,8 +41,9 @@ def colour(tmp_path_factory):
 
 
 def one_error(capsys, needle: str) -> str:
-    """The one error line on stderr (progress bars of the command aside), holding `needle`."""
-    err = [ln for ln in capsys.readouterr().err.strip().splitlines() if "timestep/s]" not in ln]
+    """The one error line on stderr (the process command's progress bar aside, whose rate reads timestep/s
+    or s/timestep as the machine is quick or loaded), holding `needle`."""
+    err = [ln for ln in capsys.readouterr().err.strip().splitlines() if not ln.lstrip().startswith("process:")]
     assert len(err) == 1 and err[0].startswith("firerig: error:") and needle in err[0], err
     return err[0]
 
