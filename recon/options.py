@@ -94,7 +94,8 @@ class ReconOptions:
     pose_rounds : int
         'voxels': rounds of camera-orientation refinement from the take's own images (0: off). >= 0.
     window : int
-        'voxels' in `firerig process`: timesteps per independently solved window. >= 1.
+        'voxels' in `firerig process`: timesteps per independently solved window, about: a take of n is cut
+        into ceil(n / window) windows that solve equal framesets with their warm-ups (process.window_sizes). >= 1.
     window_overlap : int
         'voxels' in `firerig process`: timesteps solved before each window (not stored) to warm it. >= 0.
     select : bool
