@@ -100,6 +100,12 @@ class Frameset:
     indices: dict  # camera -> frame index in the recording
     host_ns: dict  # camera -> host timestamp
     device_ns: dict  # camera -> device timestamp (0 unknown)
+    keys: dict = dataclasses.field(default_factory=dict)  # camera -> the key it was matched by
+
+    def admits(self, key: float, window: float) -> bool:
+        """Whether a frame of `key` keeps this frameset's keys within `window` of each other."""
+        ks = self.keys.values() or (self.key,)
+        return max(max(ks), key) - min(min(ks), key) <= window
 
     def timestamp_ns(self, clock: str) -> int:
         ts = [v for v in (self.device_ns if clock == "device" else self.host_ns).values() if v > 0]
@@ -114,7 +120,8 @@ class Frameset:
 class FramesetAssembler:
     """Framesets from frames of `names` arriving in any interleaving (each camera's in order).
 
-    window: how far apart keys of one frameset may be (0: exact trigger index; timestamps: ns).
+    window: how far apart keys of one frameset may be, any two of them (0: exact trigger index; timestamps:
+    ns), so a frameset's spread is at most `window`.
     stale: a frameset this far behind the newest key is emitted without the cameras still missing.
     Framesets at the edges, missing a camera that had not started yet or had already stopped (not lost),
     are left out (counted in ``edge``): their frames stay in the recording, in no frameset.
@@ -142,7 +149,7 @@ class FramesetAssembler:
             self.late += 1
             return self._ready()
         placed = self.placed.get(name, -float("inf"))  # each camera's framesets keep its frames' order
-        fits = [fs for fs in self.pending if abs(fs.key - key) <= self.window and fs.key > placed]
+        fits = [fs for fs in self.pending if fs.key > placed and fs.admits(key, self.window)]
         if fits:
             fs = fits[0]  # the earliest
         elif key <= placed:  # a second frame in the slot of the previous one
@@ -153,10 +160,11 @@ class FramesetAssembler:
             self.pending.append(fs)
             self.pending.sort(key=lambda f: f.key)
         self.placed[name] = fs.key
-        fs.indices[name], fs.host_ns[name], fs.device_ns[name] = (
+        fs.indices[name], fs.host_ns[name], fs.device_ns[name], fs.keys[name] = (
             index,
             frame.host_timestamp_ns,
             frame.device_timestamp_ns,
+            key,
         )
         return self._ready()
 

@@ -82,6 +82,21 @@ def test_assembler_by_timestamp_window_and_edges():
     assert all(fs.spread_ns("host") == 3 * ms and fs.timestamp_ns("host") == fs.key for fs in out)
 
 
+def test_assembler_keeps_every_frameset_within_the_window():
+    """Any two frames of a frameset are at most `window` apart, not each within `window` of the first: a
+    camera 35 ms early and one 45 ms late (window 50 ms) are not one frameset (a free-run start seen in CI)."""
+    ms = 1_000_000
+    asm = FramesetAssembler(["a", "b", "c"], window=50 * ms, stale=1000 * ms)
+    out = []
+    for k, (a, b, c) in enumerate([(100, 145, 65), (200, 202, 198), (300, 302, 298)]):
+        for n, t in zip("abc", (a, b, c)):
+            out += asm.add(n, t * ms, k, frame(k, host=t * ms))
+    out += asm.finish()
+    assert all(fs.spread_ns("host") <= 50 * ms for fs in out)
+    assert [sorted(fs.indices) for fs in out] == [["a", "b"], ["a", "b", "c"], ["a", "b", "c"]]
+    assert asm.edge == 1  # c's early frame: b had not started then, so it is in no frameset (but recorded)
+
+
 # -- against the real library ----------------------------------------------------------------------------
 from tests import aravis_sim  # noqa: E402
 from tests.aravis_sim import fake_rig_text, gige_frame_gap  # noqa: E402
