@@ -84,7 +84,8 @@ def test_assembler_by_timestamp_window_and_edges():
 
 def test_assembler_keeps_every_frameset_within_the_window():
     """Any two frames of a frameset are at most `window` apart, not each within `window` of the first: a
-    camera 35 ms early and one 45 ms late (window 50 ms) are not one frameset (a free-run start seen in a fresh clone's make test)."""
+    camera 35 ms early and one 45 ms late (window 50 ms) are not one frameset (a free-run start seen in a
+    fresh clone's make test)."""
     ms = 1_000_000
     asm = FramesetAssembler(["a", "b", "c"], window=50 * ms, stale=1000 * ms)
     out = []
