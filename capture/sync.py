@@ -103,9 +103,8 @@ class Frameset:
     keys: dict = dataclasses.field(default_factory=dict)  # camera -> the key it was matched by
 
     def admits(self, key: float, window: float) -> bool:
-        """Whether a frame of `key` keeps this frameset's keys within `window` of each other."""
-        ks = self.keys.values() or (self.key,)
-        return max(max(ks), key) - min(min(ks), key) <= window
+        """Whether a frame of `key` keeps this frameset's keys (one at least) within `window` of each other."""
+        return max(*self.keys.values(), key) - min(*self.keys.values(), key) <= window
 
     def timestamp_ns(self, clock: str) -> int:
         ts = [v for v in (self.device_ns if clock == "device" else self.host_ns).values() if v > 0]

@@ -266,13 +266,15 @@ class DensityWriter:
         self.f: h5py.File | None = None
         self.todo: list[int] = []
         self._pending: dict[int, tuple] = {}
-        self._datasets: dict[str, h5py.Dataset] = {}  # name -> the open file's dataset (_create, for _store)
         if old is not None and old.attrs.get("complete", False):
             old.close()
             self.resumed = T  # nothing left to do
             return
         target = self.path + ".resume" if old is not None else self.path
         self.f = self._create(target, volume, times_s)
+        # what _store writes, looked up once: h5py's lookup costs 0.1-0.2 ms, and a timestep writes 18 datasets
+        names = ["density", "done", "blobs/offsets", "velocity", "gains"] + [f"quality/{k}" for k in QUALITY]
+        self._datasets: dict[str, h5py.Dataset] = {n: self.f[n] for n in names if n in self.f}
         self.resumed = 0
         if old is not None:
             with old:
@@ -368,9 +370,6 @@ class DensityWriter:
                 **hdf5plugin.Blosc(cname="lz4", clevel=5),
                 **CHECKSUM,
             )
-        # what _store writes, looked up once: h5py's lookup costs 0.1-0.2 ms, and a timestep writes 18 datasets
-        names = ["density", "done", "blobs/offsets", "velocity", "gains"] + [f"quality/{k}" for k in QUALITY]
-        self._datasets = {name: f[name] for name in names if name in f}
         return f
 
     def _copy_stored(self, old: h5py.File) -> int:
